@@ -1,0 +1,83 @@
+"""The interface every attitude controller shares."""
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..model import STATE_SIZE
+
+
+@dataclass
+class StepInfo:
+    """What one control step did, beside the torque it returns."""
+
+    solve_time_s: float = 0.0          # wall time of the whole step (FL, mapping, QP, fallback)
+    qp_time_s: float = 0.0             # OSQP's own solve time (0 for non-QP controllers)
+    status: str = 'solved'             # solver status text ('solved', 'fallback: ...', 'n/a')
+    iterations: int = 0                # solver iterations
+    active_constraints: int = 0        # constraint rows at a bound
+    fallback_used: bool = False        # the step applied the defined fallback, not a QP solution
+    guard_active: bool = False         # the theta guard changed M/N this step
+    predicted_attitude: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (phi, theta, psi) at k+1
+    predicted_rates: np.ndarray = field(default_factory=lambda: np.zeros(3))     # (p, q, r) at k+1
+    cost: float = 0.0                  # the MPC objective J at the solution (0 for cascaded)
+
+
+def check_state_and_reference(state, reference):
+    """Validate and convert the inputs of ``step``; ValueError names what is wrong."""
+    x = np.asarray(state, dtype=float).reshape(-1)
+    if x.shape != (STATE_SIZE,):
+        raise ValueError(f'state must have 6 entries (phi, theta, psi, p, q, r), got shape {x.shape}')
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f'state has a non-finite entry: {x.tolist()}')
+    ref = np.asarray(reference, dtype=float).reshape(-1)
+    if ref.shape != (3,):
+        raise ValueError(f'reference must have 3 entries (phi_r, theta_r, psi_r), got shape {ref.shape}')
+    if not np.all(np.isfinite(ref)):
+        raise ValueError(f'reference has a non-finite entry: {ref.tolist()}')
+    return x, ref
+
+
+def wrap_yaw_reference(yaw: float, yaw_ref: float) -> float:
+    """The yaw reference moved by whole turns to lie within pi of the current yaw."""
+    return yaw + (yaw_ref - yaw + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class AttitudeController(ABC):
+    """``step(state, reference) -> (torque, StepInfo)``; ``reset()`` clears memory.
+
+    state: plant state (phi, theta, psi, p, q, r) in rad and rad/s, NED/FRD, Z-Y-X.
+    reference: (phi_r, theta_r, psi_r) in rad. torque: (U1, U2, U3) in N*m, always
+    finite and within [torque_min, torque_max].
+    """
+
+    name = 'base'
+
+    def __init__(self, settings, quad):
+        self.settings = settings
+        self.quad = quad
+        self.torque_min = settings['torque_min']
+        self.torque_max = settings['torque_max']
+        self.failures = 0
+        self._yaw_unwrapped = None
+
+    @abstractmethod
+    def step(self, state, reference):
+        """Compute the torque for this control period."""
+
+    @abstractmethod
+    def reset(self):
+        """Forget v[k-1], z[k-1], integrators and warm starts."""
+
+    def _prepare(self, state, reference):
+        x, ref = check_state_and_reference(state, reference)
+        if self.settings['yaw_wrap']:
+            # yaw measured in (-pi, pi] jumps by 2 pi; keep it continuous, and chase the
+            # reference the shortest way round
+            x, ref = x.copy(), ref.copy()
+            if self._yaw_unwrapped is not None:
+                x[2] = wrap_yaw_reference(self._yaw_unwrapped, x[2])
+            self._yaw_unwrapped = x[2]
+            ref[2] = wrap_yaw_reference(x[2], ref[2])
+        return x, ref

@@ -1,0 +1,385 @@
+"""Constrained incremental MPC: FLMPC (paper), LMPC at hover, and AMPC (re-linearized).
+
+All three share one QP layout, solved by one persistent OSQP problem:
+
+    y = (dV, s),  dV = (d[k], ..., d[k+Nc-1]) input increments (3 each),
+                  s  = 3 rate slacks, one per axis (soft rate bounds only)
+    min  dV'(H'QH + R)dV + 2 dV'(H'Q)(free - Z_d) + rho (s's + 2 sum(s))
+    s.t. input rows   (3 Nc):  bounds on the input at k+j, j = 0..Nc-1
+         rate rows    (3 Np):  bounds on the body rates at k+i, i = 1..Np (+- s)
+         slack rows   (3):     s >= 0
+
+where the prediction is Z = free + H dV (free = P dz + I_bar z for the velocity
+form). The linear penalty on s makes it an exact penalty: the rate bounds hold
+exactly whenever they can, and the QP never becomes infeasible through them.
+"""
+
+import time
+
+import numpy as np
+from scipy.linalg import expm
+
+from .base import AttitudeController, StepInfo
+from .qp import INFINITY, osqp_settings, PersistentQP
+from ..feedback import FeedbackLinearization
+from ..model import euler_rate_matrix, euler_rate_matrix_inverse, state_derivative
+from ..model import state_jacobians
+from ..prediction import hover_linearization, incremental_prediction, input_response
+from ..prediction import target_system, zoh
+
+# Structural non-zeros of W^-1(phi, theta) = [[1, 0, -s_t], [0, c_p, s_p c_t], [0, -s_p, c_p c_t]].
+W_INV_PATTERN = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 1.0, 1.0]])
+ACTIVE_TOLERANCE = 1e-5
+
+
+class IncrementalMPC(AttitudeController):
+    """The shared QP machinery; subclasses supply the model and the constraint maps."""
+
+    weight_prefix = ''
+    rate_rows = np.array([3, 4, 5])  # where the body rates sit in the predicted state
+
+    def __init__(self, settings, quad):
+        super().__init__(settings, quad)
+        self.ts = settings['ts']
+        self.np_ = settings['prediction_horizon']
+        self.nc = settings['control_horizon']
+        self.soft = settings['rate_constraint'] == 'soft'
+        self.rho = settings['rate_slack_weight']
+        stage, terminal = settings[f'{self.weight_prefix}.q'], settings[f'{self.weight_prefix}.s']
+        self.q_bar = np.concatenate((np.tile(stage, self.np_ - 1), terminal))
+        self.r_bar = np.tile(settings[f'{self.weight_prefix}.r'], self.nc)
+        self.rate_min, self.rate_max = settings['rate_min'], settings['rate_max']
+        self.n_dv = 3 * self.nc
+        self.n_var = self.n_dv + (3 if self.soft else 0)
+        self.cumulative = np.kron(np.tril(np.ones((self.nc, self.nc))), np.eye(3))
+        self._layout_rows()
+        self.reset()
+
+    # ----- set-up -------------------------------------------------------------------------
+
+    def _layout_rows(self):
+        n_rate = 3 * self.np_
+        self.rows_input = slice(0, self.n_dv)
+        self.rows_rate_lo = slice(self.n_dv, self.n_dv + n_rate)
+        self.rows_rate_hi = slice(self.n_dv + n_rate, self.n_dv + 2 * n_rate) if self.soft \
+            else self.rows_rate_lo
+        self.n_rows = self.rows_rate_hi.stop + (3 if self.soft else 0)
+        self.a_dense = np.zeros((self.n_rows, self.n_var))
+        self.lower = np.full(self.n_rows, -INFINITY)
+        self.upper = np.full(self.n_rows, INFINITY)
+        if self.soft:
+            axis_of_row = np.tile(np.eye(3), (self.np_, 1))
+            self.a_dense[self.rows_rate_lo, self.n_dv:] = axis_of_row
+            self.a_dense[self.rows_rate_hi, self.n_dv:] = -axis_of_row
+            self.a_dense[self.n_rows - 3:, self.n_dv:] = np.eye(3)
+            self.lower[self.n_rows - 3:] = 0.0
+
+    def _set_prediction_model(self, p, i_bar, h):
+        """Store Z = P dz + I_bar z + H dV and the cost terms that follow from it."""
+        self.p, self.i_bar, self.h = p, i_bar, h
+        n = p.shape[1]
+        self.n_state = n
+        self.h_rates = h.reshape(self.np_, n, self.n_dv)[:, self.rate_rows, :]
+        weighted = h.T * self.q_bar  # H' Q_bar
+        self.hessian = np.zeros((self.n_var, self.n_var))
+        self.hessian[:self.n_dv, :self.n_dv] = weighted @ h + np.diag(self.r_bar)
+        if self.soft:
+            self.hessian[self.n_dv:, self.n_dv:] = self.rho * np.eye(3)
+        self.weighted_h = weighted
+        self.gradient_dz = weighted @ p
+        self.gradient_z = weighted @ i_bar
+
+    def _fill(self, c_input, c_rate):
+        """Write the constraint coefficients of dV into the dense A."""
+        if c_input is not None:
+            self.a_dense[self.rows_input, :self.n_dv] = c_input
+        if c_rate is not None:
+            self.a_dense[self.rows_rate_lo, :self.n_dv] = c_rate
+            if self.soft:
+                self.a_dense[self.rows_rate_hi, :self.n_dv] = c_rate
+
+    def _set_bounds(self, input_lo, input_hi, rate_lo, rate_hi):
+        self.lower[self.rows_input], self.upper[self.rows_input] = input_lo, input_hi
+        if self.soft:
+            self.lower[self.rows_rate_lo] = rate_lo
+            self.upper[self.rows_rate_hi] = rate_hi
+        else:
+            self.lower[self.rows_rate_lo], self.upper[self.rows_rate_lo] = rate_lo, rate_hi
+
+    def _setup_solver(self, input_mask, rate_mask, hessian_mask=None):
+        """Set OSQP up once, with the structural patterns of A and P."""
+        a_mask = self.a_dense != 0.0
+        a_mask[self.rows_input, :self.n_dv] |= input_mask
+        a_mask[self.rows_rate_lo, :self.n_dv] |= rate_mask
+        a_mask[self.rows_rate_hi, :self.n_dv] |= rate_mask
+        if hessian_mask is None:
+            hessian_mask = self.hessian != 0.0
+        self.q_vector = np.zeros(self.n_var)
+        if self.soft:
+            self.q_vector[self.n_dv:] = self.rho
+        self.qp = PersistentQP(self.hessian, hessian_mask, self.a_dense, a_mask, self.q_vector,
+                               self.lower, self.upper, osqp_settings(self.settings))
+
+    # ----- the step -----------------------------------------------------------------------
+
+    def reset(self):
+        self.prev_state = None   # z[k-1] or x[k-1]
+        self.prev_input = None   # v[k-1] or U[k-1]
+        self.plan = np.zeros(self.n_dv)
+        self._yaw_unwrapped = None
+
+    def step(self, state, reference):
+        start = time.perf_counter()
+        x, ref = self._prepare(state, reference)
+        current, desired, context = self._linearize(x, ref)
+        if self.prev_state is None:
+            self.prev_state = current.copy()
+            self.prev_input = self._input_from_torque(np.zeros(3), context)
+        delta = current - self.prev_state
+        free = self._free_response(current, delta, context)
+        self.q_vector[:self.n_dv] = self.weighted_h @ (free - np.tile(desired, self.np_))
+        a_changed = self._constraints(free, context)
+        self.qp.update(q=self.q_vector, lower=self.lower, upper=self.upper,
+                       p_dense=self._hessian_update(), a_dense=self.a_dense if a_changed else None)
+        result = self.qp.solve()
+        if result.ok:
+            plan, status = result.x[:self.n_dv], result.status
+        else:
+            self.failures += 1
+            plan = np.concatenate((self.plan[3:], np.zeros(3)))  # the previous plan, shifted
+            status = f'fallback ({result.status})'
+        torque = self._torque_from_input(self.prev_input + plan[:3], context)
+        if not np.all(np.isfinite(torque)):  # cannot happen with the guard; never publish NaN
+            torque, status = np.zeros(3), f'non-finite torque replaced by zero ({status})'
+            self.failures += 1
+        torque = np.clip(torque, self.torque_min, self.torque_max)
+        self.prev_input = self._input_from_torque(torque, context)
+        self.prev_state = current
+        self.plan = plan
+        info = self._info(result, plan, free, desired, context, status)
+        info.solve_time_s = time.perf_counter() - start
+        return torque, info
+
+    def _hessian_update(self):
+        return None  # constant unless the model is re-linearized
+
+    def _info(self, result, plan, free, desired, context, status):
+        predicted = free + self.h @ plan
+        error = predicted - np.tile(desired, self.np_)
+        cost = float(error @ (self.q_bar * error) + plan @ (self.r_bar * plan))
+        attitude, rates = self._attitude_and_rates(predicted[:self.n_state])
+        return StepInfo(
+            qp_time_s=result.solve_time_s, status=status, iterations=result.iterations,
+            active_constraints=self._count_active(result) if result.ok else 0,
+            fallback_used=not result.ok, guard_active=context.get('guard', False),
+            predicted_attitude=attitude, predicted_rates=rates, cost=cost)
+
+    def _count_active(self, result):
+        rows = slice(0, self.n_rows - 3) if self.soft else slice(0, self.n_rows)
+        values = self.a_dense[rows] @ result.x
+        lo, hi = self.lower[rows], self.upper[rows]
+        near_lo = (lo > -INFINITY) & (values - lo <= ACTIVE_TOLERANCE * (1.0 + np.abs(lo)))
+        near_hi = (hi < INFINITY) & (hi - values <= ACTIVE_TOLERANCE * (1.0 + np.abs(hi)))
+        return int(np.count_nonzero(near_lo | near_hi))
+
+    def _free_response(self, current, delta, context):
+        return self.p @ delta + self.i_bar @ current
+
+
+class FLMPC(IncrementalMPC):
+    """The paper's feedback-linearization MPC: a linear MPC on v, mapped to torque."""
+
+    name = 'flmpc'
+    weight_prefix = 'flmpc'
+    rate_rows = np.array([1, 3, 5])  # Euler-angle rates in z
+
+    def __init__(self, settings, quad):
+        self.fl = FeedbackLinearization(quad, settings['fl_gains'],
+                                        np.deg2rad(settings['theta_guard_deg']),
+                                        settings['theta_guard_mode'])
+        self.exact = settings['constraint_mode'] == 'exact'
+        self.along_horizon = settings['mn_along_horizon']
+        super().__init__(settings, quad)
+        self.u_min = self.torque_min / quad.inertia
+        self.u_max = self.torque_max / quad.inertia
+        a, b = target_system(settings['fl_gains'])
+        ad, bd = zoh(a, b, self.ts)
+        self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
+        self.tril = np.tril(np.ones((self.nc, self.nc)))
+        if self.exact:
+            input_mask = np.kron(self.tril, W_INV_PATTERN) != 0
+            rate_mask = np.einsum('ab,ibj->iaj', W_INV_PATTERN, np.abs(self.h_rates))
+            rate_mask = rate_mask.reshape(3 * self.np_, self.n_dv) != 0
+        else:
+            self._fill(self.cumulative, self.h_rates.reshape(3 * self.np_, self.n_dv))
+            input_mask = self.cumulative != 0
+            rate_mask = self.h_rates.reshape(3 * self.np_, self.n_dv) != 0
+        self._setup_solver(input_mask, rate_mask)
+
+    def _linearize(self, x, ref):
+        z = self.fl.to_z(x)
+        theta, guard = self.fl.guarded_theta(z[2])
+        n, m = self.fl.n_and_m(z)
+        context = {'z': z, 'n': n, 'm': m, 'guard': guard,
+                   'm_inv': euler_rate_matrix_inverse(z[0], theta)}
+        desired = np.array([ref[0], 0.0, ref[1], 0.0, ref[2], 0.0])
+        return z, desired, context
+
+    def _torque_from_input(self, v, context):
+        return self.quad.inertia * (context['m_inv'] @ (v - context['n']))
+
+    def _input_from_torque(self, torque, context):
+        return context['n'] + context['m'] @ (torque / self.quad.inertia)
+
+    def _attitude_and_rates(self, z_next):
+        theta, _ = self.fl.guarded_theta(z_next[2])
+        rates = euler_rate_matrix_inverse(z_next[0], theta) @ z_next[1::2]
+        return z_next[0::2].copy(), rates
+
+    def _horizon_maps(self, free, context):
+        """N, M, M^-1 for the inputs at k+j (Nc) and M, M^-1 for the rates at k+i (Np).
+
+        Held at the current state, or evaluated along the trajectory predicted from
+        the previous plan shifted by one step (the paper's M[k+i-1], N[k+i-1]).
+        """
+        if not self.along_horizon:
+            def held(a, count):
+                return np.broadcast_to(a, (count,) + a.shape)
+            return (held(context['n'], self.nc), held(context['m'], self.nc),
+                    held(context['m_inv'], self.nc), held(context['m'], self.np_),
+                    held(context['m_inv'], self.np_))
+        shifted = np.concatenate((self.plan[3:], np.zeros(3)))
+        guess = (free + self.h @ shifted).reshape(self.np_, 6)
+        states = np.vstack((context['z'][None], guess[:self.nc - 1]))
+        n, m = self.fl.n_and_m(states)
+        theta_in, _ = self.fl.guarded_theta(states[:, 2])
+        theta_rate, _ = self.fl.guarded_theta(guess[:, 2])
+        return (n, m, euler_rate_matrix_inverse(states[:, 0], theta_in),
+                euler_rate_matrix(guess[:, 0], theta_rate),
+                euler_rate_matrix_inverse(guess[:, 0], theta_rate))
+
+    def _constraints(self, free, context):
+        n, m, m_inv, m_rate, m_inv_rate = self._horizon_maps(free, context)
+        euler_rates = free.reshape(self.np_, 6)[:, 1::2]
+        if self.exact:
+            return self._exact_constraints(n, m_inv, m_inv_rate, euler_rates)
+        v_a = np.einsum('jab,b->ja', m, self.u_min) + n
+        v_b = np.einsum('jab,b->ja', m, self.u_max) + n
+        r_a = np.einsum('iab,b->ia', m_rate, self.rate_min)
+        r_b = np.einsum('iab,b->ia', m_rate, self.rate_max)
+        # eq. 30-31 as boxes; min/max keeps each box non-empty where M has negative entries
+        self._set_bounds((np.minimum(v_a, v_b) - self.prev_input).ravel(),
+                         (np.maximum(v_a, v_b) - self.prev_input).ravel(),
+                         (np.minimum(r_a, r_b) - euler_rates).ravel(),
+                         (np.maximum(r_a, r_b) - euler_rates).ravel())
+        return False
+
+    def _exact_constraints(self, n, m_inv, m_inv_rate, euler_rates):
+        """u_min <= M^-1 (v - N) <= u_max and omega_min <= M^-1 Omega_dot <= omega_max."""
+        c_input = (self.tril[:, None, :, None] * m_inv[:, :, None, :]).reshape(self.n_dv, self.n_dv)
+        offset = np.einsum('jab,jb->ja', m_inv, self.prev_input - n)
+        c_rate = np.einsum('iab,ibj->iaj', m_inv_rate, self.h_rates).reshape(-1, self.n_dv)
+        rate_offset = np.einsum('iab,ib->ia', m_inv_rate, euler_rates)
+        self._fill(c_input, c_rate)
+        self._set_bounds((self.u_min - offset).ravel(), (self.u_max - offset).ravel(),
+                         (self.rate_min - rate_offset).ravel(),
+                         (self.rate_max - rate_offset).ravel())
+        return True
+
+
+class LMPC(IncrementalMPC):
+    """Linear MPC on the plant linearized at hover; bounds on U and omega applied directly."""
+
+    name = 'lmpc'
+    weight_prefix = 'lmpc'
+
+    def __init__(self, settings, quad):
+        super().__init__(settings, quad)
+        self._build_model()
+
+    def _build_model(self):
+        ad, bd = zoh(*hover_linearization(self.quad.inertia), self.ts)
+        self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
+        c_rate = self.h_rates.reshape(3 * self.np_, self.n_dv)
+        self._fill(self.cumulative, c_rate)
+        self._setup_solver(self.cumulative != 0, c_rate != 0)
+
+    def _linearize(self, x, ref):
+        return x, np.concatenate((ref, np.zeros(3))), {}
+
+    def _torque_from_input(self, torque, context):
+        return torque
+
+    def _input_from_torque(self, torque, context):
+        return torque
+
+    def _attitude_and_rates(self, x_next):
+        return x_next[0:3].copy(), x_next[3:6].copy()
+
+    def _constraints(self, free, context):
+        rates = free.reshape(self.np_, 6)[:, 3:6]
+        self._set_bounds(np.tile(self.torque_min - self.prev_input, self.nc),
+                         np.tile(self.torque_max - self.prev_input, self.nc),
+                         (self.rate_min - rates).ravel(), (self.rate_max - rates).ravel())
+        return False
+
+
+class AMPC(LMPC):
+    """Successive-linearization MPC: the model is re-linearized at (x[k], U[k-1]) every step.
+
+    The affine model x' ~ f0 + A (x - x[k]) + B (U - U[k-1]) is discretized exactly
+    (ZOH, one matrix exponential of [[A, B, f0], [0, 0, 0]]); the prediction is
+    X = x[k] + sum_l Ad^l d + H dU, with dU the increments from U[k-1]. Only the
+    values of P and A change in OSQP; their patterns are dense and fixed.
+    """
+
+    name = 'ampc'
+    weight_prefix = 'ampc'
+
+    def _build_model(self):
+        self.i_bar_fixed = np.tile(np.eye(6), (self.np_, 1))
+        self.augmented = np.zeros((10, 10))
+        ad, bd = zoh(*hover_linearization(self.quad.inertia), self.ts)
+        self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
+        self._fill(self.cumulative, self.h_rates.reshape(3 * self.np_, self.n_dv))
+        dense = np.ones((self.n_var, self.n_var), dtype=bool)
+        if self.soft:
+            dense[:self.n_dv, self.n_dv:] = dense[self.n_dv:, :self.n_dv] = False
+        self._setup_solver(self.cumulative != 0, np.ones((3 * self.np_, self.n_dv), dtype=bool),
+                           hessian_mask=dense)
+
+    def _linearize(self, x, ref):
+        torque = np.zeros(3) if self.prev_input is None else self.prev_input
+        a, b = state_jacobians(x, self.quad)
+        self.augmented[:6, :6] = a
+        self.augmented[:6, 6:9] = b
+        self.augmented[:6, 9] = state_derivative(x, torque, self.quad)
+        phi = expm(self.augmented * self.ts)
+        ad, bd, drift = phi[:6, :6], phi[:6, 6:9], phi[:6, 9]
+        self._update_prediction(ad, bd, drift)
+        return x, np.concatenate((ref, np.zeros(3))), {}
+
+    def _update_prediction(self, ad, bd, drift):
+        powers = np.empty((self.np_, 6, 6))
+        powers[0] = np.eye(6)
+        for i in range(1, self.np_):
+            powers[i] = powers[i - 1] @ ad
+        partial = np.cumsum(powers, axis=0)  # S_l = sum_{t<=l} Ad^t
+        self.drift_response = (partial @ drift).ravel()
+        h = input_response(partial @ bd, self.nc)
+        self.h = h
+        self.h_rates = h.reshape(self.np_, 6, self.n_dv)[:, 3:6, :]
+        weighted = h.T * self.q_bar
+        self.weighted_h = weighted
+        self.hessian[:self.n_dv, :self.n_dv] = weighted @ h + np.diag(self.r_bar)
+        self._fill(None, self.h_rates.reshape(3 * self.np_, self.n_dv))
+
+    def _free_response(self, current, delta, context):
+        return self.i_bar_fixed @ current + self.drift_response
+
+    def _hessian_update(self):
+        return self.hessian
+
+    def _constraints(self, free, context):
+        super()._constraints(free, context)
+        return True

@@ -1,0 +1,182 @@
+"""The nonlinear quadrotor attitude model of the paper (eq. 2, 4, 5).
+
+Frames and angles follow the paper: world NED, body FRD, Z-Y-X Euler angles.
+State ``x = (phi, theta, psi, p, q, r)``; torque ``U = (U1, U2, U3)`` in N*m.
+This module is the only place the plant equations are written; the controllers,
+the reproduction CLI and sim_node all call it.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+STATE_SIZE = 6
+INPUT_SIZE = 3
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Physical parameters (paper Table 1)."""
+
+    mass: float = 0.8
+    ixx: float = 9.7e-3
+    iyy: float = 9.7e-3
+    izz: float = 1.7e-2
+    arm_length: float = 0.06
+    gravity: float = 9.81
+
+    def __post_init__(self):
+        for name in ('mass', 'ixx', 'iyy', 'izz', 'arm_length', 'gravity'):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0.0:
+                raise ValueError(f'quadrotor parameter {name} must be finite and > 0, got {value!r}')
+
+    @property
+    def inertia(self) -> np.ndarray:
+        """Diagonal of the inertia matrix, kg*m^2."""
+        return np.array([self.ixx, self.iyy, self.izz])
+
+    def replace(self, **overrides) -> 'QuadrotorParams':
+        """Copy with some fields changed (used for model-mismatch scenarios)."""
+        unknown = set(overrides) - set(self.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f'unknown quadrotor parameter(s): {sorted(unknown)}')
+        values = {name: getattr(self, name) for name in self.__dataclass_fields__}
+        values.update({k: float(v) for k, v in overrides.items()})
+        return QuadrotorParams(**values)
+
+
+def gyroscopic_coupling(rates: np.ndarray, inertia: np.ndarray) -> np.ndarray:
+    """sigma = ((Iy-Iz)/Ix q r, (Iz-Ix)/Iy r p, (Ix-Iy)/Iz p q); rates may be (..., 3)."""
+    p, q, r = rates[..., 0], rates[..., 1], rates[..., 2]
+    ix, iy, iz = inertia
+    return np.stack(((iy - iz) / ix * q * r, (iz - ix) / iy * r * p, (ix - iy) / iz * p * q), axis=-1)
+
+
+def euler_rate_matrix(phi, theta) -> np.ndarray:
+    """W(phi, theta) with Omega_dot = W omega (eq. 4); equals M(z) of the FL law.
+
+    Accepts scalars or arrays; the result has shape (..., 3, 3). Singular at
+    theta = +-90 deg, where tan and sec diverge.
+    """
+    phi = np.asarray(phi, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    sp, cp = np.sin(phi), np.cos(phi)
+    tt, st = np.tan(theta), 1.0 / np.cos(theta)
+    w = np.zeros(phi.shape + (3, 3))
+    w[..., 0, 0] = 1.0
+    w[..., 0, 1] = sp * tt
+    w[..., 0, 2] = cp * tt
+    w[..., 1, 1] = cp
+    w[..., 1, 2] = -sp
+    w[..., 2, 1] = sp * st
+    w[..., 2, 2] = cp * st
+    return w
+
+
+def euler_rate_matrix_inverse(phi, theta) -> np.ndarray:
+    """W^-1, with omega = W^-1 Omega_dot; finite for every angle."""
+    phi = np.asarray(phi, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    sp, cp = np.sin(phi), np.cos(phi)
+    s_t, c_t = np.sin(theta), np.cos(theta)
+    w_inv = np.zeros(phi.shape + (3, 3))
+    w_inv[..., 0, 0] = 1.0
+    w_inv[..., 0, 2] = -s_t
+    w_inv[..., 1, 1] = cp
+    w_inv[..., 1, 2] = sp * c_t
+    w_inv[..., 2, 1] = -sp
+    w_inv[..., 2, 2] = cp * c_t
+    return w_inv
+
+
+def state_derivative(x: np.ndarray, torque: np.ndarray, params: QuadrotorParams) -> np.ndarray:
+    """Right-hand side of eq. 5: (Omega_dot, omega_dot)."""
+    inertia = params.inertia
+    rates = x[3:6]
+    euler_dot = euler_rate_matrix(x[0], x[1]) @ rates
+    rates_dot = gyroscopic_coupling(rates, inertia) + np.asarray(torque, dtype=float) / inertia
+    return np.concatenate((euler_dot, rates_dot))
+
+
+def rk4_step(derivative, x: np.ndarray, dt: float) -> np.ndarray:
+    """One classical Runge-Kutta step of ``x' = derivative(x)``."""
+    k1 = derivative(x)
+    k2 = derivative(x + 0.5 * dt * k1)
+    k3 = derivative(x + 0.5 * dt * k2)
+    k4 = derivative(x + dt * k3)
+    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+class QuadrotorPlant:
+    """The nonlinear attitude plant, integrated with fixed-step RK4.
+
+    Contract (as crazyflie_sim's backend): ``step(torque, dt)`` advances the true
+    state with the torque held (zero-order hold) over ``dt``; ``state`` and
+    ``time`` read it. Noise and disturbances are separate layers (``scenario``).
+    """
+
+    def __init__(self, params: QuadrotorParams, x0=None, max_substep: float = 1e-3):
+        if not (np.isfinite(max_substep) and max_substep > 0):
+            raise ValueError(f'max_substep must be > 0 s, got {max_substep!r}')
+        self.params = params
+        self.max_substep = float(max_substep)
+        self.reset(x0)
+
+    def reset(self, x0=None, time: float = 0.0):
+        x0 = np.zeros(STATE_SIZE) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
+        if x0.shape != (STATE_SIZE,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f'initial state must be 6 finite numbers (phi, theta, psi, p, q, r), got {x0!r}')
+        self._x = x0.copy()
+        self._time = float(time)
+
+    @property
+    def state(self) -> np.ndarray:
+        return self._x.copy()
+
+    @property
+    def time(self) -> float:
+        return self._time
+
+    def step(self, torque, dt: float) -> np.ndarray:
+        torque = np.asarray(torque, dtype=float).reshape(-1)
+        if torque.shape != (INPUT_SIZE,) or not np.all(np.isfinite(torque)):
+            raise ValueError(f'torque must be 3 finite numbers in N*m, got {torque!r}')
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f'dt must be > 0 s, got {dt!r}')
+        substeps = max(1, int(np.ceil(dt / self.max_substep - 1e-9)))
+        h = dt / substeps
+        params = self.params
+
+        def derivative(x):
+            return state_derivative(x, torque, params)
+
+        x = self._x
+        for _ in range(substeps):
+            x = rk4_step(derivative, x, h)
+        self._x = x
+        self._time += dt
+        return self.state
+
+
+def state_jacobians(x: np.ndarray, params: QuadrotorParams):
+    """Analytic A = df/dx and B = df/dU of eq. 5 at state x (B does not depend on U)."""
+    phi, theta = x[0], x[1]
+    p, q, r = x[3:6]
+    sp, cp = np.sin(phi), np.cos(phi)
+    tt, sec = np.tan(theta), 1.0 / np.cos(theta)
+    ix, iy, iz = params.inertia
+    a = np.zeros((STATE_SIZE, STATE_SIZE))
+    a[0, 0] = (cp * q - sp * r) * tt
+    a[1, 0] = -sp * q - cp * r
+    a[2, 0] = (cp * q - sp * r) * sec
+    a[0, 1] = (sp * q + cp * r) * sec * sec
+    a[2, 1] = (sp * q + cp * r) * sec * tt
+    a[0:3, 3:6] = euler_rate_matrix(phi, theta)
+    c1, c2, c3 = (iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz
+    a[3, 4], a[3, 5] = c1 * r, c1 * q
+    a[4, 3], a[4, 5] = c2 * r, c2 * p
+    a[5, 3], a[5, 4] = c3 * q, c3 * p
+    b = np.zeros((STATE_SIZE, INPUT_SIZE))
+    b[3:6, :] = np.diag(1.0 / params.inertia)
+    return a, b

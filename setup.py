@@ -1,0 +1,43 @@
+from glob import glob
+
+from setuptools import find_packages
+from setuptools import setup
+
+package_name = 'flmpc_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + package_name + '/config/scenarios',
+         sorted(glob('config/scenarios/*.yaml'))),
+        ('share/' + package_name + '/launch', sorted(glob('launch/*.py'))),
+    ],
+    # rclpy and the ROS message packages come from ROS (apt on a Jazzy install,
+    # the ros-jazzy-* wheels in requirements.txt otherwise), not from here.
+    install_requires=[
+        'numpy',
+        'scipy',
+        'osqp',
+        'pyyaml',
+        'pymavlink',
+        'matplotlib',
+    ],
+    zip_safe=True,
+    maintainer='flmpc_ros maintainers',
+    maintainer_email='maintainers@flmpc-ros.invalid',
+    description='Feedback-linearization MPC for quadrotor attitude control on ROS 2.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'reproduce = flmpc_ros.reproduce:main',
+            'flmpc-reproduce = flmpc_ros.reproduce:main',
+            'flmpc-bench = flmpc_ros.bench:main',
+        ],
+    },
+)

@@ -1,0 +1,16 @@
+"""Shared pytest setup: keep ROS traffic on this machine, plots headless."""
+
+import os
+
+# Set before any test module imports rclpy or matplotlib.
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('ROS_DOMAIN_ID', '77')
+os.environ.setdefault('MPLBACKEND', 'Agg')
+
+
+def pytest_configure(config):
+    # Also declared in pytest.ini; repeated here so the markers exist when
+    # pytest runs from another rootdir (e.g. colcon test on the package).
+    config.addinivalue_line('markers', 'integration: starts real processes (ROS nodes)')
+    config.addinivalue_line('markers', 'slow: takes more than a few seconds')
+    config.addinivalue_line('markers', 'lint: ament_flake8 / ament_pep257 style checks')

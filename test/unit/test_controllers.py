@@ -1,0 +1,223 @@
+"""Controllers: QP solutions vs a second solver, exact constraint mapping, bad input."""
+
+import clarabel
+import numpy as np
+import pytest
+from scipy import sparse
+
+from flmpc_ros.config import load_controller_settings, load_quadrotor_params
+from flmpc_ros.controllers import make_controller
+from flmpc_ros.model import euler_rate_matrix_inverse, QuadrotorPlant
+
+QUAD = load_quadrotor_params()
+CASE2 = np.array([0.2, 0.8, 1.3])
+VARIANTS = [
+    ('flmpc', {'constraint_mode': 'exact', 'mn_along_horizon': False}),
+    ('flmpc', {'constraint_mode': 'exact', 'mn_along_horizon': True}),
+    ('flmpc', {'constraint_mode': 'paper', 'mn_along_horizon': False}),
+    ('flmpc', {'constraint_mode': 'paper', 'mn_along_horizon': True}),
+    ('flmpc', {'rate_constraint': 'soft', 'rate_slack_weight': 100.0}),
+    ('lmpc', {}),
+    ('ampc', {}),
+]
+
+
+def build(name, **overrides):
+    """A controller with the shipped settings plus overrides."""
+    settings = load_controller_settings(overrides={'controller_type': name, **overrides})
+    return make_controller(name, settings, QUAD)
+
+
+def run(controller, steps, reference=CASE2, x0=None):
+    """Closed loop on the nonlinear plant; returns the plant."""
+    plant = QuadrotorPlant(QUAD, x0)
+    for _ in range(steps):
+        torque, _ = controller.step(plant.state, reference)
+        plant.step(torque, controller.settings['ts'])
+    return plant
+
+
+def solve_with_clarabel(controller):
+    """Solve the controller's current QP (P, q, A, l, u) with Clarabel, an interior-point code."""
+    p = sparse.csc_matrix(np.triu(controller.hessian))
+    a = controller.a_dense
+    lo, hi = controller.lower, controller.upper
+    finite_hi, finite_lo = hi < 1e20, lo > -1e20
+    # Clarabel's form: A x + s = b, s in cone; l <= Ax <= u becomes Ax <= u and -Ax <= -l
+    a_stack = sparse.csc_matrix(np.vstack((a[finite_hi], -a[finite_lo])))
+    b = np.concatenate((hi[finite_hi], -lo[finite_lo]))
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-10
+    solver = clarabel.DefaultSolver(p, controller.q_vector, a_stack, b,
+                                    [clarabel.NonnegativeConeT(len(b))], settings)
+    solution = solver.solve()
+    assert str(solution.status) == 'Solved'
+    return np.array(solution.x)
+
+
+@pytest.mark.parametrize('name,overrides', VARIANTS)
+def test_qp_solution_matches_second_solver(name, overrides):
+    """At states along a case-2 run, OSQP's plan equals Clarabel's on the same QP to 1e-4."""
+    controller = build(name, **{'osqp.eps_abs': 1e-8, 'osqp.eps_rel': 1e-8,
+                                'osqp.max_iter': 100000, **overrides})
+    plant = QuadrotorPlant(QUAD)
+    checked = 0
+    for k in range(60):
+        torque, info = controller.step(plant.state, CASE2)
+        if k % 10 == 0:
+            assert not info.fallback_used
+            reference = solve_with_clarabel(controller)
+            scale = max(1.0, np.max(np.abs(reference[:controller.n_dv])))
+            assert np.max(np.abs(controller.plan - reference[:controller.n_dv])) <= 1e-4 * scale
+            checked += 1
+        plant.step(torque, controller.settings['ts'])
+    assert checked == 6
+
+
+def incremental_rollout(ad, bd, z, z_prev, d_v, np_, nc):
+    """Explicit step-by-step rollout of z[k+1] = Ad dz[k] + Bd dv[k] + z[k]."""
+    states, delta, current = [], z - z_prev, z.copy()
+    for i in range(np_):
+        dv = d_v[3 * i:3 * i + 3] if i < nc else np.zeros(3)
+        nxt = ad @ delta + bd @ dv + current
+        delta, current = nxt - current, nxt
+        states.append(nxt)
+    return np.array(states)
+
+
+def test_exact_mapping_agrees_with_direct_torque_and_rate_check():
+    """Exact mode, held M/N: a dV satisfies the QP rows iff the torques and rates it implies
+    (computed from the FL law and an explicit rollout) are within bounds."""
+    from flmpc_ros.prediction import target_system, zoh
+    controller2 = build('flmpc', constraint_mode='exact', mn_along_horizon=False,
+                        rate_constraint='hard')
+    plant2 = run(controller2, 25)
+    # the memory (z[k-1], v[k-1]) that the next step's QP is built from
+    z_prev, v_prev_at_step = controller2.prev_state.copy(), controller2.prev_input.copy()
+    controller2.step(plant2.state, CASE2)
+    z = controller2.fl.to_z(plant2.state)
+    ad, bd = zoh(*target_system(controller2.settings['fl_gains']), controller2.ts)
+    n, _ = controller2.fl.n_and_m(z)
+    w_inv = euler_rate_matrix_inverse(z[0], z[2])
+    rng = np.random.default_rng(3)
+    inside = outside = 0
+    for _ in range(400):
+        d_v = rng.normal(scale=rng.choice([5.0, 30.0, 120.0]), size=controller2.n_dv)
+        values = controller2.a_dense @ d_v
+        by_rows = bool(np.all(values >= controller2.lower - 1e-9)
+                       and np.all(values <= controller2.upper + 1e-9))
+        v = v_prev_at_step + np.cumsum(d_v.reshape(-1, 3), axis=0)
+        torques = QUAD.inertia * (w_inv @ (v - n).T).T
+        states = incremental_rollout(ad, bd, z, z_prev, d_v, controller2.np_, controller2.nc)
+        rates = (w_inv @ states[:, 1::2].T).T
+        direct = bool(np.all(torques >= controller2.torque_min - 1e-9)
+                      and np.all(torques <= controller2.torque_max + 1e-9)
+                      and np.all(np.abs(rates) <= controller2.rate_max + 1e-9))
+        assert by_rows == direct
+        inside += direct
+        outside += not direct
+    assert inside > 20 and outside > 20
+
+
+@pytest.mark.parametrize('name', ['flmpc', 'lmpc', 'ampc', 'cascaded'])
+def test_torque_within_bounds_and_finite_in_closed_loop(name):
+    """Every torque of a case-2 run is finite and within the bounds."""
+    controller = build(name)
+    plant = QuadrotorPlant(QUAD)
+    for _ in range(200):
+        torque, info = controller.step(plant.state, CASE2)
+        assert np.all(np.isfinite(torque))
+        assert np.all(torque <= controller.torque_max + 1e-12)
+        assert np.all(torque >= controller.torque_min - 1e-12)
+        plant.step(torque, 0.01)
+
+
+@pytest.mark.parametrize('name', ['flmpc', 'lmpc', 'ampc', 'cascaded'])
+@pytest.mark.parametrize('bad', [
+    ([np.nan, 0, 0, 0, 0, 0], [0, 0, 0], 'state'),
+    ([0, 0, np.inf, 0, 0, 0], [0, 0, 0], 'state'),
+    ([0, 0, 0, 0, 0, 0], [0, np.nan, 0], 'reference'),
+    ([0, 0, 0, 0, 0], [0, 0, 0], 'state'),
+    ([0, 0, 0, 0, 0, 0], [0, 0], 'reference'),
+])
+def test_bad_input_raises_value_error(name, bad):
+    """A non-finite or wrongly shaped state or reference is refused, naming which."""
+    state, reference, what = bad
+    with pytest.raises(ValueError, match=what):
+        build(name).step(state, reference)
+
+
+@pytest.mark.parametrize('theta_deg', [89.9, 90.0, -90.0, 95.0, 180.0])
+def test_singularity_saturate_gives_finite_torque(theta_deg):
+    """At and beyond theta = 90 deg the guarded FLMPC returns a finite, bounded torque."""
+    controller = build('flmpc')
+    state = [0.1, np.deg2rad(theta_deg), 0.2, 0.3, -0.2, 0.1]
+    with np.errstate(all='raise'):
+        torque, info = controller.step(state, CASE2)
+    assert np.all(np.isfinite(torque)) and info.guard_active
+    assert np.all(np.abs(torque) <= controller.torque_max)
+
+
+def test_singularity_fail_mode_raises():
+    """In 'fail' mode the guard raises a ValueError that names theta."""
+    controller = build('flmpc', theta_guard_mode='fail')
+    with pytest.raises(ValueError, match='theta'):
+        controller.step([0, np.pi / 2, 0, 0, 0, 0], CASE2)
+
+
+@pytest.mark.parametrize('overrides,what', [
+    ({'prediction_horizon': 5, 'control_horizon': 8}, 'control_horizon'),
+    ({'flmpc.q': [-1.0, 1, 1, 1, 1, 1]}, 'flmpc.q'),
+    ({'lmpc.r': [0.0, 1.0, 1.0]}, 'lmpc.r'),
+    ({'torque_min': [-1.0, 0.0, -1.0], 'torque_max': [1.0, 0.0, 1.0]}, 'torque_min'),
+    ({'rate_min': [-1.0, -1.0, -1.0], 'rate_max': [1.0, -1.0, 1.0]}, 'rate_max'),
+])
+def test_bad_settings_raise_value_error(overrides, what):
+    """Invalid settings never reach a controller: ValueError names the parameter."""
+    with pytest.raises(ValueError, match=what.replace('.', r'\.')):
+        make_controller('flmpc', {**overrides}, QUAD)
+
+
+def test_unknown_controller_name():
+    """An unknown name is refused with the list of known ones."""
+    with pytest.raises(ValueError, match="unknown controller 'pid'"):
+        make_controller('pid', load_controller_settings(), QUAD)
+
+
+@pytest.mark.parametrize('name', ['flmpc', 'lmpc', 'ampc'])
+def test_solver_failure_falls_back_and_recovers(name):
+    """An iteration limit of 1 makes OSQP fail: the fallback is finite and bounded, each
+    failure is counted, and with a sane limit the same controller solves again."""
+    controller = build(name, **{'osqp.max_iter': 1})
+    plant = QuadrotorPlant(QUAD)
+    for _ in range(20):
+        torque, info = controller.step(plant.state, CASE2)
+        assert info.fallback_used and np.all(np.isfinite(torque))
+        assert np.all(np.abs(torque) <= controller.torque_max)
+        plant.step(torque, 0.01)
+    assert controller.failures == 20
+    controller.qp.solver.update_settings(max_iter=4000)
+    torque, info = controller.step(plant.state, CASE2)
+    assert not info.fallback_used and controller.failures == 20
+
+
+def test_hard_rate_bounds_infeasible_state_falls_back():
+    """A state far outside hard rate bounds makes the QP infeasible; the fallback holds."""
+    controller = build('flmpc', rate_constraint='hard')
+    torque, info = controller.step([0, 0, 0, 8.0, -8.0, 8.0], CASE2)
+    assert info.fallback_used and 'fallback' in info.status
+    assert np.all(np.isfinite(torque)) and controller.failures == 1
+
+
+def test_yaw_is_tracked_the_short_way_across_pi():
+    """A yaw reference of -3.0 from yaw +3.0 is reached by turning +0.28 rad, not -6 rad,
+    and a measured yaw jumping from +pi to -pi does not upset the velocity form."""
+    controller = build('flmpc')
+    plant = QuadrotorPlant(QUAD, [0, 0, 3.0, 0, 0, 0])
+    for _ in range(300):
+        state = plant.state
+        state[2] = (state[2] + np.pi) % (2 * np.pi) - np.pi  # as a quaternion would give it
+        torque, _ = controller.step(state, [0.0, 0.0, -3.0])
+        plant.step(torque, 0.01)
+    assert abs(plant.state[2] - (2 * np.pi - 3.0)) < 0.01
