@@ -1,4 +1,5 @@
-"""Performance metrics of one closed-loop run.
+"""
+Performance metrics of one closed-loop run.
 
 Definitions (the README quotes this block). Every metric uses the TRUE plant state
 sampled at the plant rate, never the noisy measurement. The error of an axis is

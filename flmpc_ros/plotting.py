@@ -1,10 +1,11 @@
-"""Figures in the manner of the paper's Figures 3-6, one PNG per scenario.
+"""
+Figures in the manner of the paper's Figures 3-6, one PNG per scenario.
 
 Rows: (a) attitude angles against their reference, (b) body rates with the rate
 bounds dashed, (c) torques with the torque bounds dashed, one column per axis, and
 (d) the wall time of every control step per controller, in ms. All controllers of a
 scenario are overlaid. Uses matplotlib's Agg canvas directly (no pyplot state), so
-it works headless and from any thread.
+it works headless and leaves no global figure state behind.
 """
 
 from pathlib import Path

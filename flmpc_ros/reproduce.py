@@ -1,4 +1,5 @@
-"""flmpc-reproduce: run the paper's cases for every controller and write the results.
+"""
+flmpc-reproduce: run the paper's cases for every controller and write the results.
 
 Usage: ``flmpc-reproduce [--case N ...] [--scenario FILE ...] [--controllers NAME ...]
 [--config FILE] [--quadrotor FILE] [--out DIR] [--no-plots]``

@@ -1,4 +1,5 @@
-"""Simulation scenarios: what a closed-loop run does, read from a YAML file.
+"""
+Simulation scenarios: what a closed-loop run does, read from a YAML file.
 
 A scenario file holds one mapping::
 
@@ -126,7 +127,8 @@ class SineReference:
 # --------------------------------------------------------------------------- layers
 
 class MeasurementNoise:
-    """Additive white Gaussian noise on the measured state, seeded.
+    """
+    Additive white Gaussian noise on the measured state, seeded.
 
     ``apply(x)`` returns x plus a fresh sample of std ``angle_std`` on the angles
     and ``rate_std`` on the rates. Six normals are drawn per call even where a

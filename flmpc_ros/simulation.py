@@ -1,4 +1,5 @@
-"""Closed-loop runs: one controller against the nonlinear plant, as a scenario says.
+"""
+Closed-loop runs: one controller against the nonlinear plant, as a scenario says.
 
 Timing of a run (``run_closed_loop``):
 
@@ -27,7 +28,8 @@ MIN_PLANT_RATE_HZ = 1000.0
 
 @dataclass
 class Trace:
-    """Everything a run recorded, as numpy arrays.
+    """
+    Everything a run recorded, as numpy arrays.
 
     Plant rate (N + 1 samples, t = 0 ... duration): ``t`` (s), ``reference`` (N+1, 3) rad,
     ``state`` (N+1, 6) the TRUE plant state, ``torque`` (N+1, 3) N*m the held controller

@@ -6,9 +6,10 @@
 # It makes sure .venv (Python 3.11, falling back to python3) holds exactly
 # requirements.txt, re-installs this package into it NON-editably (so
 # $VIRTUAL_ENV/share/flmpc_ros and the executables in $VIRTUAL_ENV/lib/flmpc_ros
-# have the layout `ros2 run` / ament_index_python expect), and exports the environment the
-# project's scripts and tests run in.  Installing is quiet; any failure prints
-# pip's log and makes `source` return non-zero (it never exits your shell).
+# have the layout `ros2 run` / ament_index_python expect), and exports the
+# environment the project's scripts and tests run in.  Installing is quiet;
+# any failure prints pip's log and makes `source` return non-zero (it never
+# exits your shell).
 #
 # Knobs: FLMPC_VENV (default <repo>/.venv), FLMPC_PYTHON (interpreter used to
 # create the venv), ROS_DOMAIN_ID (default 77).

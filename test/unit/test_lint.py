@@ -1,4 +1,5 @@
-"""ament_flake8 and ament_pep257 over the package, as `colcon test` runs them.
+"""
+ament_flake8 and ament_pep257 over the package, as `colcon test` runs them.
 
 These are the checks ament_python packages ship as test_flake8.py and
 test_pep257.py, with the same default configuration (ament_flake8.ini, the

@@ -1,0 +1,127 @@
+"""All frame conversions of the package, in one module.
+
+- ROS topics (REP 103): world ENU, body FLU; quaternions (x, y, z, w); roll-pitch-yaw
+  of the ENU/FLU attitude (``Rotation.as_euler('ZYX')`` reversed), as tf2 does.
+- The core (paper): world NED, body FRD, Z-Y-X Euler (phi, theta, psi).
+- MAVLink: NED/FRD, quaternions ordered (w, x, y, z).
+
+R_ned_frd = T · R_enu_flu · F, with T = NED<-ENU (swap x/y, flip z) and F = FLU<-FRD
+(flip y and z); both are their own inverses. A level vehicle facing north has ROS yaw
++90 deg and NED yaw 0. Body vectors (rates, torques) go FLU <-> FRD as (x, -y, -z).
+"""
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+NED_FROM_ENU = Rotation.from_matrix([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+FLU_FROM_FRD = Rotation.from_matrix(np.diag([1.0, -1.0, -1.0]))
+BODY_FLIP = np.array([1.0, -1.0, -1.0])
+QUATERNION_NORM_TOLERANCE = 0.01
+
+
+def checked_quaternion_xyzw(q) -> np.ndarray:
+    """A finite, unit (within 1 %) quaternion (x, y, z, w), normalised; else ValueError."""
+    q = np.asarray(q, dtype=float).reshape(-1)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise ValueError(f'quaternion must be 4 finite numbers, got {q.tolist()}')
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        raise ValueError(f'quaternion norm {norm:.6g} is not 1 (zero or non-unit quaternion)')
+    return q / norm
+
+
+def checked_vector(v, what: str) -> np.ndarray:
+    """Three finite numbers, else ValueError naming ``what``."""
+    v = np.asarray(v, dtype=float).reshape(-1)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f'{what} must be 3 finite numbers, got {v.tolist()}')
+    return v
+
+
+def ros_to_core_rotation(rotation_enu_flu: Rotation) -> Rotation:
+    """ENU/FLU attitude -> NED/FRD attitude."""
+    return NED_FROM_ENU * rotation_enu_flu * FLU_FROM_FRD
+
+
+def core_to_ros_rotation(rotation_ned_frd: Rotation) -> Rotation:
+    """NED/FRD attitude -> ENU/FLU attitude (the same map: T and F are involutions)."""
+    return NED_FROM_ENU * rotation_ned_frd * FLU_FROM_FRD
+
+
+def euler_to_rotation(euler) -> Rotation:
+    """Z-Y-X Euler (roll, pitch, yaw) -> rotation (in whichever frame pair they describe)."""
+    return Rotation.from_euler('ZYX', [euler[2], euler[1], euler[0]])
+
+
+def rotation_to_euler(rotation: Rotation) -> np.ndarray:
+    """Rotation -> Z-Y-X Euler (roll, pitch, yaw), yaw in (-pi, pi]."""
+    yaw, pitch, roll = rotation.as_euler('ZYX')
+    return np.array([roll, pitch, yaw])
+
+
+def body_flu_to_frd(vector) -> np.ndarray:
+    """A body vector (rate, torque) FLU -> FRD; its own inverse."""
+    return np.asarray(vector, dtype=float) * BODY_FLIP
+
+
+body_frd_to_flu = body_flu_to_frd
+
+
+def ros_quaternion_to_core_euler(q_xyzw) -> np.ndarray:
+    """ROS orientation (ENU/FLU, x y z w) -> core (phi, theta, psi) NED/FRD."""
+    rotation = Rotation.from_quat(checked_quaternion_xyzw(q_xyzw))
+    return rotation_to_euler(ros_to_core_rotation(rotation))
+
+
+def core_euler_to_ros_quaternion(euler) -> np.ndarray:
+    """Core (phi, theta, psi) NED/FRD -> ROS orientation ENU/FLU (x, y, z, w)."""
+    return core_to_ros_rotation(euler_to_rotation(euler)).as_quat()
+
+
+def ros_rpy_to_core_euler(rpy) -> np.ndarray:
+    """REP 103 roll, pitch, yaw (ENU/FLU) -> core Z-Y-X Euler (NED/FRD)."""
+    rpy = checked_vector(rpy, 'roll/pitch/yaw')
+    return rotation_to_euler(ros_to_core_rotation(euler_to_rotation(rpy)))
+
+
+def core_euler_to_ros_rpy(euler) -> np.ndarray:
+    """Core Z-Y-X Euler (NED/FRD) -> REP 103 roll, pitch, yaw (ENU/FLU)."""
+    return rotation_to_euler(core_to_ros_rotation(euler_to_rotation(euler)))
+
+
+def ros_imu_to_core_state(q_xyzw, angular_velocity_flu) -> np.ndarray:
+    """ROS orientation + body rates (FLU) -> core state (phi, theta, psi, p, q, r)."""
+    euler = ros_quaternion_to_core_euler(q_xyzw)
+    rates = body_flu_to_frd(checked_vector(angular_velocity_flu, 'angular velocity'))
+    return np.concatenate((euler, rates))
+
+
+def core_state_to_ros_imu(state):
+    """Core state -> (ROS quaternion x y z w, body rates FLU)."""
+    state = np.asarray(state, dtype=float)
+    return core_euler_to_ros_quaternion(state[0:3]), body_frd_to_flu(state[3:6])
+
+
+def _mavlink_order(rotation: Rotation) -> np.ndarray:
+    """(w, x, y, z), unit norm, w >= 0 (q and -q are the same attitude)."""
+    x, y, z, w = rotation.as_quat()
+    q = np.array([w, x, y, z]) / np.linalg.norm([w, x, y, z])
+    return -q if q[0] < 0 else q
+
+
+def core_euler_to_mavlink_quaternion(euler) -> np.ndarray:
+    """Core Z-Y-X Euler (NED/FRD) -> MAVLink quaternion (w, x, y, z)."""
+    return _mavlink_order(euler_to_rotation(euler))
+
+
+def ros_quaternion_to_mavlink(q_xyzw) -> np.ndarray:
+    """ROS orientation (ENU/FLU, x y z w) -> MAVLink attitude (NED/FRD, w x y z)."""
+    return _mavlink_order(ros_to_core_rotation(Rotation.from_quat(checked_quaternion_xyzw(q_xyzw))))
+
+
+def mavlink_quaternion_to_ros(q_wxyz) -> np.ndarray:
+    """MAVLink attitude (NED/FRD, w x y z) -> ROS orientation (ENU/FLU, x y z w)."""
+    q_wxyz = np.asarray(q_wxyz, dtype=float).reshape(-1)
+    q_xyzw = checked_quaternion_xyzw(np.r_[q_wxyz[1:4], q_wxyz[0]] if q_wxyz.shape == (4,)
+                                     else q_wxyz)
+    return core_to_ros_rotation(Rotation.from_quat(q_xyzw)).as_quat()
