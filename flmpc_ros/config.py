@@ -1,4 +1,5 @@
-"""One way to load and validate configuration, for the library, the CLI and the nodes.
+"""
+One way to load and validate configuration, for the library, the CLI and the nodes.
 
 Configuration files are ROS 2 parameter files (``<node or /**>: ros__parameters:``)
 so that ``--ros-args --params-file`` reads the very same files. Nested keys are
@@ -12,8 +13,8 @@ no values of its own, so a value means the same thing everywhere.
 from dataclasses import dataclass
 import math
 import os
-import re
 from pathlib import Path
+import re
 import sys
 from typing import Any, Mapping, Optional, Sequence
 
@@ -67,10 +68,12 @@ class ParamSpec:
             return number
         if self.kind == 'float_array':
             if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)):
-                raise ValueError(f'{self.name}: expected a list of {self.length} numbers, got {value!r}')
+                raise ValueError(
+                    f'{self.name}: expected a list of {self.length} numbers, got {value!r}')
             numbers = [self._as_number(item) for item in value]
             if self.length is not None and len(numbers) != self.length:
-                raise ValueError(f'{self.name}: expected {self.length} numbers, got {len(numbers)}')
+                raise ValueError(
+                    f'{self.name}: expected {self.length} numbers, got {len(numbers)}')
             for number in numbers:
                 self._check_range(number)
             return tuple(numbers)
@@ -85,10 +88,12 @@ class ParamSpec:
         return number
 
     def _check_range(self, number: float):
-        too_low = self.low is not None and (number <= self.low if self.low_open else number < self.low)
+        too_low = self.low is not None and (
+            number <= self.low if self.low_open else number < self.low)
         too_high = self.high is not None and number > self.high
         if too_low or too_high:
-            raise ValueError(f'{self.name}: {number!r} is outside {self.range_text()} {self.units}')
+            raise ValueError(
+                f'{self.name}: {number!r} is outside {self.range_text()} {self.units}')
 
 
 def _weights(prefix: str, what: str):
@@ -126,8 +131,8 @@ CONTROLLER_SCHEMA = (
     ParamSpec('rate_constraint', 'str', '-',
               'soft: body-rate bounds with an exact-penalty slack; hard: no slack',
               choices=('soft', 'hard')),
-    ParamSpec('rate_slack_weight', 'float', '1/(rad/s)^2', 'quadratic and linear weight of the rate slack',
-              0.0, 1e12, low_open=True),
+    ParamSpec('rate_slack_weight', 'float', '1/(rad/s)^2',
+              'quadratic and linear weight of the rate slack', 0.0, 1e12, low_open=True),
     ParamSpec('theta_guard_deg', 'float', 'deg', '|theta| above which the FL law is guarded',
               0.0, 89.99, low_open=True),
     ParamSpec('theta_guard_mode', 'str', '-',
@@ -139,7 +144,8 @@ CONTROLLER_SCHEMA = (
     *_weights('ampc', 'AMPC'),
     ParamSpec('cascaded.attitude_p', 'float_array', '1/s', 'attitude P gain (roll, pitch, yaw)',
               0.0, 100.0, length=3),
-    ParamSpec('cascaded.rate_p', 'float_array', 'N*m/(rad/s)', 'rate P gain', 0.0, 100.0, length=3),
+    ParamSpec('cascaded.rate_p', 'float_array', 'N*m/(rad/s)', 'rate P gain',
+              0.0, 100.0, length=3),
     ParamSpec('cascaded.rate_i', 'float_array', 'N*m/rad', 'rate I gain', 0.0, 100.0, length=3),
     ParamSpec('cascaded.rate_d', 'float_array', 'N*m/(rad/s^2)', 'rate D gain (on measurement)',
               0.0, 100.0, length=3),
@@ -205,12 +211,13 @@ class _Yaml12Loader(yaml.SafeLoader):
 
 _Yaml12Loader.add_implicit_resolver(
     'tag:yaml.org,2002:float',
-    re.compile(r'''^[-+]?(?:[0-9][0-9_]*)?(?:\.[0-9_]*)?[eE][-+]?[0-9]+$'''),
+    re.compile(r"""^[-+]?(?:[0-9][0-9_]*)?(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"""),
     list('-+0123456789.'))
 
 
 def read_parameter_file(path, node_name: Optional[str] = None) -> dict:
-    """Read a ROS 2 parameter file and return its flat parameters.
+    """
+    Read a ROS 2 parameter file and return its flat parameters.
 
     Takes ``/**`` and, if given, ``node_name``'s section (the latter wins).
     """
@@ -235,7 +242,8 @@ def read_parameter_file(path, node_name: Optional[str] = None) -> dict:
 
 
 class Settings(Mapping):
-    """A validated, immutable set of parameters with dotted names.
+    """
+    A validated, immutable set of parameters with dotted names.
 
     ``settings['flmpc.q']`` gives a numpy array for array parameters.
     """
@@ -269,7 +277,7 @@ class Settings(Mapping):
         return dict(self._values)
 
     def replace(self, **changes) -> 'Settings':
-        """A new validated Settings with some values changed; dots may be given as '__'."""
+        """Return a new validated Settings with some values changed; dots may be given as '__'."""
         values = dict(self._values)
         values.update({name.replace('__', '.'): value for name, value in changes.items()})
         return Settings(self._schema, values, self._check)

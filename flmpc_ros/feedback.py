@@ -1,4 +1,5 @@
-"""Feedback linearization of the attitude dynamics (paper eq. 6-15).
+"""
+Feedback linearization of the attitude dynamics (paper eq. 6-15).
 
 Maps the plant state x = (phi, theta, psi, p, q, r) to z = (phi, phi_dot,
 theta, theta_dot, psi, psi_dot) and the torque U to the virtual input
@@ -12,7 +13,12 @@ approximate), mode 'fail' raises ValueError. Neither ever yields NaN.
 
 import numpy as np
 
-from .model import euler_rate_matrix, euler_rate_matrix_inverse, gyroscopic_coupling, QuadrotorParams
+from .model import (
+    euler_rate_matrix,
+    euler_rate_matrix_inverse,
+    gyroscopic_coupling,
+    QuadrotorParams,
+)
 
 GUARD_MODES = ('saturate', 'fail')
 
@@ -26,7 +32,8 @@ class FeedbackLinearization:
         if gains.shape != (3,) or not np.all(np.isfinite(gains)) or np.any(gains <= 0):
             raise ValueError(f'fl_gains must be three finite numbers > 0, got {gains!r}')
         if not (0.0 < theta_guard_rad < np.pi / 2):
-            raise ValueError(f'theta guard must be in (0, 90) deg, got {np.rad2deg(theta_guard_rad)!r} deg')
+            raise ValueError(
+                f'theta guard must be in (0, 90) deg, got {np.rad2deg(theta_guard_rad)!r} deg')
         if guard_mode not in GUARD_MODES:
             raise ValueError(f'theta_guard_mode must be one of {GUARD_MODES}, got {guard_mode!r}')
         self.params = params
@@ -44,8 +51,8 @@ class FeedbackLinearization:
         if np.any(beyond) and self.guard_mode == 'fail':
             worst = float(np.max(np.abs(theta)))
             raise ValueError(
-                f'|theta| = {np.rad2deg(worst):.2f} deg exceeds the feedback-linearization guard of '
-                f'{np.rad2deg(self.theta_guard):.2f} deg (M(z) is singular at 90 deg)')
+                f'|theta| = {np.rad2deg(worst):.2f} deg exceeds the feedback-linearization '
+                f'guard of {np.rad2deg(self.theta_guard):.2f} deg (M(z) is singular at 90 deg)')
         return np.clip(theta, -self.theta_guard, self.theta_guard), bool(np.any(beyond))
 
     def to_z(self, x):
@@ -60,7 +67,8 @@ class FeedbackLinearization:
         """FL state z (..., 6) -> plant state (..., 6); omega = W^-1 Omega_dot."""
         z = np.asarray(z, dtype=float)
         euler_dot = z[..., 1::2]
-        rates = np.einsum('...ij,...j->...i', euler_rate_matrix_inverse(z[..., 0], z[..., 2]), euler_dot)
+        rates = np.einsum('...ij,...j->...i', euler_rate_matrix_inverse(z[..., 0], z[..., 2]),
+                          euler_dot)
         return np.concatenate((z[..., 0::2], rates), axis=-1)
 
     def n_and_m(self, z):
@@ -79,7 +87,8 @@ class FeedbackLinearization:
             theta_d * (phi_d * sec_t + psi_d * tan_t)), axis=-1)
         f = w_dot_omega + np.einsum('...ij,...j->...i', m, sigma)
         k = self.gains
-        n = f + np.stack((phi + k[0] * phi_d, theta_raw + k[1] * theta_d, psi + k[2] * psi_d), axis=-1)
+        n = f + np.stack((phi + k[0] * phi_d, theta_raw + k[1] * theta_d, psi + k[2] * psi_d),
+                         axis=-1)
         return n, m
 
     def torque(self, z, v):
@@ -91,6 +100,6 @@ class FeedbackLinearization:
         return self.inertia * np.einsum('...ij,...j->...i', m_inv, np.asarray(v) - n)
 
     def virtual_input(self, z, torque):
-        """v = N + M U / I."""
+        """Return the virtual input v = N + M U / I."""
         n, m = self.n_and_m(z)
         return n + np.einsum('...ij,...j->...i', m, np.asarray(torque) / self.inertia)

@@ -1,4 +1,5 @@
-"""All frame conversions of the package, in one module.
+"""
+All frame conversions of the package, in one module.
 
 - ROS topics (REP 103): world ENU, body FLU; quaternions (x, y, z, w); roll-pitch-yaw
   of the ENU/FLU attitude (``Rotation.as_euler('ZYX')`` reversed), as tf2 does.
@@ -20,7 +21,7 @@ QUATERNION_NORM_TOLERANCE = 0.01
 
 
 def checked_quaternion_xyzw(q) -> np.ndarray:
-    """A finite, unit (within 1 %) quaternion (x, y, z, w), normalised; else ValueError."""
+    """Normalise a finite, unit (within 1 %) quaternion (x, y, z, w); else raise ValueError."""
     q = np.asarray(q, dtype=float).reshape(-1)
     if q.shape != (4,) or not np.all(np.isfinite(q)):
         raise ValueError(f'quaternion must be 4 finite numbers, got {q.tolist()}')
@@ -60,7 +61,7 @@ def rotation_to_euler(rotation: Rotation) -> np.ndarray:
 
 
 def body_flu_to_frd(vector) -> np.ndarray:
-    """A body vector (rate, torque) FLU -> FRD; its own inverse."""
+    """Map a body vector (rate, torque) FLU -> FRD; its own inverse."""
     return np.asarray(vector, dtype=float) * BODY_FLIP
 
 
@@ -116,11 +117,12 @@ def core_euler_to_mavlink_quaternion(euler) -> np.ndarray:
 
 def ros_quaternion_to_mavlink(q_xyzw) -> np.ndarray:
     """ROS orientation (ENU/FLU, x y z w) -> MAVLink attitude (NED/FRD, w x y z)."""
-    return _mavlink_order(ros_to_core_rotation(Rotation.from_quat(checked_quaternion_xyzw(q_xyzw))))
+    return _mavlink_order(
+        ros_to_core_rotation(Rotation.from_quat(checked_quaternion_xyzw(q_xyzw))))
 
 
 def mavlink_quaternion_to_ros(q_wxyz) -> np.ndarray:
-    """MAVLink attitude (NED/FRD, w x y z) -> ROS orientation (ENU/FLU, x y z w)."""
+    """Convert a MAVLink attitude (NED/FRD, w x y z) to a ROS orientation (ENU/FLU, x y z w)."""
     q_wxyz = np.asarray(q_wxyz, dtype=float).reshape(-1)
     q_xyzw = checked_quaternion_xyzw(np.r_[q_wxyz[1:4], q_wxyz[0]] if q_wxyz.shape == (4,)
                                      else q_wxyz)

@@ -1,4 +1,5 @@
-"""The nonlinear quadrotor attitude model of the paper (eq. 2, 4, 5).
+"""
+The nonlinear quadrotor attitude model of the paper (eq. 2, 4, 5).
 
 Frames and angles follow the paper: world NED, body FRD, Z-Y-X Euler angles.
 State ``x = (phi, theta, psi, p, q, r)``; torque ``U = (U1, U2, U3)`` in N*m.
@@ -29,7 +30,8 @@ class QuadrotorParams:
         for name in ('mass', 'ixx', 'iyy', 'izz', 'arm_length', 'gravity'):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0.0:
-                raise ValueError(f'quadrotor parameter {name} must be finite and > 0, got {value!r}')
+                raise ValueError(
+                    f'quadrotor parameter {name} must be finite and > 0, got {value!r}')
 
     @property
     def inertia(self) -> np.ndarray:
@@ -47,14 +49,16 @@ class QuadrotorParams:
 
 
 def gyroscopic_coupling(rates: np.ndarray, inertia: np.ndarray) -> np.ndarray:
-    """sigma = ((Iy-Iz)/Ix q r, (Iz-Ix)/Iy r p, (Ix-Iy)/Iz p q); rates may be (..., 3)."""
+    """Return sigma = ((Iy-Iz)/Ix q r, (Iz-Ix)/Iy r p, (Ix-Iy)/Iz p q); rates may be (..., 3)."""
     p, q, r = rates[..., 0], rates[..., 1], rates[..., 2]
     ix, iy, iz = inertia
-    return np.stack(((iy - iz) / ix * q * r, (iz - ix) / iy * r * p, (ix - iy) / iz * p * q), axis=-1)
+    return np.stack(((iy - iz) / ix * q * r, (iz - ix) / iy * r * p, (ix - iy) / iz * p * q),
+                    axis=-1)
 
 
 def euler_rate_matrix(phi, theta) -> np.ndarray:
-    """W(phi, theta) with Omega_dot = W omega (eq. 4); equals M(z) of the FL law.
+    """
+    W(phi, theta) with Omega_dot = W omega (eq. 4); equals M(z) of the FL law.
 
     Accepts scalars or arrays; the result has shape (..., 3, 3). Singular at
     theta = +-90 deg, where tan and sec diverge.
@@ -109,7 +113,8 @@ def rk4_step(derivative, x: np.ndarray, dt: float) -> np.ndarray:
 
 
 class QuadrotorPlant:
-    """The nonlinear attitude plant, integrated with fixed-step RK4.
+    """
+    The nonlinear attitude plant, integrated with fixed-step RK4.
 
     Contract (as crazyflie_sim's backend): ``step(torque, dt)`` advances the true
     state with the torque held (zero-order hold) over ``dt``; ``state`` and
@@ -126,7 +131,8 @@ class QuadrotorPlant:
     def reset(self, x0=None, time: float = 0.0):
         x0 = np.zeros(STATE_SIZE) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
         if x0.shape != (STATE_SIZE,) or not np.all(np.isfinite(x0)):
-            raise ValueError(f'initial state must be 6 finite numbers (phi, theta, psi, p, q, r), got {x0!r}')
+            raise ValueError(
+                f'initial state must be 6 finite numbers (phi, theta, psi, p, q, r), got {x0!r}')
         self._x = x0.copy()
         self._time = float(time)
 

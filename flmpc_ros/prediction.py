@@ -12,7 +12,7 @@ def target_system(gains):
 
 
 def hover_linearization(inertia):
-    """The plant linearized at hover: x = (Omega, omega), x' = A x + B U."""
+    """Return the plant linearized at hover: x = (Omega, omega), x' = A x + B U."""
     a = np.zeros((6, 6))
     a[0:3, 3:6] = np.eye(3)
     b = np.zeros((6, 3))
@@ -33,7 +33,8 @@ def zoh(a, b, ts: float):
 
 
 def incremental_prediction(ad, bd, np_: int, nc: int):
-    """P, I_bar, H of Z = P dz + I_bar z + H dV (eq. 22), time-major stacking.
+    """
+    P, I_bar, H of Z = P dz + I_bar z + H dV (eq. 22), time-major stacking.
 
     Z = (z[k+1], ..., z[k+Np]); dV = (dv[k], ..., dv[k+Nc-1]); dv = 0 after Nc.
     """
@@ -53,7 +54,8 @@ def incremental_prediction(ad, bd, np_: int, nc: int):
 
 
 def input_response(step_responses, nc: int):
-    """H from the step responses S_l B_d = sum_{t<=l} Ad^t B_d, l = 0..Np-1.
+    """
+    H from the step responses S_l B_d = sum_{t<=l} Ad^t B_d, l = 0..Np-1.
 
     Block (i, j) of H (0-based rows i = step k+i+1, columns j < Nc) is
     S_{i-j} B_d for j <= i, else 0: the effect of dv[k+j] on z[k+i+1].

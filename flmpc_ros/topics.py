@@ -1,4 +1,5 @@
-"""Every topic and service name of the package, and its QoS, in one place.
+"""
+Every topic and service name of the package, and its QoS, in one place.
 
 Names are relative, so a node's namespace (``__ns:=/uav1``) moves them all;
 only /clock and /diagnostics are absolute, as ROS 2 expects. QoS follows
@@ -10,31 +11,33 @@ This module imports rclpy only inside ``qos()``, so the core stays ROS-free.
 """
 
 # state of the vehicle (REP 103: ENU world, FLU body)
-STATE_IMU = 'state/imu'                      # sensor_msgs/Imu: orientation + angular_velocity
-STATE_ATTITUDE = 'state/attitude'            # geometry_msgs/QuaternionStamped
-STATE_RATES = 'state/rates'                  # geometry_msgs/Vector3Stamped, body FLU, rad/s
-TRUE_STATE_IMU = 'sim/true_imu'              # sensor_msgs/Imu: noise-free plant state (sim only)
+STATE_IMU = 'state/imu'                  # sensor_msgs/Imu: orientation + angular_velocity
+STATE_ATTITUDE = 'state/attitude'        # geometry_msgs/QuaternionStamped
+STATE_RATES = 'state/rates'              # geometry_msgs/Vector3Stamped, body FLU, rad/s
+TRUE_STATE_IMU = 'sim/true_imu'          # sensor_msgs/Imu: noise-free plant state (sim only)
 
 # setpoints to the controller
-SETPOINT_EULER = 'setpoint/euler'            # geometry_msgs/Vector3Stamped: REP 103 roll, pitch, yaw
-SETPOINT_ATTITUDE = 'setpoint/attitude'      # geometry_msgs/QuaternionStamped
+SETPOINT_EULER = 'setpoint/euler'        # geometry_msgs/Vector3Stamped: REP 103 roll, pitch, yaw
+SETPOINT_ATTITUDE = 'setpoint/attitude'  # geometry_msgs/QuaternionStamped
 
 # controller outputs
-TORQUE_COMMAND = 'command/torque'            # geometry_msgs/WrenchStamped, torque in body FLU
-ATTITUDE_TARGET = 'controller/attitude_target'  # geometry_msgs/QuaternionStamped, next-step attitude
-RATE_TARGET = 'controller/rate_target'       # geometry_msgs/Vector3Stamped, next-step body rates FLU
-THRUST_COMMAND = 'command/thrust'            # std_msgs/Float32, normalized collective thrust 0..1
+TORQUE_COMMAND = 'command/torque'        # geometry_msgs/WrenchStamped, torque in body FLU
+# geometry_msgs/QuaternionStamped, next-step attitude
+ATTITUDE_TARGET = 'controller/attitude_target'
+RATE_TARGET = 'controller/rate_target'   # geometry_msgs/Vector3Stamped, next-step body rates FLU
+THRUST_COMMAND = 'command/thrust'        # std_msgs/Float32, normalized collective thrust 0..1
 
 # MAVLink bridge outputs
-AUTOPILOT_IMU = 'autopilot/imu'              # sensor_msgs/Imu from ATTITUDE_QUATERNION / HIGHRES_IMU
-AUTOPILOT_TARGET_ECHO = 'autopilot/attitude_target'  # geometry_msgs/QuaternionStamped (ATTITUDE_TARGET)
+AUTOPILOT_IMU = 'autopilot/imu'          # sensor_msgs/Imu from ATTITUDE_QUATERNION / HIGHRES_IMU
+# geometry_msgs/QuaternionStamped (ATTITUDE_TARGET)
+AUTOPILOT_TARGET_ECHO = 'autopilot/attitude_target'
 
 # graph-wide
-DIAGNOSTICS = '/diagnostics'                 # diagnostic_msgs/DiagnosticArray
-CLOCK = '/clock'                             # rosgraph_msgs/Clock
+DIAGNOSTICS = '/diagnostics'             # diagnostic_msgs/DiagnosticArray
+CLOCK = '/clock'                         # rosgraph_msgs/Clock
 
 # services
-SIM_RESET = 'sim/reset'                      # std_srvs/Trigger
+SIM_RESET = 'sim/reset'                  # std_srvs/Trigger
 
 SENSOR = 'sensor'
 RELIABLE = 'reliable'
@@ -48,7 +51,7 @@ TOPIC_QOS = {
 
 
 def qos(topic: str, reliable_state: bool = False):
-    """The QoS profile for ``topic``; ``reliable_state`` makes state topics reliable too."""
+    """Return the QoS profile for ``topic``; ``reliable_state`` makes state topics reliable too."""
     from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
     kind = TOPIC_QOS[topic]
     if kind == SENSOR and not reliable_state:

@@ -1,9 +1,9 @@
 """Attitude controllers behind one interface: FLMPC, LMPC, AMPC and a cascaded baseline."""
 
-from ..config import load_controller_settings, Settings
 from .base import AttitudeController, StepInfo
 from .cascaded import CascadedController
 from .mpc import AMPC, FLMPC, LMPC
+from ..config import load_controller_settings, Settings
 
 _REGISTRY = {'flmpc': FLMPC, 'lmpc': LMPC, 'ampc': AMPC, 'cascaded': CascadedController}
 

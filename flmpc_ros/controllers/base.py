@@ -19,8 +19,10 @@ class StepInfo:
     active_constraints: int = 0        # constraint rows at a bound
     fallback_used: bool = False        # the step applied the defined fallback, not a QP solution
     guard_active: bool = False         # the theta guard changed M/N this step
-    predicted_attitude: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (phi, theta, psi) at k+1
-    predicted_rates: np.ndarray = field(default_factory=lambda: np.zeros(3))     # (p, q, r) at k+1
+    # (phi, theta, psi) at k+1
+    predicted_attitude: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # (p, q, r) at k+1
+    predicted_rates: np.ndarray = field(default_factory=lambda: np.zeros(3))
     cost: float = 0.0                  # the MPC objective J at the solution (0 for cascaded)
 
 
@@ -28,24 +30,27 @@ def check_state_and_reference(state, reference):
     """Validate and convert the inputs of ``step``; ValueError names what is wrong."""
     x = np.asarray(state, dtype=float).reshape(-1)
     if x.shape != (STATE_SIZE,):
-        raise ValueError(f'state must have 6 entries (phi, theta, psi, p, q, r), got shape {x.shape}')
+        raise ValueError(
+            f'state must have 6 entries (phi, theta, psi, p, q, r), got shape {x.shape}')
     if not np.all(np.isfinite(x)):
         raise ValueError(f'state has a non-finite entry: {x.tolist()}')
     ref = np.asarray(reference, dtype=float).reshape(-1)
     if ref.shape != (3,):
-        raise ValueError(f'reference must have 3 entries (phi_r, theta_r, psi_r), got shape {ref.shape}')
+        raise ValueError(
+            f'reference must have 3 entries (phi_r, theta_r, psi_r), got shape {ref.shape}')
     if not np.all(np.isfinite(ref)):
         raise ValueError(f'reference has a non-finite entry: {ref.tolist()}')
     return x, ref
 
 
 def wrap_yaw_reference(yaw: float, yaw_ref: float) -> float:
-    """The yaw reference moved by whole turns to lie within pi of the current yaw."""
+    """Return the yaw reference moved by whole turns to lie within pi of the current yaw."""
     return yaw + (yaw_ref - yaw + np.pi) % (2.0 * np.pi) - np.pi
 
 
 class AttitudeController(ABC):
-    """``step(state, reference) -> (torque, StepInfo)``; ``reset()`` clears memory.
+    """
+    ``step(state, reference) -> (torque, StepInfo)``; ``reset()`` clears memory.
 
     state: plant state (phi, theta, psi, p, q, r) in rad and rad/s, NED/FRD, Z-Y-X.
     reference: (phi_r, theta_r, psi_r) in rad. torque: (U1, U2, U3) in N*m, always

@@ -1,4 +1,5 @@
-"""A PX4-style cascaded attitude controller, the industry baseline.
+"""
+A PX4-style cascaded attitude controller, the industry baseline.
 
 Outer loop: the quaternion attitude P law of PX4 mc_att_control (Brescianini,
 Hehn & D'Andrea 2013): roll/pitch (the thrust axis) are corrected first and yaw
@@ -31,8 +32,9 @@ def attitude_rate_setpoint(attitude: Rotation, setpoint: Rotation, gains) -> np.
     mix = (reduced.inv() * setpoint).as_quat()  # x, y, z, w (scalar last)
     if mix[3] < 0:
         mix = -mix
-    yaw_part = Rotation.from_quat([0.0, 0.0, np.sin(yaw_weight * np.arcsin(np.clip(mix[2], -1, 1))),
-                                   np.cos(yaw_weight * np.arccos(np.clip(mix[3], -1, 1)))])
+    yaw_part = Rotation.from_quat([
+        0.0, 0.0, np.sin(yaw_weight * np.arcsin(np.clip(mix[2], -1, 1))),
+        np.cos(yaw_weight * np.arccos(np.clip(mix[3], -1, 1)))])
     blended = reduced * yaw_part
     error = (attitude.inv() * blended).as_quat()
     sign = 1.0 if error[3] >= 0 else -1.0
@@ -74,8 +76,10 @@ class CascadedController(AttitudeController):
         unsaturated = self.rate_p * error + self.integrator - self.rate_d * rate_dot
         torque = np.clip(unsaturated, self.torque_min, self.torque_max)
         # anti-windup: integrate only where the output is not pushed further into saturation
-        pushing = ((torque >= self.torque_max) & (error > 0)) | ((torque <= self.torque_min) & (error < 0))
-        self.integrator = np.where(pushing, self.integrator, self.integrator + self.rate_i * error * self.ts)
+        pushing = (((torque >= self.torque_max) & (error > 0))
+                   | ((torque <= self.torque_min) & (error < 0)))
+        self.integrator = np.where(pushing, self.integrator,
+                                   self.integrator + self.rate_i * error * self.ts)
         self.integrator = np.clip(self.integrator, -self.integrator_limit, self.integrator_limit)
         info = StepInfo(status='n/a', predicted_attitude=ref.copy(), predicted_rates=rate_sp)
         info.solve_time_s = time.perf_counter() - start

@@ -1,4 +1,5 @@
-"""Constrained incremental MPC: FLMPC (paper), LMPC at hover, and AMPC (re-linearized).
+"""
+Constrained incremental MPC: FLMPC (paper), LMPC at hover, and AMPC (re-linearized).
 
 All three share one QP layout, solved by one persistent OSQP problem:
 
@@ -237,7 +238,8 @@ class FLMPC(IncrementalMPC):
         return z_next[0::2].copy(), rates
 
     def _horizon_maps(self, free, context):
-        """N, M, M^-1 for the inputs at k+j (Nc) and M, M^-1 for the rates at k+i (Np).
+        """
+        N, M, M^-1 for the inputs at k+j (Nc) and M, M^-1 for the rates at k+i (Np).
 
         Held at the current state, or evaluated along the trajectory predicted from
         the previous plan shifted by one step (the paper's M[k+i-1], N[k+i-1]).
@@ -276,7 +278,8 @@ class FLMPC(IncrementalMPC):
 
     def _exact_constraints(self, n, m_inv, m_inv_rate, euler_rates):
         """u_min <= M^-1 (v - N) <= u_max and omega_min <= M^-1 Omega_dot <= omega_max."""
-        c_input = (self.tril[:, None, :, None] * m_inv[:, :, None, :]).reshape(self.n_dv, self.n_dv)
+        c_input = (self.tril[:, None, :, None] * m_inv[:, :, None, :]).reshape(
+            self.n_dv, self.n_dv)
         offset = np.einsum('jab,jb->ja', m_inv, self.prev_input - n)
         c_rate = np.einsum('iab,ibj->iaj', m_inv_rate, self.h_rates).reshape(-1, self.n_dv)
         rate_offset = np.einsum('iab,ib->ia', m_inv_rate, euler_rates)
@@ -325,7 +328,8 @@ class LMPC(IncrementalMPC):
 
 
 class AMPC(LMPC):
-    """Successive-linearization MPC: the model is re-linearized at (x[k], U[k-1]) every step.
+    """
+    Successive-linearization MPC: the model is re-linearized at (x[k], U[k-1]) every step.
 
     The affine model x' ~ f0 + A (x - x[k]) + B (U - U[k-1]) is discretized exactly
     (ZOH, one matrix exponential of [[A, B, f0], [0, 0, 0]]); the prediction is

@@ -1,4 +1,5 @@
-"""A persistent OSQP problem whose sparsity is fixed at set-up.
+"""
+A persistent OSQP problem whose sparsity is fixed at set-up.
 
 The MPC controllers build their matrices densely (they are small) and hand the
 values at fixed structural positions to OSQP, which is set up once. Per step
@@ -80,7 +81,7 @@ class PersistentQP:
 
 
 def osqp_settings(settings) -> dict:
-    """The OSQP options taken from the controller Settings."""
+    """Return the OSQP options taken from the controller Settings."""
     return {
         'eps_abs': settings['osqp.eps_abs'],
         'eps_rel': settings['osqp.eps_rel'],

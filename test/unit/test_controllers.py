@@ -1,13 +1,12 @@
 """Controllers: QP solutions vs a second solver, exact constraint mapping, bad input."""
 
 import clarabel
-import numpy as np
-import pytest
-from scipy import sparse
-
 from flmpc_ros.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.controllers import make_controller
 from flmpc_ros.model import euler_rate_matrix_inverse, QuadrotorPlant
+import numpy as np
+import pytest
+from scipy import sparse
 
 QUAD = load_quadrotor_params()
 CASE2 = np.array([0.2, 0.8, 1.3])
@@ -23,13 +22,13 @@ VARIANTS = [
 
 
 def build(name, **overrides):
-    """A controller with the shipped settings plus overrides."""
+    """Build a controller with the shipped settings plus overrides."""
     settings = load_controller_settings(overrides={'controller_type': name, **overrides})
     return make_controller(name, settings, QUAD)
 
 
 def run(controller, steps, reference=CASE2, x0=None):
-    """Closed loop on the nonlinear plant; returns the plant."""
+    """Run a closed loop on the nonlinear plant and return the plant."""
     plant = QuadrotorPlant(QUAD, x0)
     for _ in range(steps):
         torque, _ = controller.step(plant.state, reference)
@@ -87,8 +86,11 @@ def incremental_rollout(ad, bd, z, z_prev, d_v, np_, nc):
 
 
 def test_exact_mapping_agrees_with_direct_torque_and_rate_check():
-    """Exact mode, held M/N: a dV satisfies the QP rows iff the torques and rates it implies
-    (computed from the FL law and an explicit rollout) are within bounds."""
+    """
+    Exact mode, held M/N: a dV satisfies the QP rows iff its torques and rates are in bounds.
+
+    The torques and rates a dV implies are computed from the FL law and an explicit rollout.
+    """
     from flmpc_ros.prediction import target_system, zoh
     controller2 = build('flmpc', constraint_mode='exact', mn_along_horizon=False,
                         rate_constraint='hard')
@@ -187,8 +189,11 @@ def test_unknown_controller_name():
 
 @pytest.mark.parametrize('name', ['flmpc', 'lmpc', 'ampc'])
 def test_solver_failure_falls_back_and_recovers(name):
-    """An iteration limit of 1 makes OSQP fail: the fallback is finite and bounded, each
-    failure is counted, and with a sane limit the same controller solves again."""
+    """
+    An iteration limit of 1 makes OSQP fail: the fallback is finite and bounded.
+
+    Each failure is counted, and with a sane limit the same controller solves again.
+    """
     controller = build(name, **{'osqp.max_iter': 1})
     plant = QuadrotorPlant(QUAD)
     for _ in range(20):
@@ -211,8 +216,11 @@ def test_hard_rate_bounds_infeasible_state_falls_back():
 
 
 def test_yaw_is_tracked_the_short_way_across_pi():
-    """A yaw reference of -3.0 from yaw +3.0 is reached by turning +0.28 rad, not -6 rad,
-    and a measured yaw jumping from +pi to -pi does not upset the velocity form."""
+    """
+    A yaw reference of -3.0 from yaw +3.0 is reached by turning +0.28 rad, not -6 rad.
+
+    A measured yaw jumping from +pi to -pi does not upset the velocity form either.
+    """
     controller = build('flmpc')
     plant = QuadrotorPlant(QUAD, [0, 0, 3.0, 0, 0, 0])
     for _ in range(300):
