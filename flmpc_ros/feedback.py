@@ -11,12 +11,18 @@ used inside M and N: mode 'saturate' evaluates them at the guard angle (finite,
 approximate), mode 'fail' raises ValueError. Neither ever yields NaN.
 """
 
+import math
+
 import numpy as np
 
 from .model import (
+    attitude_trig,
     euler_rate_matrix,
+    euler_rate_matrix_from_trig,
     euler_rate_matrix_inverse,
+    euler_rate_matrix_inverse_from_trig,
     gyroscopic_coupling,
+    matvec,
     QuadrotorParams,
 )
 
@@ -42,64 +48,86 @@ class FeedbackLinearization:
         self.theta_guard = float(theta_guard_rad)
         self.guard_mode = guard_mode
 
-    def guarded_theta(self, theta):
-        """Theta to use inside M and N, and whether the guard acted."""
+    def guarded_theta(self, theta, strict: bool = True):
+        """
+        Return the theta to use inside M and N, and whether the guard acted.
+
+        ``strict=False`` always saturates (for predicted, not measured, states).
+        """
+        if np.ndim(theta) == 0:  # the per-step case: plain floats are ~10x cheaper
+            return self._guarded_scalar(float(theta), strict)
         theta = np.asarray(theta, dtype=float)
         if not np.all(np.isfinite(theta)):
             raise ValueError(f'theta must be finite, got {theta!r}')
         beyond = np.abs(theta) > self.theta_guard
-        if np.any(beyond) and self.guard_mode == 'fail':
-            worst = float(np.max(np.abs(theta)))
-            raise ValueError(
-                f'|theta| = {np.rad2deg(worst):.2f} deg exceeds the feedback-linearization '
-                f'guard of {np.rad2deg(self.theta_guard):.2f} deg (M(z) is singular at 90 deg)')
+        if strict and self.guard_mode == 'fail' and np.any(beyond):
+            self._refuse(float(np.max(np.abs(theta))))
         return np.clip(theta, -self.theta_guard, self.theta_guard), bool(np.any(beyond))
+
+    def _guarded_scalar(self, theta: float, strict: bool):
+        if not math.isfinite(theta):
+            raise ValueError(f'theta must be finite, got {theta!r}')
+        if abs(theta) <= self.theta_guard:
+            return theta, False
+        if strict and self.guard_mode == 'fail':
+            self._refuse(abs(theta))
+        return math.copysign(self.theta_guard, theta), True
+
+    def _refuse(self, worst: float):
+        raise ValueError(
+            f'|theta| = {math.degrees(worst):.2f} deg exceeds the feedback-linearization '
+            f'guard of {math.degrees(self.theta_guard):.2f} deg (M(z) is singular at 90 deg)')
 
     def to_z(self, x):
         """Plant state (..., 6) -> FL state z (..., 6); Omega_dot = W omega."""
         x = np.asarray(x, dtype=float)
         theta, _ = self.guarded_theta(x[..., 1])
-        euler_dot = np.einsum('...ij,...j->...i', euler_rate_matrix(x[..., 0], theta), x[..., 3:6])
-        return np.stack((x[..., 0], euler_dot[..., 0], x[..., 1], euler_dot[..., 1],
-                         x[..., 2], euler_dot[..., 2]), axis=-1)
+        z = np.empty(x.shape)
+        z[..., 0::2] = x[..., 0:3]
+        z[..., 1::2] = matvec(euler_rate_matrix(x[..., 0], theta), x[..., 3:6])
+        return z
 
     def to_x(self, z):
         """FL state z (..., 6) -> plant state (..., 6); omega = W^-1 Omega_dot."""
         z = np.asarray(z, dtype=float)
-        euler_dot = z[..., 1::2]
-        rates = np.einsum('...ij,...j->...i', euler_rate_matrix_inverse(z[..., 0], z[..., 2]),
-                          euler_dot)
+        rates = matvec(euler_rate_matrix_inverse(z[..., 0], z[..., 2]), z[..., 1::2])
         return np.concatenate((z[..., 0::2], rates), axis=-1)
 
-    def n_and_m(self, z):
-        """N(z) (..., 3) and M(z) (..., 3, 3); vectorised over leading axes."""
+    def maps(self, z, strict: bool = True):
+        """
+        Return N(z), M(z), M(z)^-1 and the guard flag, vectorised over leading axes.
+
+        One pass over the trigonometry serves all three, so the MPC can evaluate
+        them along a whole horizon at once.
+        """
         z = np.asarray(z, dtype=float)
         phi, phi_d, theta_raw, theta_d, psi, psi_d = (z[..., i] for i in range(6))
-        theta, _ = self.guarded_theta(theta_raw)
-        m = euler_rate_matrix(phi, theta)
-        euler_dot = z[..., 1::2]
-        rates = np.einsum('...ij,...j->...i', euler_rate_matrix_inverse(phi, theta), euler_dot)
-        sigma = gyroscopic_coupling(rates, self.inertia)
-        tan_t, sec_t = np.tan(theta), 1.0 / np.cos(theta)
+        theta, guard = self.guarded_theta(theta_raw, strict)
+        trig = attitude_trig(phi, theta)
+        m = euler_rate_matrix_from_trig(*trig)
+        m_inv = euler_rate_matrix_inverse_from_trig(*trig)
+        sigma = gyroscopic_coupling(matvec(m_inv, z[..., 1::2]), self.inertia)
+        tan_t, sec_t = trig[2] / trig[3], 1.0 / trig[3]
         w_dot_omega = np.stack((
             theta_d * (phi_d * tan_t + psi_d * sec_t),
-            -phi_d * psi_d * np.cos(theta),
+            -phi_d * psi_d * trig[3],
             theta_d * (phi_d * sec_t + psi_d * tan_t)), axis=-1)
-        f = w_dot_omega + np.einsum('...ij,...j->...i', m, sigma)
         k = self.gains
-        n = f + np.stack((phi + k[0] * phi_d, theta_raw + k[1] * theta_d, psi + k[2] * psi_d),
-                         axis=-1)
+        n = w_dot_omega + matvec(m, sigma) + np.stack(
+            (phi + k[0] * phi_d, theta_raw + k[1] * theta_d, psi + k[2] * psi_d), axis=-1)
+        return n, m, m_inv, guard
+
+    def n_and_m(self, z):
+        """Return N(z) (..., 3) and M(z) (..., 3, 3)."""
+        n, m, _, _ = self.maps(z)
         return n, m
 
     def torque(self, z, v):
-        """U = I M^-1 (v - N)."""
-        n, m = self.n_and_m(z)
-        z = np.asarray(z, dtype=float)
-        theta, _ = self.guarded_theta(z[..., 2])
-        m_inv = euler_rate_matrix_inverse(z[..., 0], theta)
-        return self.inertia * np.einsum('...ij,...j->...i', m_inv, np.asarray(v) - n)
+        """Return the torque U = I M^-1 (v - N)."""
+        n, _, m_inv, _ = self.maps(z)
+        return self.inertia * matvec(m_inv, np.asarray(v, dtype=float) - n)
 
     def virtual_input(self, z, torque):
         """Return the virtual input v = N + M U / I."""
-        n, m = self.n_and_m(z)
-        return n + np.einsum('...ij,...j->...i', m, np.asarray(torque) / self.inertia)
+        n, m, _, _ = self.maps(z)
+        return n + matvec(m, np.asarray(torque, dtype=float) / self.inertia)

@@ -63,35 +63,50 @@ def euler_rate_matrix(phi, theta) -> np.ndarray:
     Accepts scalars or arrays; the result has shape (..., 3, 3). Singular at
     theta = +-90 deg, where tan and sec diverge.
     """
-    phi = np.asarray(phi, dtype=float)
-    theta = np.asarray(theta, dtype=float)
-    sp, cp = np.sin(phi), np.cos(phi)
-    tt, st = np.tan(theta), 1.0 / np.cos(theta)
-    w = np.zeros(phi.shape + (3, 3))
-    w[..., 0, 0] = 1.0
-    w[..., 0, 1] = sp * tt
-    w[..., 0, 2] = cp * tt
-    w[..., 1, 1] = cp
-    w[..., 1, 2] = -sp
-    w[..., 2, 1] = sp * st
-    w[..., 2, 2] = cp * st
-    return w
+    return euler_rate_matrix_from_trig(*attitude_trig(phi, theta))
 
 
 def euler_rate_matrix_inverse(phi, theta) -> np.ndarray:
-    """W^-1, with omega = W^-1 Omega_dot; finite for every angle."""
+    """Return W^-1, with omega = W^-1 Omega_dot; finite for every angle."""
+    return euler_rate_matrix_inverse_from_trig(*attitude_trig(phi, theta))
+
+
+def attitude_trig(phi, theta):
+    """Return sin and cos of phi and theta, the only trigonometry W and W^-1 need."""
     phi = np.asarray(phi, dtype=float)
     theta = np.asarray(theta, dtype=float)
-    sp, cp = np.sin(phi), np.cos(phi)
-    s_t, c_t = np.sin(theta), np.cos(theta)
-    w_inv = np.zeros(phi.shape + (3, 3))
+    return np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
+
+
+def euler_rate_matrix_from_trig(sin_phi, cos_phi, sin_theta, cos_theta) -> np.ndarray:
+    """Build W from precomputed sines and cosines (see ``euler_rate_matrix``)."""
+    tan_t, sec_t = sin_theta / cos_theta, 1.0 / cos_theta
+    w = np.zeros(np.shape(sin_phi) + (3, 3))
+    w[..., 0, 0] = 1.0
+    w[..., 0, 1] = sin_phi * tan_t
+    w[..., 0, 2] = cos_phi * tan_t
+    w[..., 1, 1] = cos_phi
+    w[..., 1, 2] = -sin_phi
+    w[..., 2, 1] = sin_phi * sec_t
+    w[..., 2, 2] = cos_phi * sec_t
+    return w
+
+
+def euler_rate_matrix_inverse_from_trig(sin_phi, cos_phi, sin_theta, cos_theta) -> np.ndarray:
+    """Build W^-1 from precomputed sines and cosines."""
+    w_inv = np.zeros(np.shape(sin_phi) + (3, 3))
     w_inv[..., 0, 0] = 1.0
-    w_inv[..., 0, 2] = -s_t
-    w_inv[..., 1, 1] = cp
-    w_inv[..., 1, 2] = sp * c_t
-    w_inv[..., 2, 1] = -sp
-    w_inv[..., 2, 2] = cp * c_t
+    w_inv[..., 0, 2] = -sin_theta
+    w_inv[..., 1, 1] = cos_phi
+    w_inv[..., 1, 2] = sin_phi * cos_theta
+    w_inv[..., 2, 1] = -sin_phi
+    w_inv[..., 2, 2] = cos_phi * cos_theta
     return w_inv
+
+
+def matvec(matrices, vectors) -> np.ndarray:
+    """Batched matrix-vector product (..., n, m) @ (..., m) -> (..., n)."""
+    return np.matmul(matrices, vectors[..., None])[..., 0]
 
 
 def state_derivative(x: np.ndarray, torque: np.ndarray, params: QuadrotorParams) -> np.ndarray:

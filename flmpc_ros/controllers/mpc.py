@@ -23,7 +23,7 @@ from scipy.linalg import expm
 from .base import AttitudeController, StepInfo
 from .qp import INFINITY, osqp_settings, PersistentQP
 from ..feedback import FeedbackLinearization
-from ..model import euler_rate_matrix, euler_rate_matrix_inverse, state_derivative
+from ..model import euler_rate_matrix_inverse, matvec, state_derivative
 from ..model import state_jacobians
 from ..prediction import hover_linearization, incremental_prediction, input_response
 from ..prediction import target_system, zoh
@@ -79,6 +79,7 @@ class IncrementalMPC(AttitudeController):
         """Store Z = P dz + I_bar z + H dV and the cost terms that follow from it."""
         self.p, self.i_bar, self.h = p, i_bar, h
         n = p.shape[1]
+        self._desired_stack = np.empty(self.np_ * n)
         self.n_state = n
         self.h_rates = h.reshape(self.np_, n, self.n_dv)[:, self.rate_rows, :]
         weighted = h.T * self.q_bar  # H' Q_bar
@@ -135,10 +136,11 @@ class IncrementalMPC(AttitudeController):
         current, desired, context = self._linearize(x, ref)
         if self.prev_state is None:
             self.prev_state = current.copy()
+        free = self._free_response(current, current - self.prev_state, context)
+        self._evaluate_maps(free, context)
+        if self.prev_input is None:  # first step: as if zero torque had been applied
             self.prev_input = self._input_from_torque(np.zeros(3), context)
-        delta = current - self.prev_state
-        free = self._free_response(current, delta, context)
-        self.q_vector[:self.n_dv] = self.weighted_h @ (free - np.tile(desired, self.np_))
+        self.q_vector[:self.n_dv] = self.weighted_h @ (free - self._stacked(desired))
         a_changed = self._constraints(free, context)
         self.qp.update(q=self.q_vector, lower=self.lower, upper=self.upper,
                        p_dense=self._hessian_update(), a_dense=self.a_dense if a_changed else None)
@@ -147,7 +149,7 @@ class IncrementalMPC(AttitudeController):
             plan, status = result.x[:self.n_dv], result.status
         else:
             self.failures += 1
-            plan = np.concatenate((self.plan[3:], np.zeros(3)))  # the previous plan, shifted
+            plan = self.shifted_plan()
             status = f'fallback ({result.status})'
         torque = self._torque_from_input(self.prev_input + plan[:3], context)
         if not np.all(np.isfinite(torque)):  # cannot happen with the guard; never publish NaN
@@ -164,9 +166,12 @@ class IncrementalMPC(AttitudeController):
     def _hessian_update(self):
         return None  # constant unless the model is re-linearized
 
+    def _evaluate_maps(self, free, context):
+        """Evaluate state-dependent maps once the free response is known (FLMPC)."""
+
     def _info(self, result, plan, free, desired, context, status):
         predicted = free + self.h @ plan
-        error = predicted - np.tile(desired, self.np_)
+        error = predicted - self._stacked(desired)
         cost = float(error @ (self.q_bar * error) + plan @ (self.r_bar * plan))
         attitude, rates = self._attitude_and_rates(predicted[:self.n_state])
         return StepInfo(
@@ -185,6 +190,18 @@ class IncrementalMPC(AttitudeController):
 
     def _free_response(self, current, delta, context):
         return self.p @ delta + self.i_bar @ current
+
+    def _stacked(self, desired):
+        """Return Z_d = (z_d, ..., z_d) over the horizon, without np.tile's overhead."""
+        self._desired_stack.reshape(self.np_, -1)[:] = desired
+        return self._desired_stack
+
+    def shifted_plan(self):
+        """Return the previous plan moved on by one step, with a zero last move."""
+        shifted = np.empty(self.n_dv)
+        shifted[:-3] = self.plan[3:]
+        shifted[-3:] = 0.0
+        return shifted
 
 
 class FLMPC(IncrementalMPC):
@@ -219,12 +236,34 @@ class FLMPC(IncrementalMPC):
 
     def _linearize(self, x, ref):
         z = self.fl.to_z(x)
-        theta, guard = self.fl.guarded_theta(z[2])
-        n, m = self.fl.n_and_m(z)
-        context = {'z': z, 'n': n, 'm': m, 'guard': guard,
-                   'm_inv': euler_rate_matrix_inverse(z[0], theta)}
         desired = np.array([ref[0], 0.0, ref[1], 0.0, ref[2], 0.0])
-        return z, desired, context
+        return z, desired, {'z': z}
+
+    def _evaluate_maps(self, free, context):
+        """
+        Evaluate N, M, M^-1 for the inputs at k+j and the rates at k+i, in one pass.
+
+        Held at the current state, or evaluated along the trajectory predicted from
+        the previous plan shifted by one step (the paper's M[k+i-1], N[k+i-1]).
+        """
+        z = context['z']
+        if self.along_horizon:
+            _, guard = self.fl.guarded_theta(z[2])  # the measured state obeys guard_mode
+            states = np.empty((self.np_ + 1, 6))
+            states[0] = z
+            states[1:] = (free + self.h @ self.shifted_plan()).reshape(self.np_, 6)
+            n, m, m_inv, _ = self.fl.maps(states, strict=False)
+            context.update(n=n[0], m=m[0], m_inv=m_inv[0], guard=guard,
+                           n_in=n[:self.nc], m_in=m[:self.nc], m_inv_in=m_inv[:self.nc],
+                           m_rate=m[1:], m_inv_rate=m_inv[1:])
+            return
+        n, m, m_inv, guard = self.fl.maps(z)
+        context.update(n=n, m=m, m_inv=m_inv, guard=guard,
+                       n_in=np.broadcast_to(n, (self.nc, 3)),
+                       m_in=np.broadcast_to(m, (self.nc, 3, 3)),
+                       m_inv_in=np.broadcast_to(m_inv, (self.nc, 3, 3)),
+                       m_rate=np.broadcast_to(m, (self.np_, 3, 3)),
+                       m_inv_rate=np.broadcast_to(m_inv, (self.np_, 3, 3)))
 
     def _torque_from_input(self, v, context):
         return self.quad.inertia * (context['m_inv'] @ (v - context['n']))
@@ -237,38 +276,14 @@ class FLMPC(IncrementalMPC):
         rates = euler_rate_matrix_inverse(z_next[0], theta) @ z_next[1::2]
         return z_next[0::2].copy(), rates
 
-    def _horizon_maps(self, free, context):
-        """
-        N, M, M^-1 for the inputs at k+j (Nc) and M, M^-1 for the rates at k+i (Np).
-
-        Held at the current state, or evaluated along the trajectory predicted from
-        the previous plan shifted by one step (the paper's M[k+i-1], N[k+i-1]).
-        """
-        if not self.along_horizon:
-            def held(a, count):
-                return np.broadcast_to(a, (count,) + a.shape)
-            return (held(context['n'], self.nc), held(context['m'], self.nc),
-                    held(context['m_inv'], self.nc), held(context['m'], self.np_),
-                    held(context['m_inv'], self.np_))
-        shifted = np.concatenate((self.plan[3:], np.zeros(3)))
-        guess = (free + self.h @ shifted).reshape(self.np_, 6)
-        states = np.vstack((context['z'][None], guess[:self.nc - 1]))
-        n, m = self.fl.n_and_m(states)
-        theta_in, _ = self.fl.guarded_theta(states[:, 2])
-        theta_rate, _ = self.fl.guarded_theta(guess[:, 2])
-        return (n, m, euler_rate_matrix_inverse(states[:, 0], theta_in),
-                euler_rate_matrix(guess[:, 0], theta_rate),
-                euler_rate_matrix_inverse(guess[:, 0], theta_rate))
-
     def _constraints(self, free, context):
-        n, m, m_inv, m_rate, m_inv_rate = self._horizon_maps(free, context)
         euler_rates = free.reshape(self.np_, 6)[:, 1::2]
         if self.exact:
-            return self._exact_constraints(n, m_inv, m_inv_rate, euler_rates)
-        v_a = np.einsum('jab,b->ja', m, self.u_min) + n
-        v_b = np.einsum('jab,b->ja', m, self.u_max) + n
-        r_a = np.einsum('iab,b->ia', m_rate, self.rate_min)
-        r_b = np.einsum('iab,b->ia', m_rate, self.rate_max)
+            return self._exact_constraints(context, euler_rates)
+        v_a = matvec(context['m_in'], self.u_min) + context['n_in']
+        v_b = matvec(context['m_in'], self.u_max) + context['n_in']
+        r_a = matvec(context['m_rate'], self.rate_min)
+        r_b = matvec(context['m_rate'], self.rate_max)
         # eq. 30-31 as boxes; min/max keeps each box non-empty where M has negative entries
         self._set_bounds((np.minimum(v_a, v_b) - self.prev_input).ravel(),
                          (np.maximum(v_a, v_b) - self.prev_input).ravel(),
@@ -276,14 +291,15 @@ class FLMPC(IncrementalMPC):
                          (np.maximum(r_a, r_b) - euler_rates).ravel())
         return False
 
-    def _exact_constraints(self, n, m_inv, m_inv_rate, euler_rates):
-        """u_min <= M^-1 (v - N) <= u_max and omega_min <= M^-1 Omega_dot <= omega_max."""
-        c_input = (self.tril[:, None, :, None] * m_inv[:, :, None, :]).reshape(
-            self.n_dv, self.n_dv)
-        offset = np.einsum('jab,jb->ja', m_inv, self.prev_input - n)
-        c_rate = np.einsum('iab,ibj->iaj', m_inv_rate, self.h_rates).reshape(-1, self.n_dv)
-        rate_offset = np.einsum('iab,ib->ia', m_inv_rate, euler_rates)
-        self._fill(c_input, c_rate)
+    def _exact_constraints(self, context, euler_rates):
+        """Map u_min <= M^-1 (v - N) <= u_max and omega_min <= M^-1 Omega_dot <= omega_max."""
+        m_inv, m_inv_rate = context['m_inv_in'], context['m_inv_rate']
+        self.a_dense[self.rows_input, :self.n_dv] = (
+            self.tril[:, None, :, None] * m_inv[:, :, None, :]).reshape(self.n_dv, self.n_dv)
+        c_rate = np.matmul(m_inv_rate, self.h_rates).reshape(-1, self.n_dv)
+        self._fill(None, c_rate)
+        offset = matvec(m_inv, self.prev_input - context['n_in'])
+        rate_offset = matvec(m_inv_rate, euler_rates)
         self._set_bounds((self.u_min - offset).ravel(), (self.u_max - offset).ravel(),
                          (self.rate_min - rate_offset).ravel(),
                          (self.rate_max - rate_offset).ravel())
