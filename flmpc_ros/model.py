@@ -8,6 +8,7 @@ the reproduction CLI and sim_node all call it.
 """
 
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
@@ -51,9 +52,43 @@ class QuadrotorParams:
 def gyroscopic_coupling(rates: np.ndarray, inertia: np.ndarray) -> np.ndarray:
     """Return sigma = ((Iy-Iz)/Ix q r, (Iz-Ix)/Iy r p, (Ix-Iy)/Iz p q); rates may be (..., 3)."""
     p, q, r = rates[..., 0], rates[..., 1], rates[..., 2]
-    ix, iy, iz = inertia
-    return np.stack(((iy - iz) / ix * q * r, (iz - ix) / iy * r * p, (ix - iy) / iz * p * q),
-                    axis=-1)
+    c1, c2, c3 = coupling_coefficients(inertia)
+    return np.stack((c1 * q * r, c2 * r * p, c3 * p * q), axis=-1)
+
+
+def coupling_coefficients(inertia):
+    """Return ((Iy-Iz)/Ix, (Iz-Ix)/Iy, (Ix-Iy)/Iz), the gyroscopic terms of eq. 2."""
+    ix, iy, iz = (float(value) for value in inertia)
+    return (iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz
+
+
+def euler_rate_entries(sin_phi, cos_phi, sin_theta, cos_theta):
+    """
+    Return the entries (w01, w02, w11, w12, w21, w22) of W; w00 = 1, the rest are 0.
+
+    Written for any scalar type with arithmetic (floats, numpy arrays, CasADi
+    symbols), so that every user of eq. 4 shares this one copy of it.
+    """
+    tan_t, sec_t = sin_theta / cos_theta, 1.0 / cos_theta
+    return (sin_phi * tan_t, cos_phi * tan_t, cos_phi, -sin_phi, sin_phi * sec_t,
+            cos_phi * sec_t)
+
+
+def attitude_dynamics(state, torque, inertia, sin, cos):
+    """
+    Return eq. 5, (phi', theta', psi', p', q', r'), for scalars of any type.
+
+    ``sin`` and ``cos`` come from the caller's library (math, numpy or CasADi);
+    the plant integrator and the benchmark's NMPC peers all evaluate this function.
+    """
+    phi, theta, _, p, q, r = state
+    w01, w02, w11, w12, w21, w22 = euler_rate_entries(sin(phi), cos(phi), sin(theta),
+                                                      cos(theta))
+    c1, c2, c3 = coupling_coefficients(inertia)
+    ix, iy, iz = (float(value) for value in inertia)
+    return (p + w01 * q + w02 * r, w11 * q + w12 * r, w21 * q + w22 * r,
+            c1 * q * r + torque[0] / ix, c2 * r * p + torque[1] / iy,
+            c3 * p * q + torque[2] / iz)
 
 
 def euler_rate_matrix(phi, theta) -> np.ndarray:
@@ -80,15 +115,10 @@ def attitude_trig(phi, theta):
 
 def euler_rate_matrix_from_trig(sin_phi, cos_phi, sin_theta, cos_theta) -> np.ndarray:
     """Build W from precomputed sines and cosines (see ``euler_rate_matrix``)."""
-    tan_t, sec_t = sin_theta / cos_theta, 1.0 / cos_theta
     w = np.zeros(np.shape(sin_phi) + (3, 3))
     w[..., 0, 0] = 1.0
-    w[..., 0, 1] = sin_phi * tan_t
-    w[..., 0, 2] = cos_phi * tan_t
-    w[..., 1, 1] = cos_phi
-    w[..., 1, 2] = -sin_phi
-    w[..., 2, 1] = sin_phi * sec_t
-    w[..., 2, 2] = cos_phi * sec_t
+    (w[..., 0, 1], w[..., 0, 2], w[..., 1, 1], w[..., 1, 2], w[..., 2, 1],
+     w[..., 2, 2]) = euler_rate_entries(sin_phi, cos_phi, sin_theta, cos_theta)
     return w
 
 
@@ -110,12 +140,12 @@ def matvec(matrices, vectors) -> np.ndarray:
 
 
 def state_derivative(x: np.ndarray, torque: np.ndarray, params: QuadrotorParams) -> np.ndarray:
-    """Right-hand side of eq. 5: (Omega_dot, omega_dot)."""
-    inertia = params.inertia
-    rates = x[3:6]
-    euler_dot = euler_rate_matrix(x[0], x[1]) @ rates
-    rates_dot = gyroscopic_coupling(rates, inertia) + np.asarray(torque, dtype=float) / inertia
-    return np.concatenate((euler_dot, rates_dot))
+    """Right-hand side of eq. 5: (Omega_dot, omega_dot), for one state."""
+    # plain floats and math: a 6-vector is too small for numpy's per-call overhead
+    values = attitude_dynamics(np.asarray(x, dtype=float).tolist(),
+                               np.asarray(torque, dtype=float).tolist(),
+                               (params.ixx, params.iyy, params.izz), math.sin, math.cos)
+    return np.array(values)
 
 
 def rk4_step(derivative, x: np.ndarray, dt: float) -> np.ndarray:
