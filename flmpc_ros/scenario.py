@@ -249,8 +249,13 @@ def axis_index(axis) -> int:
 
 
 def builtin_scenario_path(case) -> Path:
-    """Return the path of a shipped scenario: ``config/scenarios/case<n>.yaml``."""
-    return config_dir() / 'scenarios' / f'case{case}.yaml'
+    """
+    Return the path of a shipped scenario in ``config/scenarios/``.
+
+    ``case`` is a case number (2 -> ``case2.yaml``) or a file stem (``'case2_mismatch'``).
+    """
+    stem = f'case{case}' if isinstance(case, int) or str(case).isdigit() else str(case)
+    return config_dir() / 'scenarios' / f'{stem}.yaml'
 
 
 def load_scenario(path) -> Scenario:
