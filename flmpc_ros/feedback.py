@@ -21,6 +21,7 @@ from .model import (
     euler_rate_matrix_from_trig,
     euler_rate_matrix_inverse,
     euler_rate_matrix_inverse_from_trig,
+    euler_rates,
     gyroscopic_coupling,
     matvec,
     QuadrotorParams,
@@ -57,6 +58,8 @@ class FeedbackLinearization:
         if np.ndim(theta) == 0:  # the per-step case: plain floats are ~10x cheaper
             return self._guarded_scalar(float(theta), strict)
         theta = np.asarray(theta, dtype=float)
+        if not strict:  # predictions of finite states: clip, no checks
+            return np.clip(theta, -self.theta_guard, self.theta_guard), False
         if not np.all(np.isfinite(theta)):
             raise ValueError(f'theta must be finite, got {theta!r}')
         beyond = np.abs(theta) > self.theta_guard
@@ -81,6 +84,11 @@ class FeedbackLinearization:
     def to_z(self, x):
         """Plant state (..., 6) -> FL state z (..., 6); Omega_dot = W omega."""
         x = np.asarray(x, dtype=float)
+        if x.ndim == 1:  # one state, the per-step case: plain floats
+            phi, theta_raw, psi, p, q, r = x.tolist()
+            theta, _ = self._guarded_scalar(theta_raw, True)
+            phi_d, theta_d, psi_d = euler_rates(phi, theta, p, q, r, math.sin, math.cos)
+            return np.array((phi, phi_d, theta_raw, theta_d, psi, psi_d))
         theta, _ = self.guarded_theta(x[..., 1])
         z = np.empty(x.shape)
         z[..., 0::2] = x[..., 0:3]
@@ -108,13 +116,11 @@ class FeedbackLinearization:
         m_inv = euler_rate_matrix_inverse_from_trig(*trig)
         sigma = gyroscopic_coupling(matvec(m_inv, z[..., 1::2]), self.inertia)
         tan_t, sec_t = trig[2] / trig[3], 1.0 / trig[3]
-        w_dot_omega = np.stack((
-            theta_d * (phi_d * tan_t + psi_d * sec_t),
-            -phi_d * psi_d * trig[3],
-            theta_d * (phi_d * sec_t + psi_d * tan_t)), axis=-1)
         k = self.gains
-        n = w_dot_omega + matvec(m, sigma) + np.stack(
-            (phi + k[0] * phi_d, theta_raw + k[1] * theta_d, psi + k[2] * psi_d), axis=-1)
+        n = matvec(m, sigma)  # W (sigma) part of f, then W_dot omega and the target terms
+        n[..., 0] += theta_d * (phi_d * tan_t + psi_d * sec_t) + phi + k[0] * phi_d
+        n[..., 1] += -phi_d * psi_d * trig[3] + theta_raw + k[1] * theta_d
+        n[..., 2] += theta_d * (phi_d * sec_t + psi_d * tan_t) + psi + k[2] * psi_d
         return n, m, m_inv, guard
 
     def n_and_m(self, z):

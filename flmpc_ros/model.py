@@ -74,6 +74,26 @@ def euler_rate_entries(sin_phi, cos_phi, sin_theta, cos_theta):
             cos_phi * sec_t)
 
 
+def euler_rates(phi, theta, p, q, r, sin, cos):
+    """Return Omega_dot = W(phi, theta) omega (eq. 4) for scalars of any type."""
+    w01, w02, w11, w12, w21, w22 = euler_rate_entries(sin(phi), cos(phi), sin(theta),
+                                                      cos(theta))
+    return p + w01 * q + w02 * r, w11 * q + w12 * r, w21 * q + w22 * r
+
+
+def euler_rate_inverse_entries(sin_phi, cos_phi, sin_theta, cos_theta):
+    """Return the entries (v02, v11, v12, v21, v22) of W^-1; v00 = 1, the rest are 0."""
+    return -sin_theta, cos_phi, sin_phi * cos_theta, -sin_phi, cos_phi * cos_theta
+
+
+def body_rates(phi, theta, phi_dot, theta_dot, psi_dot, sin, cos):
+    """Return omega = W^-1(phi, theta) Omega_dot for scalars of any type."""
+    v02, v11, v12, v21, v22 = euler_rate_inverse_entries(sin(phi), cos(phi), sin(theta),
+                                                         cos(theta))
+    return phi_dot + v02 * psi_dot, v11 * theta_dot + v12 * psi_dot, \
+        v21 * theta_dot + v22 * psi_dot
+
+
 def attitude_dynamics(state, torque, inertia, sin, cos):
     """
     Return eq. 5, (phi', theta', psi', p', q', r'), for scalars of any type.
@@ -82,13 +102,10 @@ def attitude_dynamics(state, torque, inertia, sin, cos):
     the plant integrator and the benchmark's NMPC peers all evaluate this function.
     """
     phi, theta, _, p, q, r = state
-    w01, w02, w11, w12, w21, w22 = euler_rate_entries(sin(phi), cos(phi), sin(theta),
-                                                      cos(theta))
     c1, c2, c3 = coupling_coefficients(inertia)
     ix, iy, iz = (float(value) for value in inertia)
-    return (p + w01 * q + w02 * r, w11 * q + w12 * r, w21 * q + w22 * r,
-            c1 * q * r + torque[0] / ix, c2 * r * p + torque[1] / iy,
-            c3 * p * q + torque[2] / iz)
+    return euler_rates(phi, theta, p, q, r, sin, cos) + (
+        c1 * q * r + torque[0] / ix, c2 * r * p + torque[1] / iy, c3 * p * q + torque[2] / iz)
 
 
 def euler_rate_matrix(phi, theta) -> np.ndarray:
@@ -126,11 +143,8 @@ def euler_rate_matrix_inverse_from_trig(sin_phi, cos_phi, sin_theta, cos_theta) 
     """Build W^-1 from precomputed sines and cosines."""
     w_inv = np.zeros(np.shape(sin_phi) + (3, 3))
     w_inv[..., 0, 0] = 1.0
-    w_inv[..., 0, 2] = -sin_theta
-    w_inv[..., 1, 1] = cos_phi
-    w_inv[..., 1, 2] = sin_phi * cos_theta
-    w_inv[..., 2, 1] = -sin_phi
-    w_inv[..., 2, 2] = cos_phi * cos_theta
+    (w_inv[..., 0, 2], w_inv[..., 1, 1], w_inv[..., 1, 2], w_inv[..., 2, 1],
+     w_inv[..., 2, 2]) = euler_rate_inverse_entries(sin_phi, cos_phi, sin_theta, cos_theta)
     return w_inv
 
 

@@ -15,6 +15,7 @@ form). The linear penalty on s makes it an exact penalty: the rate bounds hold
 exactly whenever they can, and the QP never becomes infeasible through them.
 """
 
+import math
 import time
 
 import numpy as np
@@ -23,14 +24,13 @@ from scipy.linalg import expm
 from .base import AttitudeController, StepInfo
 from .qp import INFINITY, osqp_settings, PersistentQP
 from ..feedback import FeedbackLinearization
-from ..model import euler_rate_matrix_inverse, matvec, state_derivative
+from ..model import body_rates, matvec, state_derivative
 from ..model import state_jacobians
 from ..prediction import hover_linearization, incremental_prediction, input_response
 from ..prediction import target_system, zoh
 
 # Structural non-zeros of W^-1(phi, theta) = [[1, 0, -s_t], [0, c_p, s_p c_t], [0, -s_p, c_p c_t]].
 W_INV_PATTERN = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 1.0, 1.0]])
-ACTIVE_TOLERANCE = 1e-5
 
 
 class IncrementalMPC(AttitudeController):
@@ -181,12 +181,9 @@ class IncrementalMPC(AttitudeController):
             predicted_attitude=attitude, predicted_rates=rates, cost=cost)
 
     def _count_active(self, result):
+        # OSQP's projection leaves the dual of an inactive row exactly 0
         rows = slice(0, self.n_rows - 3) if self.soft else slice(0, self.n_rows)
-        values = self.a_dense[rows] @ result.x
-        lo, hi = self.lower[rows], self.upper[rows]
-        near_lo = (lo > -INFINITY) & (values - lo <= ACTIVE_TOLERANCE * (1.0 + np.abs(lo)))
-        near_hi = (hi < INFINITY) & (hi - values <= ACTIVE_TOLERANCE * (1.0 + np.abs(hi)))
-        return int(np.count_nonzero(near_lo | near_hi))
+        return int(np.count_nonzero(result.y[rows]))
 
     def _free_response(self, current, delta, context):
         return self.p @ delta + self.i_bar @ current
@@ -272,9 +269,10 @@ class FLMPC(IncrementalMPC):
         return context['n'] + context['m'] @ (torque / self.quad.inertia)
 
     def _attitude_and_rates(self, z_next):
-        theta, _ = self.fl.guarded_theta(z_next[2])
-        rates = euler_rate_matrix_inverse(z_next[0], theta) @ z_next[1::2]
-        return z_next[0::2].copy(), rates
+        phi, phi_d, theta, theta_d, _, psi_d = z_next.tolist()
+        theta, _ = self.fl.guarded_theta(theta, strict=False)
+        rates = body_rates(phi, theta, phi_d, theta_d, psi_d, math.sin, math.cos)
+        return z_next[0::2].copy(), np.array(rates)
 
     def _constraints(self, free, context):
         euler_rates = free.reshape(self.np_, 6)[:, 1::2]
