@@ -38,6 +38,7 @@ setup(
             'reproduce = flmpc_ros.reproduce:main',
             'flmpc-reproduce = flmpc_ros.reproduce:main',
             'flmpc-bench = flmpc_ros.bench:main',
+            'controller = flmpc_ros.nodes.controller:main',
         ],
     },
 )

@@ -1,0 +1,554 @@
+"""
+The attitude controller node: state and setpoint in, body torque out.
+
+A thin adapter around ``flmpc_ros.controllers``: every frame conversion is
+``flmpc_ros.frames``, every topic name and QoS is ``flmpc_ros.topics``, every
+controller parameter is ``flmpc_ros.config.CONTROLLER_SCHEMA``. No control math
+lives here.
+
+Behaviour in brief:
+
+- Before the first setpoint the node holds the vehicle level at the yaw of the
+  first state it receives (reference (0, 0, psi_first)).
+- Each step uses the latest state only. No state, or a state older than
+  ``state_timeout_s`` on the node clock, gives zero torque (the safe output)
+  and an ERROR diagnostic; control resumes by itself when state returns.
+- The torque command carries the header stamp of the state it answers, so a
+  lockstep simulator can match command to state; safe outputs sent because the
+  state is stale carry the node clock's time instead.
+- Malformed inputs are dropped and counted per reason; nothing non-finite is
+  ever published.
+- Parameter changes are validated as a whole set and applied without restart
+  (the controller is rebuilt, subscriptions and timers recreated as needed).
+  ROS's SetParameters service applies its parameters one at a time; change
+  coupled ones (prediction_horizon with control_horizon, torque_min with
+  torque_max) with SetParametersAtomically.
+"""
+
+import argparse
+from collections import Counter, deque
+from dataclasses import dataclass
+import sys
+from typing import Optional
+
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.time import Time
+from sensor_msgs.msg import Imu
+
+from .params import constraint_text, declare_schema, schema_changes
+from .. import frames, topics
+from ..config import (
+    CONTROLLER_SCHEMA, load_controller_settings, load_quadrotor_params, ParamSpec, Settings)
+from ..controllers import make_controller
+
+NODE_NAME = 'controller'
+BODY_FRAME = 'base_link'
+WORLD_FRAME = 'map'
+SOLVE_WINDOW = 1000  # steps in the rolling solve-time statistics
+
+NODE_SCHEMA = (
+    ParamSpec('state_input', 'str', '-',
+              'imu: sensor_msgs/Imu on state/imu; split: QuaternionStamped on '
+              'state/attitude plus Vector3Stamped on state/rates',
+              choices=('imu', 'split')),
+    ParamSpec('setpoint_input', 'str', '-',
+              'euler: Vector3Stamped REP 103 roll, pitch, yaw on setpoint/euler; '
+              'quaternion: QuaternionStamped on setpoint/attitude',
+              choices=('euler', 'quaternion')),
+    ParamSpec('loop_mode', 'str', '-',
+              'timer: one step every ts on the node clock; per_state: one step per '
+              'state message (lockstep simulation)',
+              choices=('timer', 'per_state')),
+    ParamSpec('state_timeout_s', 'float', 's',
+              'a state older than this gives zero torque and an ERROR diagnostic',
+              0.0, 10.0, low_open=True),
+    ParamSpec('reliable_state', 'bool', '-',
+              'reliable QoS on the state topics (lockstep); false: sensor-data QoS'),
+    ParamSpec('diagnostics_period_s', 'float', 's', 'period of the /diagnostics report',
+              0.0, 60.0, low_open=True),
+)
+NODE_DEFAULTS = {
+    'state_input': 'imu',
+    'setpoint_input': 'euler',
+    'loop_mode': 'timer',
+    'state_timeout_s': 0.1,
+    'reliable_state': False,
+    'diagnostics_period_s': 1.0,
+}
+
+
+@dataclass
+class Latest:
+    """A converted input with the header stamp it carried and when it arrived."""
+
+    value: np.ndarray
+    stamp: TimeMsg
+    received: Time
+
+
+class StepStats:
+    """Counters and rolling solve times for the diagnostics report (no ROS in here)."""
+
+    def __init__(self, window: int = SOLVE_WINDOW):
+        self.solve_ms = deque(maxlen=window)
+        self.steps = 0
+        self.fallbacks = 0
+        self.safe_outputs = 0
+        self.controller_errors = 0
+        self.non_finite_outputs = 0
+        self.rejected = Counter()
+        self.last_status = 'no step yet'
+
+    def record_step(self, info):
+        """Count one controller step and its solve time."""
+        self.steps += 1
+        self.fallbacks += int(info.fallback_used)
+        self.solve_ms.append(1e3 * info.solve_time_s)
+        self.last_status = info.status
+
+    def record_safe(self, reason: str):
+        """Count one safe (zero-torque) output."""
+        self.safe_outputs += 1
+        self.last_status = f'safe output: {reason}'
+
+    def solve_summary(self) -> dict:
+        """Mean, median, p99 and max solve time in ms over the window (nan before any step)."""
+        if not self.solve_ms:
+            return {key: float('nan') for key in ('mean', 'p50', 'p99', 'max')}
+        times = np.fromiter(self.solve_ms, dtype=float)
+        p50, p99 = np.percentile(times, [50.0, 99.0])
+        return {'mean': times.mean(), 'p50': p50, 'p99': p99, 'max': times.max()}
+
+    def problems(self) -> tuple:
+        """Return the counters whose growth makes a report WARN."""
+        return (self.fallbacks, self.controller_errors, self.non_finite_outputs,
+                sum(self.rejected.values()))
+
+
+def _newer(a: TimeMsg, b: TimeMsg) -> TimeMsg:
+    return a if Time.from_msg(a).nanoseconds >= Time.from_msg(b).nanoseconds else b
+
+
+def _older(a: Time, b: Time) -> Time:
+    return a if a.nanoseconds <= b.nanoseconds else b
+
+
+def _rejection_kind(numbers) -> str:
+    # frames raises ValueError only for non-finite numbers or a zero/non-unit quaternion
+    return 'non_finite' if not np.all(np.isfinite(numbers)) else 'bad_quaternion'
+
+
+def _quaternion(q) -> list:
+    return [q.x, q.y, q.z, q.w]
+
+
+def _vector(v) -> list:
+    return [v.x, v.y, v.z]
+
+
+class ControllerNode(Node):
+    """ROS 2 adapter for one ``AttitudeController``; see the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        controller_values = declare_schema(
+            self, CONTROLLER_SCHEMA, load_controller_settings().raw())
+        node_values = declare_schema(self, NODE_SCHEMA, NODE_DEFAULTS)
+        # Validate the start-up values exactly as a runtime change would be.
+        self._settings = load_controller_settings(overrides=controller_values)
+        self._node_settings = Settings(NODE_SCHEMA, node_values)
+        self._quad = load_quadrotor_params()
+        self._controller = self._build(self._settings)
+        self._failures_before = 0  # solver failures of controllers replaced at runtime
+        self._stats = StepStats()
+        self._problems_reported = self._stats.problems()
+        self._state: Optional[Latest] = None
+        self._parts = {}  # split input: 'attitude' / 'rates' -> Latest
+        self._fresh_parts = set()
+        self._reference = None
+        self._reference_source = 'none'
+        self._pending = None
+        self._make_publishers()
+        self._state_subs, self._setpoint_sub = [], None
+        self._loop_timer = self._diagnostics_timer = None
+        self._wire(state=True, setpoint=True, loop=True, diagnostics=True)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self.get_logger().info(
+            f"{self._settings['controller_type']} at ts={self._settings['ts']} s, "
+            f"state_input={self._option('state_input')}, loop_mode={self._option('loop_mode')}")
+
+    # ----- set-up -------------------------------------------------------------------------
+
+    def _option(self, name):
+        return self._node_settings[name]
+
+    def _build(self, settings):
+        return make_controller(settings['controller_type'], settings, self._quad)
+
+    def _make_publishers(self):
+        self._torque_pub = self.create_publisher(
+            WrenchStamped, topics.TORQUE_COMMAND, topics.qos(topics.TORQUE_COMMAND))
+        self._attitude_pub = self.create_publisher(
+            QuaternionStamped, topics.ATTITUDE_TARGET, topics.qos(topics.ATTITUDE_TARGET))
+        self._rate_pub = self.create_publisher(
+            Vector3Stamped, topics.RATE_TARGET, topics.qos(topics.RATE_TARGET))
+        self._diagnostics_pub = self.create_publisher(
+            DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
+
+    def _wire(self, state=False, setpoint=False, loop=False, diagnostics=False):
+        """(Re)create the subscriptions and timers whose parameters changed."""
+        if state:
+            self._subscribe_state()
+        if setpoint:
+            self._subscribe_setpoint()
+        if loop:
+            if self._loop_timer is not None:
+                self.destroy_timer(self._loop_timer)
+            # per_state mode still needs the timer: it is the watchdog there
+            self._loop_timer = self.create_timer(self._settings['ts'], self._on_tick)
+        if diagnostics:
+            if self._diagnostics_timer is not None:
+                self.destroy_timer(self._diagnostics_timer)
+            self._diagnostics_timer = self.create_timer(
+                self._option('diagnostics_period_s'), self._publish_diagnostics)
+
+    def _subscribe_state(self):
+        for subscription in self._state_subs:
+            self.destroy_subscription(subscription)
+        self._parts, self._fresh_parts = {}, set()
+        if self._option('state_input') == 'imu':
+            wanted = ((Imu, topics.STATE_IMU, self._on_imu),)
+        else:
+            wanted = ((QuaternionStamped, topics.STATE_ATTITUDE, self._on_attitude),
+                      (Vector3Stamped, topics.STATE_RATES, self._on_rates))
+        reliable = self._option('reliable_state')
+        self._state_subs = [
+            self.create_subscription(msg_type, topic, callback,
+                                     topics.qos(topic, reliable_state=reliable))
+            for msg_type, topic, callback in wanted]
+
+    def _subscribe_setpoint(self):
+        if self._setpoint_sub is not None:
+            self.destroy_subscription(self._setpoint_sub)
+        if self._option('setpoint_input') == 'euler':
+            msg_type, topic, callback = (
+                Vector3Stamped, topics.SETPOINT_EULER, self._on_setpoint_euler)
+        else:
+            msg_type, topic, callback = (
+                QuaternionStamped, topics.SETPOINT_ATTITUDE, self._on_setpoint_quaternion)
+        self._setpoint_sub = self.create_subscription(
+            msg_type, topic, callback, topics.qos(topic))
+
+    # ----- inputs -------------------------------------------------------------------------
+
+    def _reject(self, source: str, error, numbers=None, kind=None):
+        reason = f'{source}_{kind or _rejection_kind(numbers)}'
+        self._stats.rejected[reason] += 1
+        self.get_logger().warning(f'rejected {source}: {error}', throttle_duration_sec=1.0)
+
+    def _on_imu(self, msg: Imu):
+        # sensor_msgs/Imu: covariance[0] = -1 means the field holds no estimate
+        if msg.orientation_covariance[0] == -1.0 or msg.angular_velocity_covariance[0] == -1.0:
+            self._reject('state', 'Imu without orientation or angular velocity',
+                         kind='missing_field')
+            return
+        q, rates = _quaternion(msg.orientation), _vector(msg.angular_velocity)
+        try:
+            state = frames.ros_imu_to_core_state(q, rates)
+        except ValueError as error:
+            self._reject('state', error, q + rates)
+            return
+        self._accept_state(Latest(state, msg.header.stamp, self.get_clock().now()), True)
+
+    def _on_attitude(self, msg: QuaternionStamped):
+        q = _quaternion(msg.quaternion)
+        try:
+            euler = frames.ros_quaternion_to_core_euler(q)
+        except ValueError as error:
+            self._reject('state', error, q)
+            return
+        self._accept_part('attitude', Latest(euler, msg.header.stamp, self.get_clock().now()))
+
+    def _on_rates(self, msg: Vector3Stamped):
+        rates = _vector(msg.vector)
+        try:
+            rates_frd = frames.body_flu_to_frd(frames.checked_vector(rates, 'angular velocity'))
+        except ValueError as error:
+            self._reject('state', error, rates)
+            return
+        self._accept_part('rates', Latest(rates_frd, msg.header.stamp, self.get_clock().now()))
+
+    def _accept_part(self, name: str, part: Latest):
+        """Combine the split attitude and rates into one state once both have arrived."""
+        self._parts[name] = part
+        self._fresh_parts.add(name)
+        if len(self._parts) < 2:
+            return
+        attitude, rates = self._parts['attitude'], self._parts['rates']
+        # the older part decides staleness; the newer stamp names the state it completes
+        state = Latest(np.concatenate((attitude.value, rates.value)),
+                       _newer(attitude.stamp, rates.stamp),
+                       _older(attitude.received, rates.received))
+        complete = len(self._fresh_parts) == 2
+        if complete:
+            self._fresh_parts.clear()
+        self._accept_state(state, complete)
+
+    def _accept_state(self, state: Latest, complete: bool):
+        self._state = state
+        if self._reference is None:
+            self._reference = np.array([0.0, 0.0, state.value[2]])
+            self._reference_source = 'hold level at first yaw'
+        if complete and self._option('loop_mode') == 'per_state':
+            self._step()
+
+    def _on_setpoint_euler(self, msg: Vector3Stamped):
+        rpy = _vector(msg.vector)
+        try:
+            self._set_reference(frames.ros_rpy_to_core_euler(rpy))
+        except ValueError as error:
+            self._reject('setpoint', error, rpy)
+
+    def _on_setpoint_quaternion(self, msg: QuaternionStamped):
+        q = _quaternion(msg.quaternion)
+        try:
+            self._set_reference(frames.ros_quaternion_to_core_euler(q))
+        except ValueError as error:
+            self._reject('setpoint', error, q)
+
+    def _set_reference(self, euler):
+        self._reference = euler
+        self._reference_source = 'setpoint'
+
+    # ----- the loop -----------------------------------------------------------------------
+
+    def _state_age(self) -> float:
+        if self._state is None:
+            return float('inf')
+        return (self.get_clock().now() - self._state.received).nanoseconds * 1e-9
+
+    def _state_is_stale(self) -> bool:
+        # a negative age means the clock jumped back (simulation reset): not trusted either
+        return not 0.0 <= self._state_age() <= self._option('state_timeout_s')
+
+    def _on_tick(self):
+        if self._option('loop_mode') == 'timer':
+            self._step()
+        elif self._state_is_stale():
+            self._publish_safe('state stale', self.get_clock().now().to_msg())
+
+    def _step(self):
+        if self._state_is_stale():
+            self._publish_safe('state stale', self.get_clock().now().to_msg())
+            return
+        state = self._state
+        try:
+            torque, info = self._controller.step(state.value, self._reference)
+        except ValueError as error:
+            self._stats.controller_errors += 1
+            self.get_logger().error(f'controller step failed: {error}',
+                                    throttle_duration_sec=1.0)
+            self._publish_safe('controller error', state.stamp)
+            return
+        self._stats.record_step(info)
+        self._publish_outputs(torque, info, state.stamp)
+
+    def _publish_outputs(self, torque, info, stamp: TimeMsg):
+        torque_flu = frames.body_frd_to_flu(torque)
+        attitude = frames.core_euler_to_ros_quaternion(info.predicted_attitude)
+        rates_flu = frames.body_frd_to_flu(info.predicted_rates)
+        if not all(np.all(np.isfinite(v)) for v in (torque_flu, attitude, rates_flu)):
+            self._stats.non_finite_outputs += 1
+            self._publish_safe('non-finite output', stamp)
+            return
+        self._publish_torque(torque_flu, stamp)
+        target = QuaternionStamped()
+        target.header.stamp, target.header.frame_id = stamp, WORLD_FRAME
+        target.quaternion.x, target.quaternion.y, target.quaternion.z, target.quaternion.w = (
+            float(v) for v in attitude)
+        self._attitude_pub.publish(target)
+        rate = Vector3Stamped()
+        rate.header.stamp, rate.header.frame_id = stamp, BODY_FRAME
+        rate.vector.x, rate.vector.y, rate.vector.z = (float(v) for v in rates_flu)
+        self._rate_pub.publish(rate)
+
+    def _publish_torque(self, torque_flu, stamp: TimeMsg):
+        msg = WrenchStamped()
+        msg.header.stamp, msg.header.frame_id = stamp, BODY_FRAME
+        msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (
+            float(v) for v in torque_flu)
+        self._torque_pub.publish(msg)
+
+    def _publish_safe(self, reason: str, stamp: TimeMsg):
+        self._stats.record_safe(reason)
+        self._publish_torque(np.zeros(3), stamp)
+
+    # ----- parameters ---------------------------------------------------------------------
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        """Validate the whole new set and build its controller; refuse with the reason."""
+        self._pending = None
+        controller_changes = schema_changes(parameters, CONTROLLER_SCHEMA)
+        node_changes = schema_changes(parameters, NODE_SCHEMA)
+        if not controller_changes and not node_changes:
+            return SetParametersResult(successful=True)
+        try:
+            settings = self._settings.updated(controller_changes)
+            node_settings = self._node_settings.updated(node_changes)
+        except ValueError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        controller = None
+        if controller_changes:
+            try:
+                controller = self._build(settings)
+            except Exception as error:  # noqa: BLE001 - any build failure refuses the change
+                return SetParametersResult(
+                    successful=False, reason=f'cannot build the controller: {error}')
+        self._pending = (settings, node_settings, controller)
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, parameters):
+        # Commit only here: rclpy may still refuse the set in a later on-set callback.
+        if self._pending is None:
+            return
+        (settings, node_settings, controller), self._pending = self._pending, None
+        old, old_node = self._settings, self._node_settings
+        self._settings, self._node_settings = settings, node_settings
+        if controller is not None:
+            self._failures_before += self._controller.failures
+            self._controller = controller
+
+        def changed(*names):
+            return any(old_node[n] != node_settings[n] for n in names)
+
+        self._wire(state=changed('state_input', 'reliable_state'),
+                   setpoint=changed('setpoint_input'),
+                   loop=old['ts'] != settings['ts'],
+                   diagnostics=changed('diagnostics_period_s'))
+        self.get_logger().info('parameters updated: ' + ', '.join(p.name for p in parameters))
+
+    # ----- diagnostics --------------------------------------------------------------------
+
+    def _level_and_message(self):
+        problems = self._stats.problems()
+        grew = [now > before for now, before in zip(problems, self._problems_reported)]
+        self._problems_reported = problems
+        if self._state_is_stale():
+            detail = 'no state received' if self._state is None else \
+                f'age {self._state_age():.3f} s'
+            return DiagnosticStatus.ERROR, f'state stale ({detail})'
+        if any(grew):
+            names = ('solver fallback', 'controller error', 'non-finite output',
+                     'rejected input')
+            return DiagnosticStatus.WARN, ', '.join(n for n, g in zip(names, grew) if g)
+        return DiagnosticStatus.OK, 'running'
+
+    def _diagnostic_values(self) -> dict:
+        stats = self._stats
+        solve = stats.solve_summary()
+        values = {
+            'controller_type': self._settings['controller_type'],
+            'steps': stats.steps,
+            **{f'solve_ms_{key}': f'{value:.4f}' for key, value in solve.items()},
+            'last_status': stats.last_status,
+            'solver_failures': self._failures_before + self._controller.failures,
+            'rejected_inputs': sum(stats.rejected.values()),
+            **{f'rejected_inputs.{reason}': count for reason, count in stats.rejected.items()},
+            'state_age_s': f'{self._state_age():.4f}',
+            'safe_output_count': stats.safe_outputs,
+            'controller_errors': stats.controller_errors,
+            'non_finite_outputs': stats.non_finite_outputs,
+            'reference_source': self._reference_source,
+        }
+        return {key: str(value) for key, value in values.items()}
+
+    def _publish_diagnostics(self):
+        status = DiagnosticStatus()
+        status.name = f'{self.get_fully_qualified_name()}: attitude controller'
+        status.hardware_id = 'flmpc_ros'
+        status.level, status.message = self._level_and_message()
+        status.values = [KeyValue(key=k, value=v) for k, v in self._diagnostic_values().items()]
+        report = DiagnosticArray()
+        report.header.stamp = self.get_clock().now().to_msg()
+        report.status = [status]
+        self._diagnostics_pub.publish(report)
+
+
+# ----- command line -----------------------------------------------------------------------
+
+
+def strip_ros_args(args):
+    """Drop the ``--ros-args ... [--]`` sections, which belong to rclpy."""
+    kept, in_ros = [], False
+    for arg in args:
+        if arg == '--ros-args':
+            in_ros = True
+        elif in_ros and arg == '--':
+            in_ros = False
+        elif not in_ros:
+            kept.append(arg)
+    return kept
+
+
+def _parameter_help() -> str:
+    defaults = {**load_controller_settings().raw(), **NODE_DEFAULTS}
+    lines = ['parameters (set with --ros-args -p name:=value or --params-file FILE):']
+    for spec in NODE_SCHEMA + CONTROLLER_SCHEMA:
+        value = defaults[spec.name]
+        shown = list(value) if isinstance(value, tuple) else value
+        lines.append(f'  {spec.name} = {shown!r}  (valid: {constraint_text(spec)})')
+        lines.append(f'      {spec.description}')
+    return '\n'.join(lines)
+
+
+def parse_command_line(argv):
+    """Handle ``--help`` (and reject unknown options) before ROS starts."""
+    parser = argparse.ArgumentParser(
+        prog=NODE_NAME,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=(
+            'flmpc_ros attitude controller node. Subscribes to '
+            f'{topics.STATE_IMU} (or {topics.STATE_ATTITUDE} + {topics.STATE_RATES}) and '
+            f'{topics.SETPOINT_EULER} (or {topics.SETPOINT_ATTITUDE}); publishes '
+            f'{topics.TORQUE_COMMAND}, {topics.ATTITUDE_TARGET}, {topics.RATE_TARGET} '
+            f'and {topics.DIAGNOSTICS}.\n\nusage with ROS arguments:\n'
+            f'  {NODE_NAME} --ros-args --params-file config/flmpc.yaml -p loop_mode:=per_state'),
+        epilog=_parameter_help())
+    return parser.parse_args(strip_ros_args(argv[1:]))
+
+
+def main(args=None):
+    """Run the node; ``args`` is a full argv (program name first), default ``sys.argv``."""
+    argv = list(sys.argv if args is None else args)
+    parse_command_line(argv)
+    rclpy.init(args=argv)
+    try:
+        node = ControllerNode()
+    except (ValueError, ParameterException) as error:
+        rclpy.logging.get_logger(NODE_NAME).fatal(f'invalid parameters: {error}')
+        rclpy.try_shutdown()
+        return 1
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # Ctrl-C or SIGTERM: a normal way to stop
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,425 @@
+"""
+The controller node as an installed executable, over real DDS.
+
+Each test starts ``$VIRTUAL_ENV/lib/flmpc_ros/controller`` on its own
+ROS_DOMAIN_ID (120-127), LOCALHOST discovery only, and talks to it from an
+rclpy node in the test process.
+"""
+
+import math
+import os
+import subprocess
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from flmpc_ros import frames, topics
+from flmpc_ros.config import load_controller_settings, load_quadrotor_params
+from flmpc_ros.controllers import make_controller
+from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
+import numpy as np
+import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from ros_helpers import executable, read_log, ros_environment, stop
+from ros_helpers import ros_client_factory_fixture, ros_processes_fixture  # noqa: F401
+from sensor_msgs.msg import Imu
+
+pytestmark = pytest.mark.integration
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+SETTINGS = load_controller_settings()
+QUAD = load_quadrotor_params()
+TS = SETTINGS['ts']
+STATE_TIMEOUT = 0.1  # the node's default state_timeout_s
+FAST_DIAGNOSTICS = {'diagnostics_period_s': 0.2}
+START_TIMEOUT = 20.0  # node start-up plus DDS discovery
+# test-side subscriptions keep everything: a reliable keep-last 10 could drop on a slow spin
+KEEP_ALL = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+DIAGNOSTIC_KEYS = (
+    'controller_type', 'steps', 'solve_ms_mean', 'solve_ms_p50', 'solve_ms_p99',
+    'solve_ms_max', 'last_status', 'solver_failures', 'rejected_inputs', 'state_age_s',
+    'safe_output_count')
+LEVEL_QUAT = (0.0, 0.0, 0.0, 1.0)  # level, facing east (ROS yaw 0)
+AT_REST = (0.0, 0.0, 0.0)
+
+
+# ----- helpers -------------------------------------------------------------------------------
+
+
+def stamp_ns(stamp) -> int:
+    return Time.from_msg(stamp).nanoseconds
+
+
+def torque_of(msg: WrenchStamped) -> np.ndarray:
+    t = msg.wrench.torque
+    return np.array([t.x, t.y, t.z])
+
+
+def imu_msg(ros, q_xyzw=LEVEL_QUAT, rates_flu=AT_REST) -> Imu:
+    msg = Imu()
+    msg.header.stamp = ros.node.get_clock().now().to_msg()
+    msg.header.frame_id = 'base_link'
+    o = msg.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in q_xyzw)
+    w = msg.angular_velocity
+    w.x, w.y, w.z = (float(v) for v in rates_flu)
+    return msg
+
+
+def vector_msg(ros, values) -> Vector3Stamped:
+    msg = Vector3Stamped()
+    msg.header.stamp = ros.node.get_clock().now().to_msg()
+    msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in values)
+    return msg
+
+
+def quaternion_msg(ros, q_xyzw, stamp=None) -> QuaternionStamped:
+    msg = QuaternionStamped()
+    msg.header.stamp = stamp or ros.node.get_clock().now().to_msg()
+    q = msg.quaternion
+    q.x, q.y, q.z, q.w = (float(v) for v in q_xyzw)
+    return msg
+
+
+def our_status(report: DiagnosticArray, name='/controller'):
+    for status in report.status:
+        if status.name == f'{name}: attitude controller':
+            return status
+    return None
+
+
+def status_values(status) -> dict:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def latest_status(reports):
+    statuses = [our_status(r) for r in reports]
+    statuses = [s for s in statuses if s is not None]
+    return statuses[-1] if statuses else None
+
+
+def wait_for_status(ros, reports, predicate, timeout=5.0):
+    """Spin until the latest diagnostic status satisfies ``predicate``; return it."""
+    def ok():
+        status = latest_status(reports)
+        return status is not None and predicate(status)
+
+    assert ros.spin_until(ok, timeout), f'last status: {latest_status(reports)}'
+    return latest_status(reports)
+
+
+def assert_all_finite_and_bounded(commands):
+    assert commands
+    for msg in commands:
+        torque_frd = frames.body_flu_to_frd(torque_of(msg))
+        assert np.all(np.isfinite(torque_frd)), msg
+        assert np.all(torque_frd >= SETTINGS['torque_min'] - 1e-9), msg
+        assert np.all(torque_frd <= SETTINGS['torque_max'] + 1e-9), msg
+        assert msg.header.frame_id == 'base_link'
+
+
+class Session:
+    """The node under test and the test-side endpoints for one test."""
+
+    def __init__(self, ros_processes, ros_client_factory, domain_id, **params):
+        self.proc = ros_processes('controller', domain_id,
+                                  params={**FAST_DIAGNOSTICS, **params})
+        self.ros = ros = ros_client_factory(domain_id)
+        self.commands = ros.collect(topics.TORQUE_COMMAND, WrenchStamped, KEEP_ALL)
+        self.reports = ros.collect(topics.DIAGNOSTICS, DiagnosticArray, KEEP_ALL)
+        self.attitude_targets = ros.collect(topics.ATTITUDE_TARGET, QuaternionStamped, KEEP_ALL)
+        self.rate_targets = ros.collect(topics.RATE_TARGET, Vector3Stamped, KEEP_ALL)
+        self.state_timer = None
+
+    def publisher(self, topic, msg_type):
+        pub = self.ros.publisher(topic, msg_type, topics.qos(topic, reliable_state=True))
+        assert self.ros.wait_for_subscribers(pub, START_TIMEOUT), self.log()
+        return pub
+
+    def log(self):
+        return read_log(self.proc)
+
+    def wait_for_commands(self):
+        assert self.ros.spin_until(lambda: self.commands, START_TIMEOUT), self.log()
+
+    def set_setpoint_euler(self, rpy):
+        pub = self.publisher(topics.SETPOINT_EULER, Vector3Stamped)
+        pub.publish(vector_msg(self.ros, rpy))
+        wait_for_status(self.ros, self.reports,
+                        lambda s: status_values(s)['reference_source'] == 'setpoint')
+
+    def stream_states(self, pub, period=TS):
+        """Publish a hover state every ``period`` s from a timer on the test node."""
+        self.state_timer = self.ros.node.create_timer(
+            period, lambda: pub.publish(imu_msg(self.ros)))
+
+    def stop_states(self):
+        self.ros.node.destroy_timer(self.state_timer)
+
+
+def first_commanded_step(session, pub, make_state_msg, tries=50):
+    """Publish a state until a command answers one; return (state msg, command)."""
+    sent = {}
+    for _ in range(tries):
+        msg = make_state_msg()
+        pub.publish(msg)
+        sent[stamp_ns(msg.header.stamp)] = msg
+        if session.ros.spin_until(
+                lambda: any(stamp_ns(c.header.stamp) in sent for c in session.commands), 0.2):
+            answered = [c for c in session.commands if stamp_ns(c.header.stamp) in sent]
+            return sent[stamp_ns(answered[0].header.stamp)], answered[0]
+    pytest.fail('no command answered a state')
+
+
+# ----- tests ---------------------------------------------------------------------------------
+
+
+def test_first_command_matches_core_and_points_the_right_way(
+        ros_processes, ros_client_factory):
+    s = Session(ros_processes, ros_client_factory, 120, state_input='imu')
+    state_pub = s.publisher(topics.STATE_IMU, Imu)
+    s.wait_for_commands()
+    # before any state the node sends the safe output
+    assert all(np.all(torque_of(c) == 0.0) for c in s.commands)
+    rpy = (0.2, 0.0, 0.0)  # REP 103: roll right wing down by 0.2 rad, facing east
+    s.set_setpoint_euler(rpy)
+
+    state_msg, command = first_commanded_step(s, state_pub, lambda: imu_msg(s.ros))
+
+    core = make_controller(SETTINGS['controller_type'], SETTINGS, QUAD)
+    x = frames.ros_imu_to_core_state(LEVEL_QUAT, AT_REST)
+    torque, info = core.step(x, frames.ros_rpy_to_core_euler(rpy))
+    expected = frames.body_frd_to_flu(torque)
+    np.testing.assert_allclose(torque_of(command), expected, rtol=0.0, atol=1e-6)
+    assert expected[0] > 0.0 and torque_of(command)[0] > 0.0  # positive roll error
+    assert command.header.stamp == state_msg.header.stamp
+
+    assert s.ros.spin_until(lambda: any(
+        m.header.stamp == command.header.stamp for m in s.attitude_targets) and any(
+        m.header.stamp == command.header.stamp for m in s.rate_targets), 2.0)
+    target = next(m for m in s.attitude_targets if m.header.stamp == command.header.stamp)
+    q = target.quaternion
+    predicted = frames.ros_quaternion_to_core_euler([q.x, q.y, q.z, q.w])
+    np.testing.assert_allclose(predicted, info.predicted_attitude, atol=1e-6)
+    assert target.header.frame_id == 'map'
+    rate = next(m for m in s.rate_targets if m.header.stamp == command.header.stamp)
+    np.testing.assert_allclose([rate.vector.x, rate.vector.y, rate.vector.z],
+                               frames.body_frd_to_flu(info.predicted_rates), atol=1e-6)
+
+    s.stream_states(state_pub)
+    s.ros.spin_for(1.0)
+    assert_all_finite_and_bounded(s.commands)
+    assert sum(np.any(torque_of(c) != 0.0) for c in s.commands) > 20
+    assert stop(s.proc) == 0, s.log()  # SIGINT is a clean shutdown
+    assert 'Traceback' not in s.log(), s.log()
+
+
+def test_diagnostics_report_has_every_key(ros_processes, ros_client_factory):
+    s = Session(ros_processes, ros_client_factory, 121)
+    state_pub = s.publisher(topics.STATE_IMU, Imu)
+    s.stream_states(state_pub)
+    status = wait_for_status(s.ros, s.reports, lambda st: st.level == DiagnosticStatus.OK
+                             and int(status_values(st)['steps']) > 10, timeout=START_TIMEOUT)
+    values = status_values(status)
+    assert sorted(set(DIAGNOSTIC_KEYS) - set(values)) == []
+    assert status.hardware_id == 'flmpc_ros'
+    assert values['controller_type'] == 'flmpc'
+    assert values['last_status'] == 'solved'
+    assert int(values['solver_failures']) == 0
+    assert int(values['rejected_inputs']) == 0
+    for key in ('solve_ms_mean', 'solve_ms_p50', 'solve_ms_p99', 'solve_ms_max'):
+        assert 0.0 < float(values[key]) < 1e3, key
+    assert float(values['solve_ms_p50']) <= float(values['solve_ms_max'])
+    assert 0.0 <= float(values['state_age_s']) < STATE_TIMEOUT
+    assert values['reference_source'] == 'hold level at first yaw'
+
+
+def test_parameters_update_refuse_and_file_equals_defaults(ros_processes, ros_client_factory):
+    ros_processes('controller', 122, namespace='/nofile')
+    s = Session(ros_processes, ros_client_factory, 122)
+    names = sorted(SETTINGS.raw())
+    shipped = {k: list(v) if isinstance(v, tuple) else v for k, v in SETTINGS.raw().items()}
+    assert s.ros.get_parameters('/nofile/controller', names, timeout=START_TIMEOUT) == shipped
+    ros_processes('controller', 122, namespace='/file',
+                  params_file=os.path.join(ROOT, 'config', 'flmpc.yaml'))
+    assert s.ros.get_parameters('/file/controller', names, timeout=START_TIMEOUT) == shipped
+    assert s.ros.get_parameters('/controller', names, timeout=START_TIMEOUT) == shipped
+
+    new_q = [50.0, 2.0, 50.0, 2.0, 10.0, 2.0]
+    [result] = s.ros.set_parameters('/controller', {'flmpc.q': new_q})
+    assert result.successful, result.reason
+    assert s.ros.get_parameters('/controller', ['flmpc.q'])['flmpc.q'] == new_q
+
+    refused = {
+        'control_horizon': (20, 'control_horizon'),
+        'flmpc.q': ([-1.0, 1.0, 1.0, 1.0, 1.0, 1.0], 'flmpc.q'),
+        'ts': (0.0, 'ts'),
+        'prediction_horizon': (500, 'prediction_horizon'),  # refused by the ROS range
+        'state_input': ('bogus', 'state_input'),
+    }
+    before = s.ros.get_parameters('/controller', list(refused))
+    for name, (value, mentioned) in refused.items():
+        [result] = s.ros.set_parameters('/controller', {name: value})
+        assert not result.successful, name
+        assert mentioned in result.reason, result.reason
+    assert s.ros.get_parameters('/controller', list(refused)) == before
+
+    # coupled parameters change together only atomically (SetParameters sets one by one)
+    horizons = {'prediction_horizon': 5, 'control_horizon': 5}
+    [result] = s.ros.set_parameters('/controller', {'prediction_horizon': 5})
+    assert not result.successful and 'control_horizon' in result.reason
+    result = s.ros.set_parameters_atomically('/controller', horizons)
+    assert result.successful, result.reason
+    assert s.ros.get_parameters('/controller', list(horizons)) == horizons
+
+
+def command_rate(session, seconds=1.0):
+    session.commands.clear()
+    session.ros.spin_for(seconds)
+    return len(session.commands) / seconds
+
+
+def test_runtime_changes_rebuild_controller_and_timer(ros_processes, ros_client_factory):
+    s = Session(ros_processes, ros_client_factory, 123)
+    s.wait_for_commands()
+    before = command_rate(s)  # safe outputs at 1 / ts = 100 Hz
+    [result] = s.ros.set_parameters('/controller', {'ts': 0.02})
+    assert result.successful, result.reason
+    after = command_rate(s)
+    assert 60.0 < before < 130.0 and 0.35 < after / before < 0.65, (before, after)
+
+    [result] = s.ros.set_parameters('/controller', {'state_input': 'split'})
+    assert result.successful, result.reason
+    assert s.ros.spin_until(lambda: s.ros.node.count_subscribers(topics.STATE_RATES) == 1
+                            and s.ros.node.count_subscribers(topics.STATE_IMU) == 0, 5.0)
+    [result] = s.ros.set_parameters('/controller', {'state_input': 'imu'})
+    assert result.successful, result.reason
+
+    [result] = s.ros.set_parameters('/controller', {'controller_type': 'cascaded'})
+    assert result.successful, result.reason
+    wait_for_status(s.ros, s.reports,
+                    lambda st: status_values(st)['controller_type'] == 'cascaded')
+    state_pub = s.publisher(topics.STATE_IMU, Imu)
+    s.stream_states(state_pub)
+    s.set_setpoint_euler((0.2, 0.0, 0.0))
+    assert s.ros.spin_until(lambda: s.commands and torque_of(s.commands[-1])[0] > 0.0, 5.0)
+
+
+def test_watchdog_zero_torque_error_and_recovery(ros_processes, ros_client_factory):
+    s = Session(ros_processes, ros_client_factory, 124)
+    state_pub = s.publisher(topics.STATE_IMU, Imu)
+    s.set_setpoint_euler((0.2, 0.0, 0.0))
+    sent = []
+
+    def publish_state():
+        sent.append(imu_msg(s.ros))
+        state_pub.publish(sent[-1])
+
+    s.state_timer = s.ros.node.create_timer(TS, publish_state)
+    assert s.ros.spin_until(lambda: s.commands and torque_of(s.commands[-1])[0] > 0.0, 5.0)
+    wait_for_status(s.ros, s.reports, lambda st: st.level == DiagnosticStatus.OK)
+
+    s.stop_states()
+    last = stamp_ns(sent[-1].header.stamp)
+    assert s.ros.spin_until(
+        lambda: any(stamp_ns(c.header.stamp) > last for c in s.commands), 2.0)
+    first_safe = next(c for c in s.commands if stamp_ns(c.header.stamp) > last)
+    assert np.all(torque_of(first_safe) == 0.0)
+    delay = (stamp_ns(first_safe.header.stamp) - last) * 1e-9
+    assert delay <= STATE_TIMEOUT + TS + 0.05, delay
+    status = wait_for_status(s.ros, s.reports, lambda st: st.level == DiagnosticStatus.ERROR)
+    assert 'state stale' in status.message
+
+    s.commands.clear()
+    s.stream_states(state_pub)
+    assert s.ros.spin_until(lambda: s.commands and torque_of(s.commands[-1])[0] > 0.0, 5.0)
+    wait_for_status(s.ros, s.reports, lambda st: st.level != DiagnosticStatus.ERROR)
+    assert_all_finite_and_bounded(s.commands)
+
+
+def test_malformed_inputs_rejected_and_counted(ros_processes, ros_client_factory):
+    s = Session(ros_processes, ros_client_factory, 125)
+    state_pub = s.publisher(topics.STATE_IMU, Imu)
+    s.set_setpoint_euler((0.2, 0.0, 0.0))
+    s.stream_states(state_pub)
+    assert s.ros.spin_until(lambda: s.commands and torque_of(s.commands[-1])[0] > 0.0, 5.0)
+    nan, inf = math.nan, math.inf
+    bad_states = [
+        imu_msg(s.ros, q_xyzw=(nan, 0.0, 0.0, 1.0)),    # NaN orientation
+        imu_msg(s.ros, rates_flu=(0.0, inf, 0.0)),      # Inf rate
+        imu_msg(s.ros, q_xyzw=(0.0, 0.0, 0.0, 0.0)),    # zero quaternion
+        imu_msg(s.ros, q_xyzw=(0.0, 0.0, 0.0, 2.0)),    # non-unit quaternion
+    ]
+    no_orientation = imu_msg(s.ros)
+    no_orientation.orientation_covariance[0] = -1.0  # sensor_msgs: orientation not provided
+    for msg in bad_states + [no_orientation]:
+        state_pub.publish(msg)
+    s.publisher(topics.SETPOINT_EULER, Vector3Stamped).publish(vector_msg(s.ros, (nan, 0, 0)))
+
+    def counted(status):
+        v = status_values(status)
+        return (int(v.get('rejected_inputs.state_non_finite', 0)) >= 2
+                and int(v.get('rejected_inputs.state_bad_quaternion', 0)) >= 2
+                and int(v.get('rejected_inputs.setpoint_non_finite', 0)) >= 1
+                and int(v.get('rejected_inputs.state_missing_field', 0)) >= 1)
+
+    values = status_values(wait_for_status(s.ros, s.reports, counted))
+    per_reason = sum(int(v) for k, v in values.items() if k.startswith('rejected_inputs.'))
+    assert int(values['rejected_inputs']) == per_reason >= 6
+    s.ros.spin_for(0.3)
+    assert s.proc.poll() is None, s.log()
+    assert torque_of(s.commands[-1])[0] > 0.0  # still tracking the last good setpoint
+    assert_all_finite_and_bounded(s.commands)
+    for msg in s.attitude_targets + s.rate_targets:
+        numbers = [getattr(msg.quaternion if hasattr(msg, 'quaternion') else msg.vector, f)
+                   for f in ('x', 'y', 'z')]
+        assert np.all(np.isfinite(numbers))
+
+
+def test_split_state_quaternion_setpoint_lockstep(ros_processes, ros_client_factory):
+    s = Session(ros_processes, ros_client_factory, 126, state_input='split',
+                setpoint_input='quaternion', loop_mode='per_state', reliable_state=True)
+    attitude_pub = s.publisher(topics.STATE_ATTITUDE, QuaternionStamped)
+    rates_pub = s.publisher(topics.STATE_RATES, Vector3Stamped)
+    setpoint = (0.0, math.sin(0.1), 0.0, math.cos(0.1))  # REP 103 pitch +0.2 rad: nose down
+    s.publisher(topics.SETPOINT_ATTITUDE, QuaternionStamped).publish(
+        quaternion_msg(s.ros, setpoint))
+    wait_for_status(s.ros, s.reports,
+                    lambda st: status_values(st)['reference_source'] == 'setpoint')
+
+    core = make_controller(SETTINGS['controller_type'], SETTINGS, QUAD)
+    reference = frames.ros_quaternion_to_core_euler(setpoint)
+    q_state, rates_flu = (0.0, 0.0, math.sin(0.25), math.cos(0.25)), (0.01, -0.02, 0.03)
+    x = np.concatenate((frames.ros_quaternion_to_core_euler(q_state),
+                        frames.body_flu_to_frd(rates_flu)))
+    for k in range(20):
+        stamp = s.ros.node.get_clock().now().to_msg()
+        attitude_pub.publish(quaternion_msg(s.ros, q_state, stamp))
+        rates = vector_msg(s.ros, rates_flu)
+        rates.header.stamp = stamp
+        rates_pub.publish(rates)
+        assert s.ros.spin_until(lambda: any(c.header.stamp == stamp for c in s.commands), 2.0)
+        [command] = [c for c in s.commands if c.header.stamp == stamp]  # one step per state
+        torque, _ = core.step(x, reference)
+        np.testing.assert_allclose(torque_of(command), frames.body_frd_to_flu(torque),
+                                   rtol=0.0, atol=1e-6, err_msg=f'step {k}')
+        if k == 0:
+            assert torque_of(command)[1] > 0.0  # positive ROS pitch error: +y torque in FLU
+    assert_all_finite_and_bounded(s.commands)
+
+
+def test_help_exits_zero_without_starting_ros():
+    # rclpy.init would fail on the missing params file: exit 0 proves ROS never started
+    result = subprocess.run(
+        [str(executable('controller')), '--help', '--ros-args', '--params-file',
+         '/nonexistent/flmpc.yaml'],
+        env=ros_environment(127), capture_output=True, text=True, timeout=30)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith('usage: controller')
+    for name in ('state_input', 'loop_mode', 'flmpc.q', 'torque_max'):
+        assert name in result.stdout
+
+
+def test_invalid_start_up_parameters_exit_non_zero(ros_processes):
+    proc = ros_processes('controller', 128, params={'control_horizon': 20})
+    assert proc.wait(timeout=30) == 1
+    assert 'control_horizon' in read_log(proc)
