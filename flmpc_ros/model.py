@@ -101,11 +101,22 @@ def attitude_dynamics(state, torque, inertia, sin, cos):
     ``sin`` and ``cos`` come from the caller's library (math, numpy or CasADi);
     the plant integrator and the benchmark's NMPC peers all evaluate this function.
     """
-    phi, theta, _, p, q, r = state
-    c1, c2, c3 = coupling_coefficients(inertia)
+    return attitude_dynamics_with(state, torque, dynamics_coefficients(inertia), sin, cos)
+
+
+def dynamics_coefficients(inertia):
+    """Return the constants of eq. 2: the three coupling terms and 1/Ix, 1/Iy, 1/Iz."""
     ix, iy, iz = (float(value) for value in inertia)
+    return coupling_coefficients(inertia) + (1.0 / ix, 1.0 / iy, 1.0 / iz)
+
+
+def attitude_dynamics_with(state, torque, coefficients, sin, cos):
+    """Return eq. 5 with the constants precomputed by ``dynamics_coefficients``."""
+    phi, theta, _, p, q, r = state
+    c1, c2, c3, inv_ix, inv_iy, inv_iz = coefficients
     return euler_rates(phi, theta, p, q, r, sin, cos) + (
-        c1 * q * r + torque[0] / ix, c2 * r * p + torque[1] / iy, c3 * p * q + torque[2] / iz)
+        c1 * q * r + torque[0] * inv_ix, c2 * r * p + torque[1] * inv_iy,
+        c3 * p * q + torque[2] * inv_iz)
 
 
 def euler_rate_matrix(phi, theta) -> np.ndarray:
@@ -162,13 +173,21 @@ def state_derivative(x: np.ndarray, torque: np.ndarray, params: QuadrotorParams)
     return np.array(values)
 
 
-def rk4_step(derivative, x: np.ndarray, dt: float) -> np.ndarray:
-    """One classical Runge-Kutta step of ``x' = derivative(x)``."""
+def rk4_step(derivative, x, dt: float):
+    """
+    Take one classical Runge-Kutta step of ``x' = derivative(x)``.
+
+    ``x`` and what ``derivative`` returns are sequences of floats (or arrays); the
+    step works element by element on plain floats, which for a 6-state model is
+    several times faster than numpy's per-call overhead. Returns a list.
+    """
+    half, sixth = 0.5 * dt, dt / 6.0
     k1 = derivative(x)
-    k2 = derivative(x + 0.5 * dt * k1)
-    k3 = derivative(x + 0.5 * dt * k2)
-    k4 = derivative(x + dt * k3)
-    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    k2 = derivative([a + half * b for a, b in zip(x, k1)])
+    k3 = derivative([a + half * b for a, b in zip(x, k2)])
+    k4 = derivative([a + dt * b for a, b in zip(x, k3)])
+    return [a + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
 
 
 class QuadrotorPlant:
@@ -184,6 +203,7 @@ class QuadrotorPlant:
         if not (np.isfinite(max_substep) and max_substep > 0):
             raise ValueError(f'max_substep must be > 0 s, got {max_substep!r}')
         self.params = params
+        self._coefficients = dynamics_coefficients(params.inertia)
         self.max_substep = float(max_substep)
         self.reset(x0)
 
@@ -204,24 +224,35 @@ class QuadrotorPlant:
         return self._time
 
     def step(self, torque, dt: float) -> np.ndarray:
+        """Advance by dt with the torque held; return the new state."""
+        return self.step_many(torque, dt, 1)[-1]
+
+    def step_many(self, torque, dt: float, count: int) -> np.ndarray:
+        """
+        Advance ``count`` steps of dt with the torque held; return the states (count, 6).
+
+        The same as ``count`` calls of ``step``, with the checks done once.
+        """
         torque = np.asarray(torque, dtype=float).reshape(-1)
         if torque.shape != (INPUT_SIZE,) or not np.all(np.isfinite(torque)):
             raise ValueError(f'torque must be 3 finite numbers in N*m, got {torque!r}')
-        if not (np.isfinite(dt) and dt > 0):
+        if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f'dt must be > 0 s, got {dt!r}')
-        substeps = max(1, int(np.ceil(dt / self.max_substep - 1e-9)))
+        substeps = max(1, int(math.ceil(dt / self.max_substep - 1e-9)))
         h = dt / substeps
-        params = self.params
+        coefficients, u = self._coefficients, torque.tolist()
 
         def derivative(x):
-            return state_derivative(x, torque, params)
+            return attitude_dynamics_with(x, u, coefficients, math.sin, math.cos)
 
-        x = self._x
-        for _ in range(substeps):
-            x = rk4_step(derivative, x, h)
-        self._x = x
-        self._time += dt
-        return self.state
+        x, states = self._x.tolist(), []
+        for _ in range(count):
+            for _ in range(substeps):
+                x = rk4_step(derivative, x, h)
+            states.append(x)
+        self._x = np.array(x)
+        self._time += dt * count
+        return np.array(states)
 
 
 def state_jacobians(x: np.ndarray, params: QuadrotorParams):

@@ -128,8 +128,12 @@ def _control_step(k, recorder, controller, noise) -> np.ndarray:
 
 
 def _hold_torque(k, recorder, plant, torque, disturbance, dt):
-    first = k * recorder.steps_per_ts
-    for i in range(first, first + recorder.steps_per_ts):
+    first, count = k * recorder.steps_per_ts, recorder.steps_per_ts
+    if not disturbance.active:  # the torque is constant over Ts: one call for all steps
+        recorder.state[first + 1:first + 1 + count] = plant.step_many(torque, dt, count)
+        recorder.torque[first:first + count] = torque
+        return
+    for i in range(first, first + count):
         push = disturbance.sample() if disturbance.active else recorder.no_disturbance
         recorder.state[i + 1] = plant.step(torque + push, dt)
         recorder.torque[i] = torque
