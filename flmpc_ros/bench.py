@@ -39,8 +39,11 @@ VARIANTS = {  # name: (controller type, setting overrides)
     'flmpc_exact': ('flmpc', {'constraint_mode': 'exact'}),
     'flmpc_paper': ('flmpc', {'constraint_mode': 'paper'}),
     'flmpc_held': ('flmpc', {'constraint_mode': 'exact', 'mn_along_horizon': False}),
+    'flmpc_exact_daqp': ('flmpc', {'constraint_mode': 'exact', 'solver': 'daqp'}),
+    'flmpc_paper_daqp': ('flmpc', {'constraint_mode': 'paper', 'solver': 'daqp'}),
     'lmpc': ('lmpc', {}),
     'ampc': ('ampc', {}),
+    'ampc_daqp': ('ampc', {'solver': 'daqp'}),
     'cascaded': ('cascaded', {}),
 }
 PEERS = ('dompc', 'casadi')
@@ -116,7 +119,7 @@ def replay_timing(scenario, names, settings, quad):
     states, references = recorded_states(scenario, settings, quad)
     controllers = {name: build(name, settings, quad) for name in names}
     times = {name: [] for name in names}
-    times['qp_floor'], times['unconstrained'] = [], []
+    times['qp_floor'], times['qp_floor_daqp'], times['unconstrained'] = [], [], []
     flmpc = controllers['flmpc_exact']
     inverse_hessian = -np.linalg.inv(flmpc.hessian[:flmpc.n_dv, :flmpc.n_dv])
     for state, reference in zip(states, references):
@@ -127,6 +130,8 @@ def replay_timing(scenario, names, settings, quad):
             if name == 'flmpc_exact':
                 times['qp_floor'].append(info.qp_time_s)
                 times['unconstrained'].append(_time_unconstrained(inverse_hessian, flmpc))
+            elif name == 'flmpc_exact_daqp':
+                times['qp_floor_daqp'].append(info.qp_time_s)
     return {name: _stats(values) for name, values in times.items()}
 
 
@@ -200,6 +205,10 @@ def ratios(report):
         'casadi_over_flmpc': divide(median('casadi'), median('flmpc_exact')),
         'flmpc_over_qp_floor': divide(median('flmpc_exact'), median('qp_floor')),
         'flmpc_over_ampc': divide(median('flmpc_exact'), median('ampc')),
+        'dompc_over_flmpc_daqp': divide(median('dompc'), median('flmpc_exact_daqp')),
+        'flmpc_daqp_over_qp_floor_daqp': divide(median('flmpc_exact_daqp'),
+                                                median('qp_floor_daqp')),
+        'flmpc_daqp_over_ampc_daqp': divide(median('flmpc_exact_daqp'), median('ampc_daqp')),
         'cost_flmpc_over_dompc': divide(cost.get('flmpc_exact'), cost.get('dompc')),
         'realtime_factor': report['realtime_factor'],
     }
@@ -231,9 +240,11 @@ def format_report(report) -> str:
             met = value >= bound if comparison == '>=' else value <= bound
             verdict, text = ('met' if met else 'MISSED'), f'{value:.3f}'
         lines.append(f'  {key:<24} {text:>9} {comparison} {bound:<6} {verdict:<12} {meaning}')
-    casadi = report['ratios'].get('casadi_over_flmpc')
-    if casadi is not None:
-        lines.append(f'  {"casadi_over_flmpc":<24} {casadi:>9.3f}  (direct CasADi NMPC / FLMPC)')
+    for key in ('casadi_over_flmpc', 'dompc_over_flmpc_daqp', 'flmpc_daqp_over_qp_floor_daqp',
+                'flmpc_daqp_over_ampc_daqp'):
+        value = report['ratios'].get(key)
+        if value is not None:
+            lines.append(f'  {key:<30} {value:>9.3f}  (same targets, DAQP rows)')
     return '\n'.join(lines)
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .base import AttitudeController, StepInfo
-from .qp import INFINITY, osqp_settings, PersistentQP
+from .qp import DenseActiveSetQP, INFINITY, osqp_settings, PersistentQP
 from ..feedback import FeedbackLinearization
 from ..model import body_rates, matvec, state_derivative
 from ..model import state_jacobians
@@ -119,8 +119,13 @@ class IncrementalMPC(AttitudeController):
         self.q_vector = np.zeros(self.n_var)
         if self.soft:
             self.q_vector[self.n_dv:] = self.rho
-        self.qp = PersistentQP(self.hessian, hessian_mask, self.a_dense, a_mask, self.q_vector,
-                               self.lower, self.upper, osqp_settings(self.settings))
+        if self.settings['solver'] == 'daqp':
+            self.qp = DenseActiveSetQP(self.hessian, self.q_vector, self.a_dense, self.lower,
+                                       self.upper, self.settings['daqp.iter_limit'])
+        else:
+            self.qp = PersistentQP(self.hessian, hessian_mask, self.a_dense, a_mask,
+                                   self.q_vector, self.lower, self.upper,
+                                   osqp_settings(self.settings))
 
     # ----- the step -----------------------------------------------------------------------
 

@@ -90,3 +90,50 @@ def osqp_settings(settings) -> dict:
         'polishing': settings['osqp.polish'],
         'verbose': False,
     }
+
+
+DAQP_OPTIMAL = (1,)  # DAQP exit flag 1: optimal (2 would be 'soft optimal', unused here)
+
+
+class DenseActiveSetQP:
+    """
+    The same problem for DAQP, a dual active-set solver for small dense QPs.
+
+    Nothing is factorised ahead, so a changing A costs nothing extra; the active
+    set of the last solution warm-starts the next one (DAQP's ``sense`` flags).
+    """
+
+    def __init__(self, p_dense, q, a_dense, lower, upper, iteration_limit: int):
+        import daqp  # optional: only when the user selects solver 'daqp'
+        self._solve = daqp.solve
+        self.p_dense = np.ascontiguousarray(p_dense, dtype=float)
+        self.a_dense = np.ascontiguousarray(a_dense, dtype=float)
+        self.q, self.lower, self.upper = q, lower, upper
+        self.sense = np.zeros(len(lower), dtype=np.int32)
+        self.iteration_limit = int(iteration_limit)
+
+    def update(self, q=None, lower=None, upper=None, p_dense=None, a_dense=None):
+        if q is not None:
+            self.q = q
+        if lower is not None:
+            self.lower = lower
+        if upper is not None:
+            self.upper = upper
+        if p_dense is not None:
+            self.p_dense = np.ascontiguousarray(p_dense)
+        if a_dense is not None:
+            self.a_dense = np.ascontiguousarray(a_dense)
+
+    def solve(self) -> QPResult:
+        start = time.perf_counter()
+        x, _, flag, info = self._solve(self.p_dense, self.q, self.a_dense, self.upper,
+                                       self.lower, self.sense, iter_limit=self.iteration_limit)
+        elapsed = time.perf_counter() - start
+        x, y = np.asarray(x), np.asarray(info['lam'])
+        ok = flag in DAQP_OPTIMAL and bool(np.all(np.isfinite(x)))
+        if ok:
+            self.sense = (y != 0.0).astype(np.int32)  # warm start: last active set
+        else:
+            self.sense[:] = 0
+        return QPResult(x, y, f'daqp exit {flag}' if not ok else 'solved', ok,
+                        int(info['iterations']), elapsed)

@@ -16,8 +16,11 @@ VARIANTS = [
     ('flmpc', {'constraint_mode': 'paper', 'mn_along_horizon': False}),
     ('flmpc', {'constraint_mode': 'paper', 'mn_along_horizon': True}),
     ('flmpc', {'rate_constraint': 'soft', 'rate_slack_weight': 100.0}),
+    ('flmpc', {'solver': 'daqp'}),
+    ('flmpc', {'solver': 'daqp', 'constraint_mode': 'paper'}),
     ('lmpc', {}),
     ('ampc', {}),
+    ('ampc', {'solver': 'daqp'}),
 ]
 
 
@@ -229,3 +232,18 @@ def test_yaw_is_tracked_the_short_way_across_pi():
         torque, _ = controller.step(state, [0.0, 0.0, -3.0])
         plant.step(torque, 0.01)
     assert abs(plant.state[2] - (2 * np.pi - 3.0)) < 0.01
+
+
+@pytest.mark.parametrize('name', ['flmpc', 'ampc'])
+def test_daqp_failure_falls_back_and_recovers(name):
+    """DAQP with an iteration limit of 1 fails on the case-2 start; the fallback holds."""
+    controller = build(name, solver='daqp', **{'daqp.iter_limit': 1})
+    plant = QuadrotorPlant(QUAD)
+    torque, info = controller.step(plant.state, CASE2)
+    assert info.fallback_used and 'daqp exit' in info.status
+    assert np.all(np.isfinite(torque)) and np.all(np.abs(torque) <= controller.torque_max)
+    assert controller.failures == 1
+    controller.qp.iteration_limit = 1000
+    plant.step(torque, 0.01)
+    torque, info = controller.step(plant.state, CASE2)
+    assert not info.fallback_used and controller.failures == 1
