@@ -39,7 +39,7 @@
       rate_i: [0.2, 0.2, 0.1]                  # N*m/rad, [0, 100]
       rate_d: [0.003, 0.003, 0.0]              # N*m/(rad/s^2), [0, 100]
       integrator_limit: [0.3, 0.3, 0.3]        # N*m, [0, 100]: PX4 MC_RR_INT_LIM style clamp
-    solver: osqp                  # -, osqp | daqp: the QP solver (see README, Performance)
+    solver: daqp                  # -, daqp | osqp: the QP solver (daqp measured faster here; README, Performance)
     daqp:
       iter_limit: 1000            # -, [1, 1e6]: DAQP iteration limit
     osqp:

@@ -104,7 +104,11 @@ class DenseActiveSetQP:
     """
 
     def __init__(self, p_dense, q, a_dense, lower, upper, iteration_limit: int):
-        import daqp  # optional: only when the user selects solver 'daqp'
+        try:
+            import daqp
+        except ImportError as error:
+            raise ValueError('solver daqp needs the daqp package (pip install daqp==0.11.0); '
+                             'or set solver: osqp') from error
         self._solve = daqp.solve
         self.p_dense = np.ascontiguousarray(p_dense, dtype=float)
         self.a_dense = np.ascontiguousarray(a_dense, dtype=float)

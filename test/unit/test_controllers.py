@@ -11,15 +11,17 @@ from scipy import sparse
 QUAD = load_quadrotor_params()
 CASE2 = np.array([0.2, 0.8, 1.3])
 VARIANTS = [
-    ('flmpc', {'constraint_mode': 'exact', 'mn_along_horizon': False}),
-    ('flmpc', {'constraint_mode': 'exact', 'mn_along_horizon': True}),
-    ('flmpc', {'constraint_mode': 'paper', 'mn_along_horizon': False}),
-    ('flmpc', {'constraint_mode': 'paper', 'mn_along_horizon': True}),
-    ('flmpc', {'rate_constraint': 'soft', 'rate_slack_weight': 100.0}),
+    ('flmpc', {'solver': 'osqp', 'constraint_mode': 'exact', 'mn_along_horizon': False}),
+    ('flmpc', {'solver': 'osqp', 'constraint_mode': 'exact', 'mn_along_horizon': True}),
+    ('flmpc', {'solver': 'osqp', 'constraint_mode': 'paper', 'mn_along_horizon': False}),
+    ('flmpc', {'solver': 'osqp', 'constraint_mode': 'paper', 'mn_along_horizon': True}),
+    ('flmpc', {'solver': 'osqp', 'rate_constraint': 'soft', 'rate_slack_weight': 100.0}),
+    ('flmpc', {'solver': 'daqp', 'rate_constraint': 'soft', 'rate_slack_weight': 100.0}),
     ('flmpc', {'solver': 'daqp'}),
     ('flmpc', {'solver': 'daqp', 'constraint_mode': 'paper'}),
-    ('lmpc', {}),
-    ('ampc', {}),
+    ('lmpc', {'solver': 'osqp'}),
+    ('lmpc', {'solver': 'daqp'}),
+    ('ampc', {'solver': 'osqp'}),
     ('ampc', {'solver': 'daqp'}),
 ]
 
@@ -197,7 +199,7 @@ def test_solver_failure_falls_back_and_recovers(name):
 
     Each failure is counted, and with a sane limit the same controller solves again.
     """
-    controller = build(name, **{'osqp.max_iter': 1})
+    controller = build(name, solver='osqp', **{'osqp.max_iter': 1})
     plant = QuadrotorPlant(QUAD)
     for _ in range(20):
         torque, info = controller.step(plant.state, CASE2)

@@ -4,7 +4,8 @@ Speed work must not change the answer: case-2 trajectories match the stored pre-
 ``test/data/flmpc_case2_before_optimization.npz`` was produced by
 ``test/data/generate_flmpc_reference.py`` from the package as first committed (the
 straightforward implementation, before any speed work), at the shipped solver
-tolerances. The optimized controller, run the same way now, must agree to 1e-6 rad.
+tolerances, with OSQP (the only solver it had). The optimized controller, run the same
+way now with OSQP, must agree to 1e-6 rad.
 """
 
 from pathlib import Path
@@ -23,8 +24,8 @@ def test_closed_loop_matches_pre_optimization_run(mode):
     """The 5 s case-2 closed loop agrees with the stored run to 1e-6 rad and 1e-6 N*m."""
     stored = np.load(REFERENCE)
     quad = load_quadrotor_params()
-    controller = make_controller(
-        'flmpc', load_controller_settings(overrides={'constraint_mode': mode}), quad)
+    settings = load_controller_settings(overrides={'constraint_mode': mode, 'solver': 'osqp'})
+    controller = make_controller('flmpc', settings, quad)
     plant = QuadrotorPlant(quad)
     states, torques = [], []
     for _ in range(len(stored[f'{mode}_state'])):
