@@ -59,8 +59,9 @@ TARGETS = (  # (ratio name, comparison, bound, what it means)
 def build_parser():
     """Build the command-line parser."""
     parser = argparse.ArgumentParser(prog='flmpc-bench', description=__doc__.split('\n')[1])
-    parser.add_argument('mode', nargs='?', default='core', choices=('core',),
-                        help='what to measure (core: controllers in-process)')
+    parser.add_argument('mode', nargs='?', default='core', choices=('core', 'ros'),
+                        help='core: controllers in-process; ros: the nodes over DDS '
+                             '(flmpc-bench ros --help)')
     parser.add_argument('--quick', action='store_true',
                         help='a short run that only proves the bench works (CI)')
     parser.add_argument('--no-peers', action='store_true',
@@ -71,6 +72,10 @@ def build_parser():
 
 def main(argv=None) -> int:
     """Run the benchmark, print the table and write bench.json."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ['ros']:
+        from . import bench_ros
+        return bench_ros.main(argv[1:])
     args = build_parser().parse_args(argv)
     settings = load_controller_settings()
     quad = load_quadrotor_params()
