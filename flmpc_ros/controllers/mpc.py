@@ -22,7 +22,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .base import AttitudeController, StepInfo
-from .qp import DenseActiveSetQP, INFINITY, osqp_settings, PersistentQP
+from .qp import DenseActiveSetQP, INFINITY, osqp_settings, PersistentQP, QPResult
 from ..feedback import FeedbackLinearization
 from ..model import body_rates, matvec, state_derivative
 from ..model import state_jacobians
@@ -30,6 +30,7 @@ from ..prediction import hover_linearization, incremental_prediction, input_resp
 from ..prediction import target_system, zoh
 
 # Structural non-zeros of W^-1(phi, theta) = [[1, 0, -s_t], [0, c_p, s_p c_t], [0, -s_p, c_p c_t]].
+MAX_QP_DATA = 1e20  # |q| beyond this means the state is far outside the model's range
 W_INV_PATTERN = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 1.0, 1.0]])
 
 
@@ -147,9 +148,14 @@ class IncrementalMPC(AttitudeController):
             self.prev_input = self._input_from_torque(np.zeros(3), context)
         self.q_vector[:self.n_dv] = self.weighted_h @ (free - self._stacked(desired))
         a_changed = self._constraints(free, context)
-        self.qp.update(q=self.q_vector, lower=self.lower, upper=self.upper,
-                       p_dense=self._hessian_update(), a_dense=self.a_dense if a_changed else None)
-        result = self.qp.solve()
+        data_sane = self._qp_data_sane()
+        if data_sane:
+            self.qp.update(q=self.q_vector, lower=self.lower, upper=self.upper,
+                           p_dense=self._hessian_update(),
+                           a_dense=self.a_dense if a_changed else None)
+            result = self.qp.solve()
+        else:  # a state far outside the model's range: never hand the solver garbage
+            result = QPResult(None, None, 'QP data out of range', False, 0, 0.0)
         if result.ok:
             plan, status = result.x[:self.n_dv], result.status
         else:
@@ -157,16 +163,32 @@ class IncrementalMPC(AttitudeController):
             plan = self.shifted_plan()
             status = f'fallback ({result.status})'
         torque = self._torque_from_input(self.prev_input + plan[:3], context)
-        if not np.all(np.isfinite(torque)):  # cannot happen with the guard; never publish NaN
+        healthy = data_sane and bool(np.all(np.isfinite(torque)))
+        if not np.all(np.isfinite(torque)):  # never return NaN
             torque, status = np.zeros(3), f'non-finite torque replaced by zero ({status})'
-            self.failures += 1
         torque = np.clip(torque, self.torque_min, self.torque_max)
-        self.prev_input = self._input_from_torque(torque, context)
-        self.prev_state = current
-        self.plan = plan
         info = self._info(result, plan, free, desired, context, status)
+        self._sanitize_setpoint(info, x)
+        if healthy:
+            self.prev_input = self._input_from_torque(torque, context)
+            self.prev_state, self.plan = current, plan
+        else:
+            self.reset()  # the memory is unusable: start afresh from the next state
         info.solve_time_s = time.perf_counter() - start
         return torque, info
+
+    def _sanitize_setpoint(self, info, x):
+        """Keep the next-step setpoint usable: finite attitude, rates within their bounds."""
+        if not np.all(np.isfinite(info.predicted_attitude)):
+            info.predicted_attitude = x[0:3].copy()
+        rates = np.nan_to_num(info.predicted_rates, nan=0.0)
+        info.predicted_rates = np.clip(rates, self.rate_min, self.rate_max)
+
+    def _qp_data_sane(self) -> bool:
+        """Check that q is finite and every bound finite, ordered and inside +-INFINITY."""
+        bounds_ok = np.all(self.lower <= self.upper) and np.all(self.lower >= -INFINITY) \
+            and np.all(self.upper <= INFINITY)
+        return bool(bounds_ok and np.all(np.abs(self.q_vector) < MAX_QP_DATA))
 
     def _hessian_update(self):
         return None  # constant unless the model is re-linearized
@@ -399,6 +421,12 @@ class AMPC(LMPC):
 
     def _free_response(self, current, delta, context):
         return self.i_bar_fixed @ current + self.drift_response
+
+    def _qp_data_sane(self) -> bool:
+        """Check that q is finite and every bound finite, ordered and inside +-INFINITY."""
+        bounds_ok = np.all(self.lower <= self.upper) and np.all(self.lower >= -INFINITY) \
+            and np.all(self.upper <= INFINITY)
+        return bool(bounds_ok and np.all(np.abs(self.q_vector) < MAX_QP_DATA))
 
     def _hessian_update(self):
         return self.hessian

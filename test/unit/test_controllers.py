@@ -249,3 +249,18 @@ def test_daqp_failure_falls_back_and_recovers(name):
     plant.step(torque, 0.01)
     torque, info = controller.step(plant.state, CASE2)
     assert not info.fallback_used and controller.failures == 1
+
+
+@pytest.mark.parametrize('solver', ['osqp', 'daqp'])
+@pytest.mark.parametrize('name', ['flmpc', 'lmpc', 'ampc'])
+def test_absurd_finite_state_falls_back_without_nan(name, solver):
+    """A finite but absurd state (1e200 rad/s) gives a zero/bounded torque, no exception."""
+    controller = build(name, solver=solver)
+    with np.errstate(all='ignore'):
+        torque, info = controller.step([0.1, 0.2, 0.3, 1e200, -1e200, 1e200], CASE2)
+    assert np.all(np.isfinite(torque)) and np.all(np.abs(torque) <= controller.torque_max)
+    assert info.fallback_used and controller.failures == 1
+    assert np.all(np.isfinite(info.predicted_attitude))
+    assert np.all(np.abs(info.predicted_rates) <= controller.rate_max)
+    torque, info = controller.step(np.zeros(6), CASE2)  # and it recovers at once
+    assert not info.fallback_used
