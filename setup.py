@@ -23,6 +23,7 @@ setup(
         'numpy',
         'scipy',
         'osqp',
+        'daqp',
         'pyyaml',
         'pymavlink',
         'matplotlib',
@@ -39,6 +40,10 @@ setup(
             'flmpc-reproduce = flmpc_ros.reproduce:main',
             'flmpc-bench = flmpc_ros.bench:main',
             'controller = flmpc_ros.nodes.controller:main',
+            'sim_node = sim_node.sim_node:main',
+            'reference = flmpc_ros.nodes.reference:main',
+            'flmpc-closed-loop = flmpc_ros.closed_loop:main',
+            'mavlink_bridge = msg_bridge.bridge:main',
         ],
     },
 )

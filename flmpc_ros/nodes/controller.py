@@ -206,10 +206,12 @@ class ControllerNode(Node):
 
     def _wire(self, state=False, setpoint=False, loop=False, diagnostics=False):
         """(Re)create the subscriptions and timers whose parameters changed."""
-        if state:
-            self._subscribe_state()
+        # setpoint first: rclpy serves ready subscriptions in creation order, so a setpoint
+        # and a state that arrive together (lockstep) are taken setpoint first, every run
         if setpoint:
             self._subscribe_setpoint()
+        if state:
+            self._subscribe_state()
         if loop:
             if self._loop_timer is not None:
                 self.destroy_timer(self._loop_timer)

@@ -1,0 +1,32 @@
+# mavlink_bridge for ArduPilot Copter (SITL or vehicle): `ros2 run flmpc_ros mavlink_bridge
+# --ros-args --params-file config/bridge_ardupilot.yaml`. Every value is a ROS 2 parameter
+# of the node; units and valid ranges are given per line, and msg_bridge/bridge.py
+# BRIDGE_SCHEMA validates every value. ArduPilot takes SET_ATTITUDE_TARGET in GUIDED or
+# GUIDED_NOGPS only; its thrust field is a climb rate (0.5 = hold altitude) unless
+# GUID_OPTIONS includes 8; GUID_TIMEOUT is its stream-loss timeout. See docs/sitl.md.
+/**:
+  ros__parameters:
+    autopilot: ardupilot                 # -, one of px4, ardupilot
+    connection: tcp:127.0.0.1:5760       # -, pymavlink string: ArduPilot SITL's first serial port (empty: this default)
+    dialect: ardupilotmega               # -, one of common, ardupilotmega
+    source_system: 0                     # -, [0, 255]: own system id; 0: the autopilot's (SYSID_THISMAV)
+    source_component: 191                # -, [1, 255]: 191 = MAV_COMP_ID_ONBOARD_COMPUTER
+    target_system: 0                     # -, [0, 255]: 0 adopts it from the autopilot's heartbeat
+    target_component: 0                  # -, [0, 255]: 0 adopts it from the autopilot's heartbeat
+    rate_hz: 50.0                        # Hz, (2.0, 500.0]: SET_ATTITUDE_TARGET rate
+    mask_mode: attitude_rates            # -, one of attitude, rates, attitude_rates: fields sent
+    thrust_source: parameter             # -, one of parameter, topic: hover_thrust or command/thrust
+    hover_thrust: 0.5                    # -, [0.0, 1.0]: 0.5 = zero climb rate (thrust with GUID_OPTIONS 8)
+    thrust_scaling: 1.0                  # -, [0.0, 10.0]: factor before clamping to [0, 1]
+    setpoint_timeout: 0.2                # s, (0.0, 10.0]: older controller setpoints stop the stream
+    telemetry_rate_hz: 100.0             # Hz, (0.0, 1000.0]: ATTITUDE_QUATERNION, ATTITUDE, HIGHRES_IMU
+    target_echo_rate_hz: 10.0            # Hz, [0.0, 100.0]: ATTITUDE_TARGET echo; 0: not requested
+    request_highres_imu: true            # -, ask for HIGHRES_IMU (optional: a refusal is not an error)
+    heartbeat_timeout: 3.0               # s, (0.0, 60.0]: no heartbeat this long: link lost, reconnect
+    reconnect_min: 0.5                   # s, (0.0, 60.0]: first reconnect backoff
+    reconnect_max: 8.0                   # s, (0.0, 600.0]: largest reconnect backoff
+    poll_rate_hz: 200.0                  # Hz, (0.0, 2000.0]: how often the link is read
+    signing_key_file: ''                 # -, signing key file (64 hex digits, 32 bytes or a passphrase); '': off
+    signing_required: false              # -, drop and count unsigned or badly signed incoming messages
+    frame_id: base_link                  # -, frame_id of autopilot/imu (body FLU)
+    reliable_state: false                # -, reliable QoS on autopilot/imu; false: sensor-data QoS

@@ -1,0 +1,485 @@
+"""
+The ``mavlink_bridge`` node: controller setpoints to the autopilot, its attitude back.
+
+A thin adapter: the MAVLink link (connection, heartbeats, target ids, stream
+requests, signing) is ``msg_bridge.link``, every message field and frame change is
+``msg_bridge.encode`` (through ``flmpc_ros.frames``), every topic name and QoS is
+``flmpc_ros.topics``, every parameter is ``BRIDGE_SCHEMA`` below (values in
+``config/bridge_px4.yaml`` and ``config/bridge_ardupilot.yaml``).
+
+- In: the controller's next-step attitude (``controller/attitude_target``) and body
+  rates (``controller/rate_target``), and thrust (``command/thrust``, when
+  ``thrust_source`` is 'topic'; else ``hover_thrust``).
+- Out to the autopilot: SET_ATTITUDE_TARGET at ``rate_hz`` while the setpoints are
+  fresher than ``setpoint_timeout``; nothing otherwise, so that the autopilot's own
+  offboard-loss failsafe acts instead of a stale command being repeated.
+- Out to ROS: ``autopilot/imu`` (sensor_msgs/Imu, REP 103) from ATTITUDE_QUATERNION
+  (ATTITUDE when no quaternion arrives; specific force from HIGHRES_IMU when fresh),
+  ``autopilot/attitude_target`` (the ATTITUDE_TARGET echo) and ``/diagnostics``.
+"""
+
+from dataclasses import dataclass
+import math
+import sys
+import time
+from typing import Optional
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from flmpc_ros import topics
+from flmpc_ros.config import config_dir, ParamSpec, read_parameter_file, Settings
+from flmpc_ros.nodes.params import declare_schema
+from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float32
+
+from . import encode
+from .link import LinkSettings, load_signing_key, MavlinkLink, RateMeter, StreamSpec
+
+NODE_NAME = 'mavlink_bridge'
+AUTOPILOTS = ('px4', 'ardupilot')
+SITL_CONNECTIONS = {'px4': 'udpin:127.0.0.1:14540', 'ardupilot': 'tcp:127.0.0.1:5760'}
+OFFBOARD_MODES = {'px4': ('OFFBOARD',), 'ardupilot': ('GUIDED', 'GUIDED_NOGPS')}
+AUTOPILOT_IDS = {'px4': 12, 'ardupilot': 3}  # MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_ARDUPILOTMEGA
+ATTITUDE_FALLBACK_S = 0.5   # ATTITUDE is used when no ATTITUDE_QUATERNION came for this long
+ACCEL_FRESH_S = 0.2         # HIGHRES_IMU older than this is not put into the Imu message
+DIAGNOSTICS_PERIOD_S = 1.0
+WARN_THROTTLE_S = 5.0
+
+BRIDGE_SCHEMA = (
+    ParamSpec('autopilot', 'str', '-', 'which autopilot is at the other end',
+              choices=AUTOPILOTS),
+    ParamSpec('connection', 'str', '-',
+              'pymavlink connection string (udpin:HOST:PORT, tcp:HOST:PORT, ...); '
+              "empty: the autopilot's SITL default"),
+    ParamSpec('dialect', 'str', '-', 'MAVLink 2 dialect', choices=('common', 'ardupilotmega')),
+    ParamSpec('source_system', 'int', '-', "own system id; 0: the autopilot's", 0, 255),
+    ParamSpec('source_component', 'int', '-', 'own component id (191: onboard computer)',
+              1, 255),
+    ParamSpec('target_system', 'int', '-', 'autopilot system id; 0: adopt from its heartbeat',
+              0, 255),
+    ParamSpec('target_component', 'int', '-',
+              'autopilot component id; 0: adopt from its heartbeat', 0, 255),
+    ParamSpec('rate_hz', 'float', 'Hz', 'SET_ATTITUDE_TARGET stream rate (PX4 needs > 2)',
+              2.0, 500.0, low_open=True),
+    ParamSpec('mask_mode', 'str', '-', 'which setpoint fields are sent',
+              choices=encode.MASK_MODES),
+    ParamSpec('thrust_source', 'str', '-',
+              'parameter: hover_thrust; topic: command/thrust (stale: no stream)',
+              choices=('parameter', 'topic')),
+    ParamSpec('hover_thrust', 'float', '-', 'thrust sent when thrust_source is parameter',
+              0.0, 1.0),
+    ParamSpec('thrust_scaling', 'float', '-', 'factor on the thrust before clamping to [0, 1]',
+              0.0, 10.0),
+    ParamSpec('setpoint_timeout', 'float', 's', 'older setpoints stop the stream',
+              0.0, 10.0, low_open=True),
+    ParamSpec('telemetry_rate_hz', 'float', 'Hz',
+              'requested rate of ATTITUDE_QUATERNION, ATTITUDE and HIGHRES_IMU',
+              0.0, 1000.0, low_open=True),
+    ParamSpec('target_echo_rate_hz', 'float', 'Hz',
+              'requested rate of ATTITUDE_TARGET; 0: not requested', 0.0, 100.0),
+    ParamSpec('request_highres_imu', 'bool', '-', 'ask for HIGHRES_IMU (optional stream)'),
+    ParamSpec('heartbeat_timeout', 'float', 's',
+              'no autopilot heartbeat for this long: link lost, reconnect', 0.0, 60.0,
+              low_open=True),
+    ParamSpec('reconnect_min', 'float', 's', 'first reconnect backoff', 0.0, 60.0,
+              low_open=True),
+    ParamSpec('reconnect_max', 'float', 's', 'largest reconnect backoff', 0.0, 600.0,
+              low_open=True),
+    ParamSpec('poll_rate_hz', 'float', 'Hz', 'how often the link is read',
+              0.0, 2000.0, low_open=True),
+    ParamSpec('signing_key_file', 'str', '-',
+              'MAVLink 2 signing key file (64 hex digits, 32 bytes or a passphrase); '
+              'empty: no signing'),
+    ParamSpec('signing_required', 'bool', '-',
+              'drop (and count) unsigned or badly signed incoming messages'),
+    ParamSpec('frame_id', 'str', '-', 'frame_id of the Imu messages (body FLU)'),
+    ParamSpec('reliable_state', 'bool', '-',
+              'reliable QoS on autopilot/imu (lockstep); false: sensor-data QoS'),
+)
+
+
+def check_bridge_settings(settings: Settings) -> None:
+    """Cross-parameter rules that a single range cannot express."""
+    if settings['reconnect_min'] > settings['reconnect_max']:
+        raise ValueError(f"reconnect_min ({settings['reconnect_min']} s) must not exceed "
+                         f"reconnect_max ({settings['reconnect_max']} s)")
+    if settings['signing_required'] and not settings['signing_key_file']:
+        raise ValueError('signing_required needs a signing_key_file')
+
+
+def shipped_defaults(autopilot: str) -> dict:
+    """Return the values of config/bridge_<autopilot>.yaml, the node's defaults."""
+    values = read_parameter_file(config_dir() / f'bridge_{autopilot}.yaml', NODE_NAME)
+    return {spec.name: values[spec.name] for spec in BRIDGE_SCHEMA if spec.name in values}
+
+
+def stream_specs(settings: Settings):
+    """Return the messages to request; only the attitude ones are required."""
+    rate = settings['telemetry_rate_hz']
+    specs = [StreamSpec(31, 'ATTITUDE_QUATERNION', rate), StreamSpec(30, 'ATTITUDE', rate)]
+    if settings['request_highres_imu']:
+        specs.append(StreamSpec(105, 'HIGHRES_IMU', rate, required=False))
+    if settings['target_echo_rate_hz'] > 0.0:
+        specs.append(StreamSpec(83, 'ATTITUDE_TARGET', settings['target_echo_rate_hz'],
+                                required=False))
+    return tuple(specs)
+
+
+def link_settings(settings: Settings) -> LinkSettings:
+    """Translate the node's parameters to the link's settings."""
+    key_file = settings['signing_key_file']
+    return LinkSettings(
+        connection=settings['connection'] or SITL_CONNECTIONS[settings['autopilot']],
+        source_system=settings['source_system'],
+        source_component=settings['source_component'],
+        target_system=settings['target_system'],
+        target_component=settings['target_component'],
+        heartbeat_timeout=settings['heartbeat_timeout'],
+        reconnect_min=settings['reconnect_min'],
+        reconnect_max=settings['reconnect_max'],
+        signing_key=load_signing_key(key_file) if key_file else None,
+        signing_required=settings['signing_required'],
+        streams=stream_specs(settings),
+        dialect=settings['dialect'])
+
+
+@dataclass
+class Stamped:
+    """A validated setpoint and the monotonic time it arrived."""
+
+    value: object
+    received: float
+
+
+class SetpointCache:
+    """The controller's latest setpoints, and the SET_ATTITUDE_TARGET fields they give."""
+
+    def __init__(self, settings: Settings):
+        self.mask_mode = settings['mask_mode']
+        self.timeout = settings['setpoint_timeout']
+        self.thrust_from_topic = settings['thrust_source'] == 'topic'
+        self.hover_thrust = settings['hover_thrust']
+        self.scaling = settings['thrust_scaling']
+        self.attitude: Optional[Stamped] = None
+        self.rates: Optional[Stamped] = None
+        self.thrust: Optional[Stamped] = None
+
+    def _fresh(self, item: Optional[Stamped], now: float) -> bool:
+        return item is not None and 0.0 <= now - item.received <= self.timeout
+
+    def age(self, now: float) -> float:
+        """Age of the oldest setpoint the stream needs (inf if one never came)."""
+        needed = []
+        if encode.uses_attitude(self.mask_mode):
+            needed.append(self.attitude)
+        if encode.uses_rates(self.mask_mode):
+            needed.append(self.rates)
+        if self.thrust_from_topic:
+            needed.append(self.thrust)
+        if any(item is None for item in needed):
+            return math.inf
+        return max(now - item.received for item in needed)
+
+    def stale_reason(self, now: float) -> str:
+        """Why no message can be sent now ('' if it can)."""
+        if encode.uses_attitude(self.mask_mode) and not self._fresh(self.attitude, now):
+            return 'attitude setpoint stale'
+        if encode.uses_rates(self.mask_mode) and not self._fresh(self.rates, now):
+            return 'rate setpoint stale'
+        if self.thrust_from_topic and not self._fresh(self.thrust, now):
+            return 'thrust stale'
+        return ''
+
+    def thrust_command(self):
+        """(thrust in [0, 1], clamped?) from the topic or hover_thrust, scaled."""
+        raw = self.thrust.value if self.thrust_from_topic else self.hover_thrust
+        return encode.scale_thrust(raw, self.scaling)
+
+    def fields(self, thrust: float) -> encode.AttitudeTargetFields:
+        attitude = self.attitude.value if self.attitude is not None else None
+        rates = self.rates.value if self.rates is not None else None
+        return encode.attitude_target_fields(self.mask_mode, attitude, rates, thrust)
+
+
+def _quaternion(q) -> list:
+    return [q.x, q.y, q.z, q.w]
+
+
+def _vector(v) -> list:
+    return [v.x, v.y, v.z]
+
+
+def _prefixed(prefix: str, rates: dict) -> dict:
+    return {f'{prefix}.{name}': f'{rate:.1f}' for name, rate in rates.items()}
+
+
+def _set_vector(target, values) -> None:
+    target.x, target.y, target.z = (float(v) for v in values)
+
+
+def _set_quaternion(target, xyzw) -> None:
+    target.x, target.y, target.z, target.w = (float(v) for v in xyzw)
+
+
+class MavlinkBridge(Node):
+    """ROS 2 adapter around ``MavlinkLink``; see the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self.settings = self._declare_parameters()
+        self.link = MavlinkLink(link_settings(self.settings))
+        self.setpoints = SetpointCache(self.settings)
+        self.counts = dict.fromkeys((
+            'sent', 'imu_published', 'echo_published', 'rejected_setpoints',
+            'rejected_telemetry', 'thrust_clamped', 'not_sent_invalid'), 0)
+        self.sent_meter = RateMeter(time.monotonic())
+        self.streaming = False
+        self.not_streaming_reason = 'starting'
+        self._last_quaternion_at = -math.inf
+        self._accel: Optional[Stamped] = None
+        self._make_interfaces()
+        self.get_logger().info(
+            f"{self.settings['autopilot']} on {self.link.settings.connection}, "
+            f"{self.settings['mask_mode']} at {self.settings['rate_hz']:g} Hz")
+
+    # ----- set-up -------------------------------------------------------------------------
+
+    def _declare_parameters(self) -> Settings:
+        autopilot_spec = BRIDGE_SCHEMA[0]
+        autopilot = declare_schema(self, (autopilot_spec,), {'autopilot': 'px4'})['autopilot']
+        autopilot_spec.validate(autopilot)
+        defaults = shipped_defaults(autopilot)
+        values = declare_schema(self, BRIDGE_SCHEMA[1:], defaults)
+        values['autopilot'] = autopilot
+        return Settings(BRIDGE_SCHEMA, values, check_bridge_settings)
+
+    def _make_interfaces(self) -> None:
+        reliable = self.settings['reliable_state']
+        self.imu_pub = self.create_publisher(
+            Imu, topics.AUTOPILOT_IMU, topics.qos(topics.AUTOPILOT_IMU, reliable_state=reliable))
+        self.echo_pub = self.create_publisher(
+            QuaternionStamped, topics.AUTOPILOT_TARGET_ECHO,
+            topics.qos(topics.AUTOPILOT_TARGET_ECHO))
+        self.diagnostics_pub = self.create_publisher(
+            DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
+        self.create_subscription(QuaternionStamped, topics.ATTITUDE_TARGET,
+                                 self._on_attitude_target, topics.qos(topics.ATTITUDE_TARGET))
+        self.create_subscription(Vector3Stamped, topics.RATE_TARGET,
+                                 self._on_rate_target, topics.qos(topics.RATE_TARGET))
+        if self.settings['thrust_source'] == 'topic':
+            self.create_subscription(Float32, topics.THRUST_COMMAND,
+                                     self._on_thrust, topics.qos(topics.THRUST_COMMAND))
+        self.create_timer(1.0 / self.settings['poll_rate_hz'], self._on_poll)
+        self.create_timer(1.0 / self.settings['rate_hz'], self._on_stream)
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+
+    # ----- setpoints from the controller --------------------------------------------------
+
+    def _reject_setpoint(self, what: str, error: ValueError) -> None:
+        self.counts['rejected_setpoints'] += 1
+        self.get_logger().warning(f'rejected {what}: {error}',
+                                  throttle_duration_sec=WARN_THROTTLE_S)
+
+    def _on_attitude_target(self, msg: QuaternionStamped) -> None:
+        try:
+            encode.attitude_target_fields('attitude', _quaternion(msg.quaternion))
+        except ValueError as error:
+            self._reject_setpoint('attitude setpoint', error)
+            return
+        self.setpoints.attitude = Stamped(_quaternion(msg.quaternion), time.monotonic())
+
+    def _on_rate_target(self, msg: Vector3Stamped) -> None:
+        try:
+            encode.attitude_target_fields('rates', rates_flu=_vector(msg.vector))
+        except ValueError as error:
+            self._reject_setpoint('rate setpoint', error)
+            return
+        self.setpoints.rates = Stamped(_vector(msg.vector), time.monotonic())
+
+    def _on_thrust(self, msg: Float32) -> None:
+        if not math.isfinite(msg.data):
+            self._reject_setpoint('thrust', ValueError(f'thrust {msg.data!r} is not finite'))
+            return
+        self.setpoints.thrust = Stamped(float(msg.data), time.monotonic())
+
+    # ----- the stream to the autopilot ----------------------------------------------------
+
+    def _on_stream(self) -> None:
+        reason = self._stream_blocker()
+        self.streaming = not reason
+        self.not_streaming_reason = reason
+        if reason:
+            return
+        message = self._setpoint_message()
+        if message is not None and self.link.send(message):
+            self.counts['sent'] += 1
+            self.sent_meter.count('SET_ATTITUDE_TARGET')
+
+    def _stream_blocker(self) -> str:
+        if not self.link.ready:
+            return 'no autopilot heartbeat'
+        return self.setpoints.stale_reason(time.monotonic())
+
+    def _setpoint_message(self):
+        try:
+            thrust, clamped = self.setpoints.thrust_command()
+            fields = self.setpoints.fields(thrust)
+        except ValueError as error:  # never send a non-finite or invalid value
+            self.counts['not_sent_invalid'] += 1
+            self.get_logger().error(f'setpoint not sent: {error}',
+                                    throttle_duration_sec=WARN_THROTTLE_S)
+            return None
+        if clamped:
+            self.counts['thrust_clamped'] += 1
+            self.get_logger().warning(f'thrust clamped to {thrust:g} (range [0, 1])',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+        target_system, target_component = self.link.target
+        return encode.set_attitude_target_message(
+            self.link.mav, fields, self.link.time_boot_ms(), target_system, target_component)
+
+    # ----- telemetry from the autopilot ---------------------------------------------------
+
+    def _on_poll(self) -> None:
+        self.link.service()
+        for msg in self.link.poll():
+            handler = self._TELEMETRY.get(msg.get_type())
+            if handler is None:
+                continue
+            try:
+                handler(self, msg)
+            except ValueError as error:
+                self.counts['rejected_telemetry'] += 1
+                self.get_logger().warning(f'rejected {msg.get_type()}: {error}',
+                                          throttle_duration_sec=WARN_THROTTLE_S)
+
+    def _on_attitude_quaternion(self, msg) -> None:
+        reading = encode.imu_from_attitude_quaternion(msg)
+        self._last_quaternion_at = time.monotonic()
+        self._publish_imu(reading)
+
+    def _on_attitude(self, msg) -> None:
+        if time.monotonic() - self._last_quaternion_at < ATTITUDE_FALLBACK_S:
+            return
+        self._publish_imu(encode.imu_from_attitude(msg))
+
+    def _on_highres_imu(self, msg) -> None:
+        self._accel = Stamped(encode.acceleration_from_highres_imu(msg), time.monotonic())
+
+    def _on_attitude_target_echo(self, msg) -> None:
+        echo = encode.echo_from_attitude_target(msg)
+        if echo.orientation_xyzw is None:
+            return
+        out = QuaternionStamped()
+        out.header.stamp = self.get_clock().now().to_msg()
+        out.header.frame_id = 'map'
+        _set_quaternion(out.quaternion, echo.orientation_xyzw)
+        self.echo_pub.publish(out)
+        self.counts['echo_published'] += 1
+
+    _TELEMETRY = {
+        'ATTITUDE_QUATERNION': _on_attitude_quaternion,
+        'ATTITUDE': _on_attitude,
+        'HIGHRES_IMU': _on_highres_imu,
+        'ATTITUDE_TARGET': _on_attitude_target_echo,
+    }
+
+    def _publish_imu(self, reading: encode.ImuReading) -> None:
+        msg = Imu()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self.settings['frame_id']
+        _set_quaternion(msg.orientation, reading.orientation_xyzw)
+        _set_vector(msg.angular_velocity, reading.angular_velocity_flu)
+        accel = self._accel
+        if accel is not None and time.monotonic() - accel.received <= ACCEL_FRESH_S:
+            _set_vector(msg.linear_acceleration, accel.value)
+        else:
+            msg.linear_acceleration_covariance[0] = -1.0  # REP 145: no estimate
+        self.imu_pub.publish(msg)
+        self.counts['imu_published'] += 1
+
+    # ----- diagnostics --------------------------------------------------------------------
+
+    def _level_and_message(self):
+        link = self.link
+        if not link.connected:
+            return DiagnosticStatus.ERROR, f'not connected: {link.last_error}'
+        if not link.ready:
+            return DiagnosticStatus.ERROR, 'no heartbeat from the autopilot'
+        failed = [r.spec.name for r in link.requests
+                  if r.spec.required and r.done and r.state != 'accepted']
+        if failed:
+            return DiagnosticStatus.ERROR, 'stream request failed: ' + ', '.join(failed)
+        autopilot = self.settings['autopilot']
+        if link.autopilot_type != AUTOPILOT_IDS[autopilot]:
+            return DiagnosticStatus.WARN, f'heartbeat is not from {autopilot}'
+        if not self.streaming:
+            return DiagnosticStatus.WARN, f'not streaming: {self.not_streaming_reason}'
+        if link.flight_mode not in OFFBOARD_MODES[autopilot]:
+            modes = ' or '.join(OFFBOARD_MODES[autopilot])
+            return DiagnosticStatus.WARN, f'streaming; mode {link.flight_mode}, not {modes}'
+        return DiagnosticStatus.OK, f'streaming in {link.flight_mode}'
+
+    def _diagnostic_values(self) -> dict:
+        now = time.monotonic()
+        link = self.link
+        age = link.heartbeat_age(now)
+        stats = link.stats()
+        requests = stats.pop('stream_requests')
+        values = {
+            'connection': link.settings.connection,
+            'connected': link.connected,
+            'target': '' if link.target is None else '%d/%d' % link.target,
+            'flight_mode': link.flight_mode,
+            'heartbeat_age_s': 'none' if age is None else f'{age:.3f}',
+            'streaming': self.streaming,
+            'not_streaming_reason': self.not_streaming_reason,
+            'setpoint_age_s': f'{self.setpoints.age(now):.3f}',
+            **_prefixed('sent_rate_hz', self.sent_meter.take_rates(now)),
+            **_prefixed('rx_rate_hz', link.rx.take_rates(now)),
+            **{f'stream_request.{k}': v for k, v in requests.items()},
+            **self.counts,
+            **stats,
+            'last_error': link.last_error,
+        }
+        return values
+
+    def _publish_diagnostics(self) -> None:
+        level, message = self._level_and_message()
+        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: MAVLink link',
+                                  message=message, hardware_id=self.link.settings.connection)
+        status.values = [KeyValue(key=key, value=str(value))
+                         for key, value in self._diagnostic_values().items()]
+        report = DiagnosticArray(status=[status])
+        report.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(report)
+
+    def destroy_node(self):
+        self.link.close()
+        return super().destroy_node()
+
+
+def main(args=None) -> int:
+    """Run the node until Ctrl-C; exit 2 on invalid parameters."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = MavlinkBridge()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, ParameterException) as error:
+        print(f'{NODE_NAME}: invalid parameters: {error}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
