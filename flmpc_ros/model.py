@@ -255,6 +255,19 @@ class QuadrotorPlant:
         return np.array(states)
 
 
+def predict_state(params: QuadrotorParams, x, torque, horizon_s: float) -> np.ndarray:
+    """
+    Return the state ``horizon_s`` ahead of ``x`` with ``torque`` held (delay compensation).
+
+    A measured state is already old when the controller acts on it, and its torque
+    acts later still; predicting the state over that delay with the plant model is
+    what keeps a controller tuned at Ts stable when the delay nears Ts.
+    """
+    if horizon_s <= 0.0:
+        return np.asarray(x, dtype=float).copy()
+    return QuadrotorPlant(params, x).step(torque, horizon_s)
+
+
 def state_jacobians(x: np.ndarray, params: QuadrotorParams):
     """Analytic A = df/dx and B = df/dU of eq. 5 at state x (B does not depend on U)."""
     phi, theta = x[0], x[1]

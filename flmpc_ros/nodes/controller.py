@@ -48,6 +48,7 @@ from .. import frames, topics
 from ..config import (
     CONTROLLER_SCHEMA, load_controller_settings, load_quadrotor_params, ParamSpec, Settings)
 from ..controllers import make_controller
+from ..model import predict_state
 
 NODE_NAME = 'controller'
 BODY_FRAME = 'base_link'
@@ -74,6 +75,11 @@ NODE_SCHEMA = (
               'reliable QoS on the state topics (lockstep); false: sensor-data QoS'),
     ParamSpec('diagnostics_period_s', 'float', 's', 'period of the /diagnostics report',
               0.0, 60.0, low_open=True),
+    ParamSpec('delay_compensation', 'bool', '-',
+              'predict the state from its stamp to when the torque acts (model, last torque)'),
+    ParamSpec('actuation_delay_s', 'float', 's',
+              'extra delay after publishing until the torque acts (autopilot, ESCs)',
+              0.0, 0.1),
 )
 NODE_DEFAULTS = {
     'state_input': 'imu',
@@ -82,6 +88,8 @@ NODE_DEFAULTS = {
     'state_timeout_s': 0.1,
     'reliable_state': False,
     'diagnostics_period_s': 1.0,
+    'delay_compensation': True,
+    'actuation_delay_s': 0.0,
 }
 
 
@@ -106,6 +114,7 @@ class StepStats:
         self.non_finite_outputs = 0
         self.rejected = Counter()
         self.last_status = 'no step yet'
+        self.last_compensation_s = 0.0
 
     def record_step(self, info):
         """Count one controller step and its solve time."""
@@ -166,6 +175,7 @@ class ControllerNode(Node):
         self._settings = load_controller_settings(overrides=controller_values)
         self._node_settings = Settings(NODE_SCHEMA, node_values)
         self._quad = load_quadrotor_params()
+        self._last_torque = np.zeros(3)
         self._controller = self._build(self._settings)
         self._failures_before = 0  # solver failures of controllers replaced at runtime
         self._stats = StepStats()
@@ -354,7 +364,7 @@ class ControllerNode(Node):
             return
         state = self._state
         try:
-            torque, info = self._controller.step(state.value, self._reference)
+            torque, info = self._controller.step(self._compensated(state), self._reference)
         except ValueError as error:
             self._stats.controller_errors += 1
             self.get_logger().error(f'controller step failed: {error}',
@@ -363,6 +373,19 @@ class ControllerNode(Node):
             return
         self._stats.record_step(info)
         self._publish_outputs(torque, info, state.stamp)
+
+    def _compensated(self, state: Latest) -> np.ndarray:
+        """Return the state predicted to when this step's torque acts (lockstep: as is)."""
+        if not self._option('delay_compensation'):
+            return state.value
+        measured = Time.from_msg(state.stamp, clock_type=self.get_clock().clock_type)
+        if measured.nanoseconds == 0:  # unstamped: the receive time is the best we know
+            measured = state.received
+        horizon = (self.get_clock().now() - measured).nanoseconds * 1e-9 \
+            + self._option('actuation_delay_s')
+        horizon = min(horizon, self._option('state_timeout_s') + self._option('actuation_delay_s'))
+        self._stats.last_compensation_s = horizon
+        return predict_state(self._quad, state.value, self._last_torque, horizon)
 
     def _publish_outputs(self, torque, info, stamp: TimeMsg):
         torque_flu = frames.body_frd_to_flu(torque)
@@ -384,6 +407,7 @@ class ControllerNode(Node):
         self._rate_pub.publish(rate)
 
     def _publish_torque(self, torque_flu, stamp: TimeMsg):
+        self._last_torque = frames.body_flu_to_frd(torque_flu)  # what acts over the next delay
         msg = WrenchStamped()
         msg.header.stamp, msg.header.frame_id = stamp, BODY_FRAME
         msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (
@@ -466,6 +490,7 @@ class ControllerNode(Node):
             'rejected_inputs': sum(stats.rejected.values()),
             **{f'rejected_inputs.{reason}': count for reason, count in stats.rejected.items()},
             'state_age_s': f'{self._state_age():.4f}',
+            'delay_compensation_s': f'{self._stats.last_compensation_s:.4f}',
             'safe_output_count': stats.safe_outputs,
             'controller_errors': stats.controller_errors,
             'non_finite_outputs': stats.non_finite_outputs,

@@ -376,8 +376,10 @@ def test_malformed_inputs_rejected_and_counted(ros_processes, ros_client_factory
 
 
 def test_split_state_quaternion_setpoint_lockstep(ros_processes, ros_client_factory):
+    # delay compensation off: this checks the adapter's conversions against the core exactly
     s = Session(ros_processes, ros_client_factory, 126, state_input='split',
-                setpoint_input='quaternion', loop_mode='per_state', reliable_state=True)
+                setpoint_input='quaternion', loop_mode='per_state', reliable_state=True,
+                delay_compensation=False)
     attitude_pub = s.publisher(topics.STATE_ATTITUDE, QuaternionStamped)
     rates_pub = s.publisher(topics.STATE_RATES, Vector3Stamped)
     setpoint = (0.0, math.sin(0.1), 0.0, math.cos(0.1))  # REP 103 pitch +0.2 rad: nose down
