@@ -57,13 +57,12 @@ import os
 from pathlib import Path
 import re
 import signal
-import subprocess
 import sys
 import time
 
 import numpy as np
 
-from . import frames, topics
+from . import frames, processes, topics
 from .config import CONTROLLER_NAMES, load_controller_settings
 from .metrics import compute_metrics
 from .reproduce import summary_table, write_csv
@@ -184,45 +183,15 @@ def package_paths():
 # ----- processes ------------------------------------------------------------------------
 
 
-def child_environment(domain_id: int) -> dict:
-    """Return this process's environment confined to this machine and ``domain_id``."""
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(domain_id)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env.pop('ROS_STATIC_PEERS', None)     # static peers could reach other hosts
-    env.pop('ROS_LOCALHOST_ONLY', None)   # deprecated; conflicts with the range above
-    env['PYTHONUNBUFFERED'] = '1'
-    return env
-
-
 def _interrupt(signum, frame):
     raise KeyboardInterrupt(f'signal {signum}')
-
-
-def _die_with_parent():
-    # Runs in the child before exec: SIGTERM it if this runner dies without cleaning up.
-    try:
-        import ctypes
-        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
-def _ros_value(value) -> str:
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, float):
-        return repr(value)     # always with a decimal point: ROS types it as a double
-    return str(value)
 
 
 def node_commands(plan, lib: Path, share: Path) -> dict:
     """Return the command line of each node of the loop."""
     lockstep, ns = plan['lockstep'], plan['namespace']
     scenario, ts = plan['scenario'], float(plan['settings']['ts'])
-    common = ['-r', f'__ns:={ns}'] if ns else []
-    if lockstep and ns:
-        common += ['-r', f'{topics.CLOCK}:={ns}{topics.CLOCK}']   # one clock per loop
+    remaps = [f'{topics.CLOCK}:={ns}{topics.CLOCK}'] if lockstep and ns else []  # own clock
     params = {
         # controller, sim_node and the recorder must all hear the first setpoint
         'reference': {'scenario': str(plan['scenario_path']), 'use_sim_time': lockstep,
@@ -235,44 +204,10 @@ def node_commands(plan, lib: Path, share: Path) -> dict:
                      'max_sim_time_s': float(scenario.duration_s),
                      'lockstep_wait_setpoint': lockstep, 'lockstep_wait_subscribers': 1},
     }
-    commands = {}
-    for name in NODES:
-        command = [str(lib / name), '--ros-args', *common]
-        if name == 'controller':
-            command += ['--params-file', str(share / 'config' / 'flmpc.yaml')]
-        for key, value in params[name].items():
-            command += ['-p', f'{key}:={_ros_value(value)}']
-        commands[name] = command
-    return commands
-
-
-def start_process(command, env, log_path: Path) -> subprocess.Popen:
-    """Start one node in its own process group, output to ``log_path``."""
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(log_path, 'wb') as log:
-        return subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True,
-                                preexec_fn=_die_with_parent)
-
-
-def stop_processes(processes: dict) -> dict:
-    """Stop every process group (SIGINT, then SIGTERM, then SIGKILL); return exit codes."""
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-        alive = [p for p in processes.values() if p.poll() is None]
-        if not alive:
-            break
-        for proc in alive:
-            try:
-                os.killpg(proc.pid, sig)
-            except ProcessLookupError:
-                pass
-        deadline = time.monotonic() + STOP_TIMEOUT_S
-        for proc in alive:
-            try:
-                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-    return {name: proc.wait() for name, proc in processes.items()}
+    params_files = {'controller': share / 'config' / 'flmpc.yaml'}
+    return {name: processes.node_command(lib / name, params_files.get(name), params[name],
+                                         namespace=ns or None, remaps=remaps)
+            for name in NODES}
 
 
 def log_tail(path: Path, lines: int = 15) -> str:
@@ -389,14 +324,13 @@ def run_loop(plan) -> dict:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     lib, share = package_paths()
     commands = node_commands(plan, lib, share)
-    env = child_environment(plan['domain_id'])
     logs = plan['out'] / 'logs'
     # rcl reads the discovery range from the environment when the context starts.
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.pop('ROS_STATIC_PEERS', None)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=plan['domain_id'])
-    processes = {}
+    children = {}
     started = time.monotonic()
     # SIGTERM (and SIGHUP) would end this process without `finally`: make them unwind.
     previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
@@ -406,10 +340,11 @@ def run_loop(plan) -> dict:
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         recorder = Recorder(node, plan['lockstep'], f"{plan['namespace']}/controller")
-        loop = _Loop(plan, executor, recorder, processes, logs)
+        loop = _Loop(plan, executor, recorder, children, logs)
 
         def start(name):
-            processes[name] = start_process(commands[name], env, logs / f'{name}.log')
+            children[name] = processes.start_process(commands[name], plan['domain_id'],
+                                                     logs / f'{name}.log')
 
         if plan['lockstep']:
             # The start-up gates (see Recorder.arm) order everything: start all at once.
@@ -426,7 +361,7 @@ def run_loop(plan) -> dict:
     except (KeyboardInterrupt, ExternalShutdownException):
         raise RunError('interrupted') from None
     finally:
-        codes = stop_processes(processes)
+        codes = dict(zip(children, processes.stop_processes(children.values())))
         context.try_shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -442,9 +377,9 @@ def run_loop(plan) -> dict:
 class _Loop:
     """Spin the recorder while watching the children."""
 
-    def __init__(self, plan, executor, recorder, processes, logs):
+    def __init__(self, plan, executor, recorder, children, logs):
         self.plan, self.executor = plan, executor
-        self.recorder, self.processes, self.logs = recorder, processes, logs
+        self.recorder, self.processes, self.logs = recorder, children, logs
         ts = float(plan['settings']['ts'])
         self.last_key = control_step_count(plan['scenario'].duration_s, ts) * int(
             round(ts * NS_PER_S))

@@ -50,12 +50,21 @@ def installed_executable(exe: str, wait_s: float = EXECUTABLE_WAIT_S) -> Path:
 def param_arg(name: str, value: Any) -> str:
     """Return ``name:=value`` for ``-p``, the value in YAML flow style as ROS reads it."""
     if isinstance(value, float):
-        text = repr(value)  # always a decimal point or exponent: ROS types it as a double
+        text = _double_text(value)
     else:
         text = yaml.safe_dump(list(value) if isinstance(value, tuple) else value,
                               default_flow_style=True).strip()
         text = text.removesuffix('...').strip()
     return f'{name}:={text}'
+
+
+def _double_text(value: float) -> str:
+    """Return a float as YAML that no parser can take for an int: 1.0, 1.0e-06."""
+    text = repr(value)
+    mantissa, _, exponent = text.partition('e')
+    if mantissa.lstrip('-').isdigit():
+        mantissa += '.0'
+    return f'{mantissa}e{exponent}' if exponent else mantissa
 
 
 def node_command(executable: Path, params_file=None, params: Optional[Mapping] = None,

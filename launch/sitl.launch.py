@@ -64,7 +64,10 @@ def generate_launch_description():
     controller = Node(
         package=PACKAGE, executable='controller', name='controller', namespace=namespace,
         parameters=[LaunchConfiguration('controller_params'),
-                    {'state_input': 'imu', 'loop_mode': LaunchConfiguration('loop_mode')}],
+                    # delay compensation predicts a torque-driven plant; the autopilot
+                    # follows the attitude/rate targets instead, so it is off here
+                    {'state_input': 'imu', 'loop_mode': LaunchConfiguration('loop_mode'),
+                     'delay_compensation': False}],
         remappings=[(topics.STATE_IMU, topics.AUTOPILOT_IMU)],
         output='screen', emulate_tty=True)
     bridge_default = Node(

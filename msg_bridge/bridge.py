@@ -27,11 +27,9 @@ from typing import Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from flmpc_ros import topics
 from flmpc_ros.config import config_dir, ParamSpec, read_parameter_file, Settings
+from flmpc_ros.nodes.lifecycle import run_node
 from flmpc_ros.nodes.params import declare_schema
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float32
@@ -464,21 +462,7 @@ class MavlinkBridge(Node):
 
 def main(args=None) -> int:
     """Run the node until Ctrl-C; exit 2 on invalid parameters."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MavlinkBridge()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as error:
-        print(f'{NODE_NAME}: invalid parameters: {error}', file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(MavlinkBridge, NODE_NAME, args)
 
 
 if __name__ == '__main__':

@@ -52,6 +52,7 @@ from flmpc_ros.config import load_quadrotor_params
 from flmpc_ros.config import ParamSpec
 from flmpc_ros.config import Settings
 from flmpc_ros.model import QuadrotorPlant
+from flmpc_ros.nodes.lifecycle import run_node
 from flmpc_ros.nodes.params import declare_schema
 from flmpc_ros.nodes.reference import load_scenario_parameter
 from flmpc_ros.nodes.reference import wants_help
@@ -67,7 +68,6 @@ from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -523,21 +523,8 @@ def main(args=None) -> int:
     if wants_help(argv):
         print_help()
         return 0
-    rclpy.init(args=argv)
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin_until_future_complete(node, node.finished)
-    except ValueError as error:
-        rclpy.logging.get_logger('sim_node').fatal(f'invalid parameters: {error}')
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass  # Ctrl-C or SIGTERM: a normal way to stop
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SimNode, 'sim_node', argv,
+                    spin=lambda node: rclpy.spin_until_future_complete(node, node.finished))
 
 
 if __name__ == '__main__':

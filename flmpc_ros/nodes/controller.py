@@ -36,13 +36,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import Imu
 
+from .lifecycle import run_node
 from .params import constraint_text, declare_schema, schema_changes
 from .. import frames, topics
 from ..config import (
@@ -557,24 +556,16 @@ def main(args=None):
     """Run the node; ``args`` is a full argv (program name first), default ``sys.argv``."""
     argv = list(sys.argv if args is None else args)
     parse_command_line(argv)
-    rclpy.init(args=argv)
-    try:
-        node = ControllerNode()
-    except (ValueError, ParameterException) as error:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f'invalid parameters: {error}')
-        rclpy.try_shutdown()
-        return 1
+    return run_node(ControllerNode, NODE_NAME, argv, spin=_spin_single_threaded)
+
+
+def _spin_single_threaded(node):
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
         executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass  # Ctrl-C or SIGTERM: a normal way to stop
     finally:
         executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
 
 
 if __name__ == '__main__':

@@ -34,14 +34,13 @@ import sys
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Vector3Stamped
-import rclpy
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
+from .lifecycle import run_node
 from .params import declare_schema
 from .. import frames, topics
 from ..config import config_dir, ParamSpec, Settings
@@ -179,21 +178,7 @@ def main(args=None) -> int:
         for spec in REFERENCE_SCHEMA:
             print(f'  {spec.name} [{spec.units}] ({spec.range_text()}): {spec.description}')
         return 0
-    rclpy.init(args=argv)
-    node = None
-    try:
-        node = ReferenceNode()
-        rclpy.spin(node)
-    except ValueError as error:
-        rclpy.logging.get_logger('reference').fatal(f'invalid parameters: {error}')
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(ReferenceNode, 'reference', argv)
 
 
 if __name__ == '__main__':

@@ -42,19 +42,17 @@ API (import from a test module in test/integration)::
 import array
 import os
 from pathlib import Path
-import signal
 import subprocess
-import tempfile
 import time
 from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence
 
+from flmpc_ros import processes
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-import yaml
 
 PACKAGE = 'flmpc_ros'
 EXECUTABLE_WAIT_S = 10.0  # scripts/env.sh briefly removes lib/flmpc_ros while reinstalling
@@ -62,48 +60,22 @@ EXECUTABLE_WAIT_S = 10.0  # scripts/env.sh briefly removes lib/flmpc_ros while r
 
 def ros_environment(domain_id: int, base: Optional[Mapping[str, str]] = None) -> Dict[str, str]:
     """Return a copy of ``base`` (default os.environ) confined to this machine and domain."""
-    env = dict(os.environ if base is None else base)
-    env['ROS_DOMAIN_ID'] = str(int(domain_id))
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env.pop('ROS_STATIC_PEERS', None)  # static peers could reach other hosts
-    env.pop('ROS_LOCALHOST_ONLY', None)  # deprecated; conflicts with the range above
-    env['PYTHONUNBUFFERED'] = '1'
-    return env
+    return processes.ros_environment(domain_id, base)
 
 
 def executable(exe: str) -> Path:
     """Return the path of an installed executable of the package, waiting briefly for it."""
-    venv = os.environ.get('VIRTUAL_ENV')
-    if not venv:
+    if not os.environ.get('VIRTUAL_ENV'):
         raise RuntimeError('VIRTUAL_ENV is not set: run `source scripts/env.sh` first')
-    path = Path(venv) / 'lib' / PACKAGE / exe
-    deadline = time.monotonic() + EXECUTABLE_WAIT_S
-    while not os.access(path, os.X_OK):
-        if time.monotonic() > deadline:
-            raise FileNotFoundError(f'{path} not found: re-run `source scripts/env.sh`')
-        time.sleep(0.1)
-    return path
-
-
-def _param_arg(name: str, value: Any) -> str:
-    # -p takes YAML: flow style keeps lists and strings as ROS expects them
-    text = yaml.safe_dump(list(value) if isinstance(value, tuple) else value,
-                          default_flow_style=True).strip()
-    return f'{name}:={text.removesuffix("...").strip()}'
+    return processes.installed_executable(exe)
 
 
 def node_command(exe: str, params_file=None, ros_args: Sequence[str] = (),
                  namespace: Optional[str] = None, params: Optional[Mapping] = None,
                  args: Sequence[str] = ()) -> List[str]:
     """Build the command line ``start_node`` runs."""
-    command = [str(executable(exe)), *args, '--ros-args']
-    if namespace:
-        command += ['-r', f'__ns:={namespace}']
-    if params_file is not None:
-        command += ['--params-file', str(params_file)]
-    for name, value in (params or {}).items():
-        command += ['-p', _param_arg(name, value)]
-    return command + list(ros_args)
+    return processes.node_command(executable(exe), params_file, params, namespace,
+                                  args=args, ros_args=ros_args)
 
 
 def start_node(exe: str, domain_id: int, params_file=None, ros_args: Sequence[str] = (),
@@ -114,37 +86,21 @@ def start_node(exe: str, domain_id: int, params_file=None, ros_args: Sequence[st
 
     ``params`` become ``-p name:=value`` (applied after ``params_file``);
     ``ros_args`` are appended after ``--ros-args``; ``args`` go before it.
-    stdout and stderr go to a temporary file, ``proc.log_path``.
+    stdout and stderr go to a temporary file, ``proc.log_path``; the node runs in its
+    own process group, so a signal for it never reaches pytest.
     """
-    log = tempfile.NamedTemporaryFile(prefix=f'{exe}-', suffix='.log', delete=False)
     command = node_command(exe, params_file, ros_args, namespace, params, args)
-    # own process group: a signal for the node never reaches pytest
-    proc = subprocess.Popen(command, env=ros_environment(domain_id), stdout=log,
-                            stderr=subprocess.STDOUT, start_new_session=True)
-    log.close()
-    proc.log_path = log.name
-    return proc
+    return processes.start_process(command, domain_id)
 
 
 def read_log(proc: subprocess.Popen) -> str:
     """Return what a process started by ``start_node`` has printed so far."""
-    try:
-        return Path(proc.log_path).read_text(errors='replace')
-    except (AttributeError, OSError):
-        return ''
+    return processes.read_log(proc)
 
 
 def stop(proc: subprocess.Popen, timeout: float = 5.0) -> int:
     """Stop a process (SIGINT, then SIGTERM, then SIGKILL) and return its exit code."""
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-        if proc.poll() is not None:
-            break
-        proc.send_signal(sig)
-        try:
-            proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            continue
-    return proc.wait()
+    return processes.stop_processes([proc], timeout)[0]
 
 
 class RosClient:

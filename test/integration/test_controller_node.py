@@ -423,5 +423,5 @@ def test_help_exits_zero_without_starting_ros():
 
 def test_invalid_start_up_parameters_exit_non_zero(ros_processes):
     proc = ros_processes('controller', 128, params={'control_horizon': 20})
-    assert proc.wait(timeout=30) == 1
+    assert proc.wait(timeout=30) == 2  # every node: 2 = invalid parameters
     assert 'control_horizon' in read_log(proc)

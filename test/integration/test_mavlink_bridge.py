@@ -478,8 +478,10 @@ def test_end_to_end_controller_drives_peer_toward_setpoint(ros_processes):
                               autopilot='ardupilot', mask_mode='attitude_rates',
                               heartbeat_timeout=3.0)
         controller = ros_processes(
+            # no delay compensation: it predicts a torque-driven plant, and the peer (like an
+            # autopilot) follows the attitude and rate targets instead
             'controller', 169, params={'state_input': 'imu', 'setpoint_input': 'euler',
-                                       'loop_mode': 'per_state'},
+                                       'loop_mode': 'per_state', 'delay_compensation': False},
             ros_args=['-r', f'{topics.STATE_IMU}:={topics.AUTOPILOT_IMU}'])
         setpoint = ros.publisher(topics.SETPOINT_EULER, Vector3Stamped,
                                  topics.qos(topics.SETPOINT_EULER))
