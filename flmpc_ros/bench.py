@@ -5,12 +5,14 @@ Usage: ``flmpc-bench [core] [--quick] [--no-peers] [--out DIR]``. The ``ros`` an
 ``soak`` modes belong to the nodes and the fault-injection work.
 
 Speed is measured side by side: the states of a closed-loop FLMPC run of each
-scenario are replayed, and at every replayed state each controller takes its step
-in turn (round robin), so that the machine's noise hits all of them alike. Each
+scenario are replayed in blocks of 25; each controller takes a block in turn (round
+robin, the order rotating from block to block), so that the machine's noise hits all
+of them alike while each runs with warm caches, as it would in its own loop. Each
 controller keeps its own memory along the replay. Ratios, not absolute times, are
 the figures that carry across machines. Floors, measured in the same replay:
 
-- ``qp_floor``: the bare ``solve()`` of FLMPC's own QP by OSQP, matrices built;
+- ``qp_floor``: the bare ``solve()`` of FLMPC's own QP by its solver (DAQP, the
+  default; ``qp_floor_osqp`` for OSQP), matrices built;
 - ``unconstrained``: the unconstrained optimum -H^-1 q, one matrix-vector product.
 
 Quality: each controller runs the scenario in closed loop; the accumulated cost
@@ -35,18 +37,19 @@ from .scenario import builtin_scenario_path, load_scenario
 from .simulation import run_closed_loop
 
 SCENARIOS = ('case2', 'case2_mismatch')
-VARIANTS = {  # name: (controller type, setting overrides)
+VARIANTS = {  # name: (controller type, setting overrides); the default solver is DAQP
     'flmpc_exact': ('flmpc', {'constraint_mode': 'exact'}),
     'flmpc_paper': ('flmpc', {'constraint_mode': 'paper'}),
     'flmpc_held': ('flmpc', {'constraint_mode': 'exact', 'mn_along_horizon': False}),
-    'flmpc_exact_daqp': ('flmpc', {'constraint_mode': 'exact', 'solver': 'daqp'}),
-    'flmpc_paper_daqp': ('flmpc', {'constraint_mode': 'paper', 'solver': 'daqp'}),
+    'flmpc_exact_osqp': ('flmpc', {'constraint_mode': 'exact', 'solver': 'osqp'}),
+    'flmpc_paper_osqp': ('flmpc', {'constraint_mode': 'paper', 'solver': 'osqp'}),
     'lmpc': ('lmpc', {}),
     'ampc': ('ampc', {}),
-    'ampc_daqp': ('ampc', {'solver': 'daqp'}),
+    'ampc_osqp': ('ampc', {'solver': 'osqp'}),
     'cascaded': ('cascaded', {}),
 }
 PEERS = ('dompc', 'casadi')
+REPLAY_BLOCK = 25  # states each controller takes in a row (see replay_timing)
 TARGETS = (  # (ratio name, comparison, bound, what it means)
     ('dompc_over_flmpc', '>=', 50.0, 'do-mpc NMPC median step / FLMPC (exact) median step'),
     ('flmpc_over_qp_floor', '<=', 1.5, 'FLMPC median step / bare QP solve median'),
@@ -124,19 +127,25 @@ def replay_timing(scenario, names, settings, quad):
     states, references = recorded_states(scenario, settings, quad)
     controllers = {name: build(name, settings, quad) for name in names}
     times = {name: [] for name in names}
-    times['qp_floor'], times['qp_floor_daqp'], times['unconstrained'] = [], [], []
+    times['qp_floor'], times['qp_floor_osqp'], times['unconstrained'] = [], [], []
     flmpc = controllers['flmpc_exact']
     inverse_hessian = -np.linalg.inv(flmpc.hessian[:flmpc.n_dv, :flmpc.n_dv])
-    for state, reference in zip(states, references):
-        for name, controller in controllers.items():
-            start = time.perf_counter()
-            _, info = controller.step(state, reference)
-            times[name].append(time.perf_counter() - start)
-            if name == 'flmpc_exact':
-                times['qp_floor'].append(info.qp_time_s)
-                times['unconstrained'].append(_time_unconstrained(inverse_hessian, flmpc))
-            elif name == 'flmpc_exact_daqp':
-                times['qp_floor_daqp'].append(info.qp_time_s)
+    order = list(controllers.items())
+    pairs = list(zip(states, references))
+    for block, first in enumerate(range(0, len(pairs), REPLAY_BLOCK)):
+        # every controller takes the same block of states in turn, its caches warm as in
+        # a real loop; the turn order rotates so that machine noise is shared out evenly
+        shift = block % len(order)
+        for name, controller in order[shift:] + order[:shift]:
+            for state, reference in pairs[first:first + REPLAY_BLOCK]:
+                start = time.perf_counter()
+                _, info = controller.step(state, reference)
+                times[name].append(time.perf_counter() - start)
+                if name == 'flmpc_exact':
+                    times['qp_floor'].append(info.qp_time_s)
+                    times['unconstrained'].append(_time_unconstrained(inverse_hessian, flmpc))
+                elif name == 'flmpc_exact_osqp':
+                    times['qp_floor_osqp'].append(info.qp_time_s)
     return {name: _stats(values) for name, values in times.items()}
 
 
@@ -210,10 +219,10 @@ def ratios(report):
         'casadi_over_flmpc': divide(median('casadi'), median('flmpc_exact')),
         'flmpc_over_qp_floor': divide(median('flmpc_exact'), median('qp_floor')),
         'flmpc_over_ampc': divide(median('flmpc_exact'), median('ampc')),
-        'dompc_over_flmpc_daqp': divide(median('dompc'), median('flmpc_exact_daqp')),
-        'flmpc_daqp_over_qp_floor_daqp': divide(median('flmpc_exact_daqp'),
-                                                median('qp_floor_daqp')),
-        'flmpc_daqp_over_ampc_daqp': divide(median('flmpc_exact_daqp'), median('ampc_daqp')),
+        'dompc_over_flmpc_osqp': divide(median('dompc'), median('flmpc_exact_osqp')),
+        'flmpc_osqp_over_qp_floor_osqp': divide(median('flmpc_exact_osqp'),
+                                                median('qp_floor_osqp')),
+        'flmpc_osqp_over_ampc_osqp': divide(median('flmpc_exact_osqp'), median('ampc_osqp')),
         'cost_flmpc_over_dompc': divide(cost.get('flmpc_exact'), cost.get('dompc')),
         'realtime_factor': report['realtime_factor'],
     }
@@ -223,7 +232,7 @@ def format_report(report) -> str:
     """Format the timing and quality tables and the targets."""
     lines = []
     for scenario, entry in report['scenarios'].items():
-        lines.append(f'{scenario}: per-step time (ms), replayed states, round robin')
+        lines.append(f'{scenario}: per-step time (ms), replayed states, blocks of 25, round robin')
         lines.append(f'  {"controller":<15} {"median":>8} {"p99":>8} {"max":>8}   '
                      f'{"J":>10} {"rms r/p/y (rad)":>22} {"viol":>5} {"fail":>5}')
         for name, stats in entry['timing_ms'].items():
@@ -245,11 +254,13 @@ def format_report(report) -> str:
             met = value >= bound if comparison == '>=' else value <= bound
             verdict, text = ('met' if met else 'MISSED'), f'{value:.3f}'
         lines.append(f'  {key:<24} {text:>9} {comparison} {bound:<6} {verdict:<12} {meaning}')
-    for key in ('casadi_over_flmpc', 'dompc_over_flmpc_daqp', 'flmpc_daqp_over_qp_floor_daqp',
-                'flmpc_daqp_over_ampc_daqp'):
+    notes = {'casadi_over_flmpc': 'direct CasADi NMPC median step / FLMPC'}
+    for key in ('casadi_over_flmpc', 'dompc_over_flmpc_osqp', 'flmpc_osqp_over_qp_floor_osqp',
+                'flmpc_osqp_over_ampc_osqp'):
         value = report['ratios'].get(key)
         if value is not None:
-            lines.append(f'  {key:<30} {value:>9.3f}  (same targets, DAQP rows)')
+            lines.append(f'  {key:<30} {value:>9.3f}  '
+                         f'({notes.get(key, "the same ratio with OSQP for both")})')
     return '\n'.join(lines)
 
 

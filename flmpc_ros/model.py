@@ -53,7 +53,9 @@ def gyroscopic_coupling(rates: np.ndarray, inertia: np.ndarray) -> np.ndarray:
     """Return sigma = ((Iy-Iz)/Ix q r, (Iz-Ix)/Iy r p, (Ix-Iy)/Iz p q); rates may be (..., 3)."""
     p, q, r = rates[..., 0], rates[..., 1], rates[..., 2]
     c1, c2, c3 = coupling_coefficients(inertia)
-    return np.stack((c1 * q * r, c2 * r * p, c3 * p * q), axis=-1)
+    sigma = np.empty(np.shape(rates))
+    sigma[..., 0], sigma[..., 1], sigma[..., 2] = c1 * q * r, c2 * r * p, c3 * p * q
+    return sigma
 
 
 def coupling_coefficients(inertia):

@@ -2,6 +2,7 @@
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 
@@ -28,13 +29,13 @@ class StepInfo:
 
 def check_state_and_reference(state, reference):
     """Validate and convert the inputs of ``step``; ValueError names what is wrong."""
-    x = np.asarray(state, dtype=float).reshape(-1)
+    x = np.array(state, dtype=float).reshape(-1)  # a copy: the caller's array stays as given
     if x.shape != (STATE_SIZE,):
         raise ValueError(
             f'state must have 6 entries (phi, theta, psi, p, q, r), got shape {x.shape}')
     if not np.all(np.isfinite(x)):
         raise ValueError(f'state has a non-finite entry: {x.tolist()}')
-    ref = np.asarray(reference, dtype=float).reshape(-1)
+    ref = np.array(reference, dtype=float).reshape(-1)
     if ref.shape != (3,):
         raise ValueError(
             f'reference must have 3 entries (phi_r, theta_r, psi_r), got shape {ref.shape}')
@@ -45,7 +46,7 @@ def check_state_and_reference(state, reference):
 
 def wrap_yaw_reference(yaw: float, yaw_ref: float) -> float:
     """Return the yaw reference moved by whole turns to lie within pi of the current yaw."""
-    return yaw + (yaw_ref - yaw + np.pi) % (2.0 * np.pi) - np.pi
+    return yaw + (yaw_ref - yaw + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class AttitudeController(ABC):
@@ -80,9 +81,9 @@ class AttitudeController(ABC):
         if self.settings['yaw_wrap']:
             # yaw measured in (-pi, pi] jumps by 2 pi; keep it continuous, and chase the
             # reference the shortest way round
-            x, ref = x.copy(), ref.copy()
+            yaw = float(x[2])
             if self._yaw_unwrapped is not None:
-                x[2] = wrap_yaw_reference(self._yaw_unwrapped, x[2])
-            self._yaw_unwrapped = x[2]
-            ref[2] = wrap_yaw_reference(x[2], ref[2])
+                yaw = wrap_yaw_reference(self._yaw_unwrapped, yaw)
+            x[2] = self._yaw_unwrapped = yaw
+            ref[2] = wrap_yaw_reference(yaw, float(ref[2]))
         return x, ref

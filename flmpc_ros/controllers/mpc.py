@@ -163,8 +163,9 @@ class IncrementalMPC(AttitudeController):
             plan = self.shifted_plan()
             status = f'fallback ({result.status})'
         torque = self._torque_from_input(self.prev_input + plan[:3], context)
-        healthy = data_sane and bool(np.all(np.isfinite(torque)))
-        if not np.all(np.isfinite(torque)):  # never return NaN
+        finite = math.isfinite(float(torque.sum()))
+        healthy = data_sane and finite
+        if not finite:  # never return NaN
             torque, status = np.zeros(3), f'non-finite torque replaced by zero ({status})'
         torque = np.clip(torque, self.torque_min, self.torque_max)
         info = self._info(result, plan, free, desired, context, status)
@@ -179,16 +180,18 @@ class IncrementalMPC(AttitudeController):
 
     def _sanitize_setpoint(self, info, x):
         """Keep the next-step setpoint usable: finite attitude, rates within their bounds."""
-        if not np.all(np.isfinite(info.predicted_attitude)):
+        if not math.isfinite(float(np.sum(info.predicted_attitude))):
             info.predicted_attitude = x[0:3].copy()
-        rates = np.nan_to_num(info.predicted_rates, nan=0.0)
-        info.predicted_rates = np.clip(rates, self.rate_min, self.rate_max)
+        rates = info.predicted_rates
+        if not math.isfinite(float(np.sum(rates))):
+            rates = np.zeros(3)
+        info.predicted_rates = np.minimum(np.maximum(rates, self.rate_min), self.rate_max)
 
     def _qp_data_sane(self) -> bool:
         """Check that q is finite and every bound finite, ordered and inside +-INFINITY."""
-        bounds_ok = np.all(self.lower <= self.upper) and np.all(self.lower >= -INFINITY) \
-            and np.all(self.upper <= INFINITY)
-        return bool(bounds_ok and np.all(np.abs(self.q_vector) < MAX_QP_DATA))
+        lower, upper = self.lower, self.upper  # NaN fails every comparison below
+        return bool((lower <= upper).all() and lower.min() >= -INFINITY
+                    and upper.max() <= INFINITY and np.abs(self.q_vector).max() < MAX_QP_DATA)
 
     def _hessian_update(self):
         return None  # constant unless the model is re-linearized
@@ -424,9 +427,9 @@ class AMPC(LMPC):
 
     def _qp_data_sane(self) -> bool:
         """Check that q is finite and every bound finite, ordered and inside +-INFINITY."""
-        bounds_ok = np.all(self.lower <= self.upper) and np.all(self.lower >= -INFINITY) \
-            and np.all(self.upper <= INFINITY)
-        return bool(bounds_ok and np.all(np.abs(self.q_vector) < MAX_QP_DATA))
+        lower, upper = self.lower, self.upper  # NaN fails every comparison below
+        return bool((lower <= upper).all() and lower.min() >= -INFINITY
+                    and upper.max() <= INFINITY and np.abs(self.q_vector).max() < MAX_QP_DATA)
 
     def _hessian_update(self):
         return self.hessian
