@@ -138,9 +138,8 @@ def normalize_namespace(namespace: str) -> str:
 
 def prepare(args) -> dict:
     """Check every input and gather what the run needs; raise ValueError on bad input."""
-    from .nodes.reference import scenario_path   # imports rclpy: keep --help light
-    from .scenario import load_scenario
-    path = scenario_path(args.scenario).resolve()
+    from .scenario import load_scenario, resolve_scenario
+    path = resolve_scenario(args.scenario).resolve()
     scenario = load_scenario(path)
     settings = load_controller_settings(overrides={'controller_type': args.controller})
     plant_steps_per_control_step(scenario.plant_rate_hz, settings['ts'])

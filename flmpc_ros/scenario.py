@@ -258,6 +258,26 @@ def builtin_scenario_path(case) -> Path:
     return config_dir() / 'scenarios' / f'{stem}.yaml'
 
 
+def resolve_scenario(value) -> Path:
+    """
+    Resolve a scenario given by a user (a parameter, an option) to a file.
+
+    An existing path wins; otherwise a shipped name (``case2``, or just ``2``). Raise
+    ValueError naming the value if neither exists.
+    """
+    value = str(value).strip()
+    if not value:
+        raise ValueError('scenario: empty name')
+    candidate = Path(value).expanduser()
+    if candidate.is_file():
+        return candidate
+    shipped = builtin_scenario_path(value)
+    if shipped.is_file():
+        return shipped
+    raise ValueError(f'scenario: {value!r} is neither a file nor a shipped scenario '
+                     f'(those are in {shipped.parent})')
+
+
 def load_scenario(path) -> Scenario:
     """Read and validate a scenario YAML file; ValueError names the file and field."""
     path = Path(path)

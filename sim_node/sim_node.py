@@ -53,10 +53,11 @@ from flmpc_ros.config import ParamSpec
 from flmpc_ros.config import Settings
 from flmpc_ros.model import QuadrotorPlant
 from flmpc_ros.nodes.lifecycle import run_node
+from flmpc_ros.nodes.lifecycle import wants_help
 from flmpc_ros.nodes.params import declare_schema
-from flmpc_ros.nodes.reference import load_scenario_parameter
-from flmpc_ros.nodes.reference import wants_help
+from flmpc_ros.scenario import load_scenario
 from flmpc_ros.scenario import MeasurementNoise
+from flmpc_ros.scenario import resolve_scenario
 from flmpc_ros.scenario import TorqueDisturbance
 from flmpc_ros.simulation import plant_steps_per_control_step
 from geometry_msgs.msg import QuaternionStamped
@@ -232,7 +233,7 @@ class SimNode(Node):
     def _read_parameters(self) -> Settings:
         try:
             name = declare_schema(self, (SCENARIO_SPEC,), FIXED_DEFAULTS)['scenario']
-            self.scenario = load_scenario_parameter(name) if name else None
+            self.scenario = load_scenario(resolve_scenario(name)) if name else None
             defaults = {**FIXED_DEFAULTS, **scenario_defaults(self.scenario)}
             values = declare_schema(self, SIM_SCHEMA[1:], defaults)
         except ParameterException as error:

@@ -3,6 +3,7 @@
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
+from rclpy.utilities import remove_ros_args
 
 INVALID_PARAMETERS = 2
 
@@ -31,3 +32,8 @@ def run_node(make_node, name: str, argv, spin=None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def wants_help(argv) -> bool:
+    """Return True if the non-ROS command-line arguments ask for help."""
+    return any(arg in ('-h', '--help') for arg in remove_ros_args(args=list(argv))[1:])

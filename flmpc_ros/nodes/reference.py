@@ -29,7 +29,6 @@ its clock meanwhile. That keeps the first setpoint of a run from reaching the si
 before the controller.
 """
 
-from pathlib import Path
 import sys
 
 from builtin_interfaces.msg import Time
@@ -37,14 +36,13 @@ from geometry_msgs.msg import Vector3Stamped
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
-from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
-from .lifecycle import run_node
+from .lifecycle import run_node, wants_help
 from .params import declare_schema
 from .. import frames, topics
-from ..config import config_dir, ParamSpec, Settings
-from ..scenario import load_scenario
+from ..config import ParamSpec, Settings
+from ..scenario import load_scenario, resolve_scenario
 
 WORLD_FRAME_ID = 'map'
 PRIMING_STAMP = Time(sec=0, nanosec=1)   # a stamp that is no simulator's step time
@@ -57,37 +55,6 @@ REFERENCE_SCHEMA = (
               'subscribers (lockstep start-up: controller, simulator, recorders)', 0, 100),
 )
 REFERENCE_DEFAULTS = {'scenario': 'case2', 'rate_hz': 100.0, 'wait_subscribers': 0}
-
-
-def scenario_path(value: str) -> Path:
-    """
-    Resolve a ``scenario`` parameter to a file.
-
-    An existing path wins; otherwise a shipped name (``case2``, or just ``2``) under
-    ``config/scenarios``. Raise ValueError naming the value if neither exists.
-    """
-    value = str(value).strip()
-    if not value:
-        raise ValueError('scenario: empty name')
-    candidate = Path(value).expanduser()
-    if candidate.is_file():
-        return candidate
-    name = f'case{value}' if value.isdigit() else value
-    shipped = config_dir() / 'scenarios' / f'{name}.yaml'
-    if shipped.is_file():
-        return shipped
-    raise ValueError(f'scenario: {value!r} is neither a file nor a shipped scenario '
-                     f'(those are in {shipped.parent})')
-
-
-def load_scenario_parameter(value: str):
-    """Load the scenario a ``scenario`` parameter names (see ``scenario_path``)."""
-    return load_scenario(scenario_path(value))
-
-
-def wants_help(argv) -> bool:
-    """Return True if the non-ROS command-line arguments ask for help."""
-    return any(arg in ('-h', '--help') for arg in remove_ros_args(args=list(argv))[1:])
 
 
 def setpoint_message(scenario, t: float, stamp) -> Vector3Stamped:
@@ -112,7 +79,7 @@ class ReferenceNode(Node):
         settings = Settings(REFERENCE_SCHEMA, values)
         name, rate_hz = settings['scenario'], settings['rate_hz']
         self._wait_subscribers = settings['wait_subscribers']
-        self.scenario = load_scenario_parameter(name)
+        self.scenario = load_scenario(resolve_scenario(name))
         self._publisher = self.create_publisher(
             Vector3Stamped, topics.SETPOINT_EULER, topics.qos(topics.SETPOINT_EULER))
         self._start = None

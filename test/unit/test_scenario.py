@@ -345,3 +345,17 @@ def test_case3_matches_paper():
     assert scenario.noise.angle_std_rad == (0.01, 0.01, 0.01)
     assert scenario.noise.rate_std_rad_s == (0.0, 0.0, 0.0)
     assert not scenario.make_disturbance().active
+
+
+def test_resolve_scenario_names_files_and_errors(tmp_path):
+    """A path wins, then a shipped name ('case2' or '2'); anything else names the value."""
+    from flmpc_ros.scenario import resolve_scenario
+    assert resolve_scenario('case2') == builtin_scenario_path(2)
+    assert resolve_scenario('2') == builtin_scenario_path(2)
+    own = tmp_path / 'mine.yaml'
+    own.write_text('x: 1\n')
+    assert resolve_scenario(str(own)) == own
+    with pytest.raises(ValueError, match="'nope'"):
+        resolve_scenario('nope')
+    with pytest.raises(ValueError, match='empty'):
+        resolve_scenario('  ')
