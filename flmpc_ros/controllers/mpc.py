@@ -89,8 +89,6 @@ class IncrementalMPC(AttitudeController):
         if self.soft:
             self.hessian[self.n_dv:, self.n_dv:] = self.rho * np.eye(3)
         self.weighted_h = weighted
-        self.gradient_dz = weighted @ p
-        self.gradient_z = weighted @ i_bar
 
     def _fill(self, c_input, c_rate):
         """Write the constraint coefficients of dV into the dense A."""
@@ -385,7 +383,6 @@ class AMPC(LMPC):
     weight_prefix = 'ampc'
 
     def _build_model(self):
-        self.i_bar_fixed = np.tile(np.eye(6), (self.np_, 1))
         self.augmented = np.zeros((10, 10))
         ad, bd = zoh(*hover_linearization(self.quad.inertia), self.ts)
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
@@ -423,7 +420,7 @@ class AMPC(LMPC):
         self._fill(None, self.h_rates.reshape(3 * self.np_, self.n_dv))
 
     def _free_response(self, current, delta, context):
-        return self.i_bar_fixed @ current + self.drift_response
+        return self.i_bar @ current + self.drift_response
 
     def _qp_data_sane(self) -> bool:
         """Check that q is finite and every bound finite, ordered and inside +-INFINITY."""
