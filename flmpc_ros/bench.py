@@ -79,6 +79,9 @@ def main(argv=None) -> int:
     if argv[:1] == ['ros']:
         from . import bench_ros
         return bench_ros.main(argv[1:])
+    if argv[:1] == ['soak']:
+        from . import bench_soak
+        return bench_soak.main(argv[1:])
     args = build_parser().parse_args(argv)
     settings = load_controller_settings()
     quad = load_quadrotor_params()

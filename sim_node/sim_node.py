@@ -69,6 +69,7 @@ from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -524,8 +525,20 @@ def main(args=None) -> int:
     if wants_help(argv):
         print_help()
         return 0
-    return run_node(SimNode, 'sim_node', argv,
-                    spin=lambda node: rclpy.spin_until_future_complete(node, node.finished))
+    return run_node(SimNode, 'sim_node', argv, spin=_spin_until_finished)
+
+
+def _spin_until_finished(node):
+    # Not rclpy.spin_until_future_complete: in rclpy 7.1 every pass of it adds a
+    # done-callback to the future, which in real time never completes, so memory grew
+    # by ~64 KB/s. spin_once in a loop keeps no state between passes.
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while rclpy.ok() and not node.finished.done():
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown()
 
 
 if __name__ == '__main__':
