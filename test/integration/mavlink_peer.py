@@ -185,6 +185,7 @@ class MavlinkPeer:
         self.rates_frd: Tuple[float, ...] = (0.0, 0.0, 0.0)
         self.last_target = None
         self.received: List[Tuple[float, object]] = []
+        self.link_errors: List[str] = []  # socket errors the peer lived through
         self._next_send: Dict[str, float] = {}
         self._repeating: List[list] = []  # [period, function, next due]
         self._start = time.monotonic()
@@ -212,11 +213,14 @@ class MavlinkPeer:
                 readable, _, _ = select.select(self._transport.sockets(), [], [], 0.001)
             except (OSError, ValueError):
                 readable = []
-            if readable:
-                self._receive()
-            self._fly(time.monotonic())
-            self._send_due(time.monotonic())
-            self._run_repeating(time.monotonic())
+            try:
+                if readable:
+                    self._receive()
+                self._fly(time.monotonic())
+                self._send_due(time.monotonic())
+                self._run_repeating(time.monotonic())
+            except OSError as error:  # e.g. ICMP 'port unreachable' before the bridge binds
+                self.link_errors.append(repr(error))  # keep the peer alive, as an autopilot
 
     def _receive(self) -> None:
         with self._lock:
