@@ -288,3 +288,33 @@ def ros_client_factory_fixture():
     yield make
     for client in clients:
         client.close()
+
+
+LEVEL_QUAT = (0.0, 0.0, 0.0, 1.0)  # ROS orientation: level, facing east (ROS yaw 0)
+
+
+def imu_msg(ros, q_xyzw=LEVEL_QUAT, rates_flu=(0.0, 0.0, 0.0), stamp_ns_value=None,
+            frame_id: str = 'base_link'):
+    """Build a state Imu (orientation, body rates FLU); stamped now unless given (ns)."""
+    from rclpy.time import Time
+    from sensor_msgs.msg import Imu
+    msg = Imu()
+    if stamp_ns_value is None:
+        msg.header.stamp = ros.node.get_clock().now().to_msg()
+    else:
+        msg.header.stamp = Time(nanoseconds=int(stamp_ns_value)).to_msg()
+    msg.header.frame_id = frame_id
+    o = msg.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in q_xyzw)
+    w = msg.angular_velocity
+    w.x, w.y, w.z = (float(v) for v in rates_flu)
+    return msg
+
+
+def vector_msg(ros, values):
+    """Build a Vector3Stamped stamped now (a REP 103 roll/pitch/yaw setpoint, a rate)."""
+    from geometry_msgs.msg import Vector3Stamped
+    msg = Vector3Stamped()
+    msg.header.stamp = ros.node.get_clock().now().to_msg()
+    msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in values)
+    return msg

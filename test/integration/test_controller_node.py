@@ -19,8 +19,9 @@ import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
-from ros_helpers import executable, read_log, ros_environment, stop
+from ros_helpers import executable, imu_msg, LEVEL_QUAT, read_log, ros_environment, stop
 from ros_helpers import ros_client_factory_fixture, ros_processes_fixture  # noqa: F401
+from ros_helpers import vector_msg
 from sensor_msgs.msg import Imu
 
 pytestmark = pytest.mark.integration
@@ -38,7 +39,6 @@ DIAGNOSTIC_KEYS = (
     'controller_type', 'steps', 'solve_ms_mean', 'solve_ms_p50', 'solve_ms_p99',
     'solve_ms_max', 'last_status', 'solver_failures', 'rejected_inputs', 'state_age_s',
     'safe_output_count')
-LEVEL_QUAT = (0.0, 0.0, 0.0, 1.0)  # level, facing east (ROS yaw 0)
 AT_REST = (0.0, 0.0, 0.0)
 
 
@@ -52,24 +52,6 @@ def stamp_ns(stamp) -> int:
 def torque_of(msg: WrenchStamped) -> np.ndarray:
     t = msg.wrench.torque
     return np.array([t.x, t.y, t.z])
-
-
-def imu_msg(ros, q_xyzw=LEVEL_QUAT, rates_flu=AT_REST) -> Imu:
-    msg = Imu()
-    msg.header.stamp = ros.node.get_clock().now().to_msg()
-    msg.header.frame_id = 'base_link'
-    o = msg.orientation
-    o.x, o.y, o.z, o.w = (float(v) for v in q_xyzw)
-    w = msg.angular_velocity
-    w.x, w.y, w.z = (float(v) for v in rates_flu)
-    return msg
-
-
-def vector_msg(ros, values) -> Vector3Stamped:
-    msg = Vector3Stamped()
-    msg.header.stamp = ros.node.get_clock().now().to_msg()
-    msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in values)
-    return msg
 
 
 def quaternion_msg(ros, q_xyzw, stamp=None) -> QuaternionStamped:

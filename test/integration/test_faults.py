@@ -21,8 +21,9 @@ import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
-from ros_helpers import read_log, RosClient, start_node, stop
+from ros_helpers import imu_msg, read_log, RosClient, start_node, stop
 from ros_helpers import ros_client_factory_fixture, ros_processes_fixture  # noqa: F401
+from ros_helpers import vector_msg
 from sensor_msgs.msg import Imu
 from test_mavlink_bridge import bridge_diagnostics, FAST_LINK, free_port, LOCALHOST, ned_q
 from test_mavlink_bridge import RATE_HZ, SETPOINT_TIMEOUT_S, SetpointSource, shows_pose
@@ -37,7 +38,6 @@ STATE_TIMEOUT = 0.1  # the controller's default state_timeout_s
 START_TIMEOUT = 20.0
 FAST_DIAGNOSTICS = {'diagnostics_period_s': 0.2}
 KEEP_ALL = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-LEVEL_QUAT = (0.0, 0.0, 0.0, 1.0)
 
 
 # ----- helpers -------------------------------------------------------------------------------
@@ -54,28 +54,6 @@ def torque_of(msg: WrenchStamped) -> np.ndarray:
 
 def is_safe(msg: WrenchStamped) -> bool:
     return bool(np.all(torque_of(msg) == 0.0))
-
-
-def imu_msg(ros, q_xyzw=LEVEL_QUAT, rates_flu=(0.0, 0.0, 0.0), stamp_ns_value=None,
-            frame_id='base_link') -> Imu:
-    msg = Imu()
-    if stamp_ns_value is None:
-        msg.header.stamp = ros.node.get_clock().now().to_msg()
-    else:
-        msg.header.stamp = Time(nanoseconds=int(stamp_ns_value)).to_msg()
-    msg.header.frame_id = frame_id
-    o = msg.orientation
-    o.x, o.y, o.z, o.w = (float(v) for v in q_xyzw)
-    w = msg.angular_velocity
-    w.x, w.y, w.z = (float(v) for v in rates_flu)
-    return msg
-
-
-def euler_msg(ros, rpy) -> Vector3Stamped:
-    msg = Vector3Stamped()
-    msg.header.stamp = ros.node.get_clock().now().to_msg()
-    msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in rpy)
-    return msg
 
 
 def assert_finite_and_bounded(commands):
@@ -128,7 +106,7 @@ class Controller:
         pub = self.ros.publisher(topics.SETPOINT_EULER, Vector3Stamped,
                                  topics.qos(topics.SETPOINT_EULER))
         assert self.ros.wait_for_subscribers(pub, START_TIMEOUT), self.log()
-        pub.publish(euler_msg(self.ros, rpy))
+        pub.publish(vector_msg(self.ros, rpy))
         assert self.ros.spin_until(
             lambda: any(v.get('reference_source') == 'setpoint'
                         for v in controller_values(self.reports)), 5.0), self.log()
@@ -382,7 +360,7 @@ def test_sim_node_killed_and_restarted_five_times(ros_processes, ros_client_fact
     c = Controller(ros_processes, ros_client_factory, 187)
     states = c.ros.collect(topics.STATE_IMU, Imu, topics.qos(topics.STATE_IMU), with_time=True)
     setpoint_pub = c.setpoint((0.3, 0.0, 0.0))
-    c.ros.node.create_timer(0.2, lambda: setpoint_pub.publish(euler_msg(c.ros, (0.3, 0, 0))))
+    c.ros.node.create_timer(0.2, lambda: setpoint_pub.publish(vector_msg(c.ros, (0.3, 0, 0))))
     wall_minus_monotonic = time.time() - time.monotonic()
     delays, safe_after = [], []
     for cycle in range(5):
