@@ -12,11 +12,16 @@ a pass-through node that answers every state with a zero torque at once: the DDS
 floor. This process subscribes to the state and to the torque and matches them by
 header stamp (the controller stamps each command with its state's stamp):
 
-- latency = receive time of the torque - receive time of its state, both here, so it
-  holds the node's work plus one DDS hop (it can even be slightly negative when the
-  answer reaches this process before the state does); controller minus pass-through
-  is the cost of the control step in the node;
-- missed cycles: states that never got a torque; late cycles: latency > 1 period;
+- latency (the issue's figure): from the middleware's receipt of the state in the node
+  under test to the return of its torque publish, on the node's system clock. The
+  controller reports it in /diagnostics over its ``statistics_window``, which this
+  probe restarts when the window opens (so it covers the window and up to one report
+  period after it); the pass-through node sends its own figure back in the reply's
+  unused ``force.x`` (bench only);
+- end to end: from sim_node's publish of a state to the node's publish of its torque,
+  both DDS source timestamps, so one DDS hop plus the node's work, free of this
+  probe's own scheduling;
+- missed cycles: states that never got a torque; late cycles: end to end > 1 period;
 - CPU: user + system time of the node's process over the window, in % of one core;
 - solver p99: the controller's own ``solve_ms_p99`` from /diagnostics.
 """
@@ -33,6 +38,7 @@ from . import processes, topics
 
 PIPELINES = ('controller', 'passthrough')
 WARMUP_S = 3.0
+PROBE_QUEUE_DEPTH = 1000
 
 
 def build_parser():
@@ -42,9 +48,14 @@ def build_parser():
                         help='measured seconds per rate and pipeline (default 30)')
     parser.add_argument('--rates', type=float, nargs='+', default=[100.0, 250.0])
     parser.add_argument('--domain-id', type=int, default=88)
+    parser.add_argument('--fifo-priority', type=int, nargs='+', default=[0, 50],
+                        metavar='P',
+                        help='run each pipeline with its node under test at each SCHED_FIFO '
+                             'priority P (chrt -f P, as a launch-file prefix would); 0: the '
+                             'normal scheduler (default: 0 50)')
     parser.add_argument('--quick', action='store_true', help='3 s per run (proves it works)')
     parser.add_argument('--out', default='out/bench')
-    parser.add_argument('--passthrough-node', action='store_true', help=argparse.SUPPRESS)
+    parser.add_argument('--passthrough-node', metavar='LATENCY_FILE', help=argparse.SUPPRESS)
     return parser
 
 
@@ -52,23 +63,51 @@ def main(argv=None) -> int:
     """Run every (rate, pipeline), print the table, write bench_ros.json."""
     args = build_parser().parse_args(argv)
     if args.passthrough_node:
-        return run_passthrough()
+        return run_passthrough(args.passthrough_node)
     duration = 3.0 if args.quick else args.duration
+    priorities = [p for p in args.fifo_priority if p == 0 or _fifo_allowed(p)]
+    skipped = sorted(set(args.fifo_priority) - set(priorities))
+    if skipped:
+        print(f'[bench ros] SCHED_FIFO not permitted here: priorities {skipped} skipped',
+              file=sys.stderr, flush=True)
     results = {}
-    for rate in args.rates:
-        for pipeline in PIPELINES:
-            print(f'[bench ros] {pipeline} at {rate:g} Hz for {duration:g} s', file=sys.stderr,
-                  flush=True)
-            results[f'{pipeline}@{rate:g}'] = measure(pipeline, rate, duration, args.domain_id)
+    for priority in priorities:
+        for rate in args.rates:
+            for pipeline in PIPELINES:
+                name = _run_name(pipeline, rate, priority)
+                print(f'[bench ros] {name} for {duration:g} s', file=sys.stderr, flush=True)
+                results[name] = measure(pipeline, rate, duration, args.domain_id, priority)
     report = {'duration_s': duration, 'results': results}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / 'bench_ros.json').write_text(json.dumps(report, indent=2))
-    print(format_table(results, args.rates))
+    print(format_table(results, args.rates, priorities))
     return 0
 
 
-def node_commands(pipeline, rate):
+def _run_name(pipeline, rate, priority):
+    return f'{pipeline}@{rate:g}' + (f' fifo{priority}' if priority else '')
+
+
+def _fifo_allowed(priority) -> bool:
+    try:
+        _set_own_priority(priority)
+    except (OSError, ValueError):
+        return False
+    _set_own_priority(0)
+    return True
+
+
+def _set_own_priority(priority):
+    """Run this process at SCHED_FIFO ``priority``, or the normal scheduler for 0."""
+    import os
+    if priority:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    else:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def node_commands(pipeline, rate, latency_file, priority=0):
     """Return the command lines of the pipeline's processes."""
     share = Path(sys.prefix) / 'share' / 'flmpc_ros' / 'config'
     sim = processes.node_command(processes.installed_executable('sim_node'), params={
@@ -80,34 +119,63 @@ def node_commands(pipeline, rate):
             processes.installed_executable('controller'), params_file=share / 'flmpc.yaml',
             params={'loop_mode': 'per_state', 'ts': 1.0 / rate, 'state_timeout_s': 0.5})
     else:
-        under_test = [sys.executable, '-m', 'flmpc_ros.bench_ros', '--passthrough-node']
+        under_test = [sys.executable, '-m', 'flmpc_ros.bench_ros',
+                      '--passthrough-node', str(latency_file)]
+    if priority:
+        under_test = ['chrt', '-f', str(priority)] + under_test
     return {'sim_node': sim, 'reference': reference, pipeline: under_test}
 
 
-def measure(pipeline, rate, duration, domain_id):
+def measure(pipeline, rate, duration, domain_id, priority=0):
     """Run one pipeline and return its latency, cadence and CPU figures."""
     import os
+    import tempfile
     os.environ.update(processes.ros_environment(domain_id))  # this process too: LOCALHOST
     import rclpy
+    window_steps = int(rate * (duration + 5.0))
+    latency_file = Path(tempfile.mkdtemp(prefix='flmpc-bench-ros-')) / 'passthrough.json'
     procs = {name: processes.start_process(command, domain_id)
-             for name, command in node_commands(pipeline, rate).items()}
+             for name, command in node_commands(pipeline, rate, latency_file, priority).items()}
     context = rclpy.Context()
+    _set_own_priority(priority)  # the probe must not be starved by what it measures
     try:
         rclpy.init(context=context, domain_id=domain_id)
         probe = _Probe(context)
         probe.spin_for(WARMUP_S)
+        if pipeline == 'controller':
+            probe.restart_controller_statistics(window_steps)
         cpu_start, wall_start = processes.cpu_seconds(procs[pipeline].pid), time.monotonic()
         probe.start_window()
         probe.spin_for(duration)
         probe.stop_window()
         probe.spin_for(min(0.5, 20.0 / rate))  # let the answers to the last states arrive
+        if pipeline == 'controller':
+            probe.wait_for_report(timeout=3.0)
         cpu = (processes.cpu_seconds(procs[pipeline].pid) - cpu_start) / \
             (time.monotonic() - wall_start)
-        return probe.figures(rate, cpu)
     finally:
         if context.ok():
             rclpy.shutdown(context=context)
         processes.stop_processes(procs.values())
+        _set_own_priority(0)
+    if pipeline == 'passthrough':
+        probe.in_node_ms = _passthrough_latencies(latency_file, probe.states)
+    return probe.figures(rate, cpu)
+
+
+def _passthrough_latencies(latency_file, window_states) -> list:
+    """Return the pass-through's receipt-to-publish times (ms) of the window's states."""
+    if not latency_file.exists():
+        return []
+    recorded = json.loads(latency_file.read_text())
+    return [recorded[str(key)] for key in window_states if str(key) in recorded]
+
+
+def _deep(profile):
+    import copy
+    profile = copy.copy(profile)
+    profile.depth = PROBE_QUEUE_DEPTH
+    return profile
 
 
 class _Probe:
@@ -122,11 +190,13 @@ class _Probe:
         self.node = Node('bench_probe', context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
-        self.states, self.torques, self.window, self.solver_p99 = {}, {}, None, None
+        self.states, self.torques, self.window = {}, {}, None
+        self.in_node_ms, self.report = [], {}
+        # the instrument must not drop what it measures: its own queues are deep
         self.node.create_subscription(Imu, topics.STATE_IMU, self._on_state,
-                                      topics.qos(topics.STATE_IMU))
+                                      _deep(topics.qos(topics.STATE_IMU)))
         self.node.create_subscription(WrenchStamped, topics.TORQUE_COMMAND, self._on_torque,
-                                      topics.qos(topics.TORQUE_COMMAND))
+                                      _deep(topics.qos(topics.TORQUE_COMMAND)))
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
                                       topics.qos(topics.DIAGNOSTICS))
 
@@ -134,19 +204,36 @@ class _Probe:
     def _key(msg):
         return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
-    def _on_state(self, msg):
+    def _on_state(self, msg, info):
         if self.window == 'open':
-            self.states[self._key(msg)] = time.monotonic()
+            self.states[self._key(msg)] = info['source_timestamp']
 
-    def _on_torque(self, msg):
+    def _on_torque(self, msg, info):
         # kept whatever the order: the answer can reach this node before the state does
-        self.torques.setdefault(self._key(msg), time.monotonic())
+        self.torques.setdefault(self._key(msg), info['source_timestamp'])
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
-            for value in status.values:
-                if value.key == 'solve_ms_p99':
-                    self.solver_p99 = float(value.value)
+            self.report = {value.key: value.value for value in status.values}
+
+    def restart_controller_statistics(self, steps):
+        """Set the controller's statistics_window: a change restarts its statistics."""
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+        client = AsyncParameterClient(self.node, 'controller')
+        if not client.wait_for_services(timeout_sec=5.0):
+            raise RuntimeError('the controller has no parameter services')
+        future = client.set_parameters([Parameter('statistics_window', value=steps)])
+        self.executor.spin_until_future_complete(future, timeout_sec=5.0)
+        if not (future.done() and future.result().results[0].successful):
+            raise RuntimeError('the controller refused statistics_window')
+
+    def wait_for_report(self, timeout):
+        """Wait for the controller's next diagnostics report."""
+        self.report = {}
+        deadline = time.monotonic() + timeout
+        while not self.report and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
 
     def spin_for(self, seconds):
         deadline = time.monotonic() + seconds
@@ -160,16 +247,24 @@ class _Probe:
         self.window = 'closed'
 
     def figures(self, rate, cpu):
-        period = 1.0 / rate
-        latency = np.array([self.torques[k] - t for k, t in self.states.items()
-                            if k in self.torques]) * 1e3
-        missed = len(self.states) - latency.size
+        period_ms = 1e3 / rate
+        end_to_end = np.array([self.torques[k] - t for k, t in self.states.items()
+                               if k in self.torques]) * 1e-6
+        missed = len(self.states) - end_to_end.size
+        if self.in_node_ms:
+            latency = _percentiles(np.array(self.in_node_ms))
+        else:
+            latency = {key: self._reported(f'latency_ms_{key}') for key in ('p50', 'p99', 'max')}
         return {
-            'states': len(self.states), 'answered': int(latency.size), 'missed': int(missed),
-            'late': int(np.count_nonzero(latency > period * 1e3)),
-            'latency_ms': _percentiles(latency),
-            'cpu_percent': 100.0 * cpu, 'solver_p99_ms': self.solver_p99,
+            'states': len(self.states), 'answered': int(end_to_end.size), 'missed': int(missed),
+            'late': int(np.count_nonzero(end_to_end > period_ms)),
+            'latency_ms': latency, 'end_to_end_ms': _percentiles(end_to_end),
+            'cpu_percent': 100.0 * cpu, 'solver_p99_ms': self._reported('solve_ms_p99'),
         }
+
+    def _reported(self, key):
+        value = self.report.get(key)
+        return None if value is None else float(value)
 
 
 def _percentiles(values):
@@ -179,8 +274,12 @@ def _percentiles(values):
             'max': float(values.max())}
 
 
-def run_passthrough() -> int:
-    """Answer every state with a zero torque carrying its stamp, as fast as possible."""
+def run_passthrough(latency_file) -> int:
+    """
+    Answer every state with a zero torque carrying its stamp, as fast as possible.
+
+    At exit, write each state's receipt-to-publish time in ms, keyed by stamp, as JSON.
+    """
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import ExternalShutdownException
@@ -190,10 +289,14 @@ def run_passthrough() -> int:
     publisher = node.create_publisher(WrenchStamped, topics.TORQUE_COMMAND,
                                       topics.qos(topics.TORQUE_COMMAND))
 
-    def answer(msg):
+    latencies = {}
+
+    def answer(msg, info):
         command = WrenchStamped()
         command.header = msg.header
         publisher.publish(command)
+        received = info.get('received_timestamp') or time.time_ns()
+        latencies[_Probe._key(msg)] = (time.time_ns() - received) * 1e-6
     node.create_subscription(Imu, topics.STATE_IMU, answer, topics.qos(topics.STATE_IMU))
     try:
         rclpy.spin(node)
@@ -202,26 +305,33 @@ def run_passthrough() -> int:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+        Path(latency_file).write_text(json.dumps(latencies))
     return 0
 
 
-def format_table(results, rates) -> str:
+def format_table(results, rates, priorities=(0,)) -> str:
     """Format latency, cadence and CPU per rate, controller beside the DDS floor."""
-    lines = [f'{"run":<22} {"p50 ms":>8} {"p99 ms":>8} {"max ms":>8} {"missed":>7} '
-             f'{"late":>5} {"cpu %":>6} {"solver p99":>10}']
+    lines = ['latency: state receipt -> torque published, in the node; end to end: state '
+             'published -> torque published',
+             f'{"run":<18} {"latency p50":>11} {"p99":>7} {"max":>7} {"e2e p50":>8} '
+             f'{"p99":>7} {"max":>7} {"missed":>6} {"late":>5} {"cpu %":>6} {"solver p99":>10}']
     for name, figures in results.items():
-        lat = figures['latency_ms']
+        lat, e2e = figures['latency_ms'], figures['end_to_end_ms']
         solver = figures['solver_p99_ms']
         lines.append(
-            f'{name:<22} {_fmt(lat["p50"])} {_fmt(lat["p99"])} {_fmt(lat["max"])} '
-            f'{figures["missed"]:>7} {figures["late"]:>5} {figures["cpu_percent"]:>6.1f} '
+            f'{name:<18} {_fmt(lat["p50"], 11)} {_fmt(lat["p99"])} {_fmt(lat["max"])} '
+            f'{_fmt(e2e["p50"], 8)} {_fmt(e2e["p99"])} {_fmt(e2e["max"])} '
+            f'{figures["missed"]:>6} {figures["late"]:>5} {figures["cpu_percent"]:>6.1f} '
             f'{"-" if solver is None else f"{solver:.3f}":>10}')
-    for rate in rates:
-        ctrl, floor = results[f'controller@{rate:g}'], results[f'passthrough@{rate:g}']
-        if ctrl['latency_ms']['p99'] is not None and floor['latency_ms']['p99'] is not None:
+    for priority in priorities:
+        for rate in rates:
+            ctrl = results[_run_name('controller', rate, priority)]
+            floor = results[_run_name('passthrough', rate, priority)]
+            if ctrl['latency_ms']['p99'] is None or floor['latency_ms']['p99'] is None:
+                continue
             extra = ctrl['latency_ms']['p99'] - floor['latency_ms']['p99']
-            lines.append(f'{rate:g} Hz: controller p99 - DDS floor p99 = {extra:.3f} ms; '
-                         f'target p99 <= solver p99 + 0.5 ms: '
+            lines.append(f'{_run_name("", rate, priority)[1:]}: controller p99 - floor p99 = '
+                         f'{extra:.3f} ms; target p99 <= solver p99 + 0.5 ms: '
                          f'{_verdict(ctrl)}; missed cycles: {ctrl["missed"]}')
     return '\n'.join(lines)
 
@@ -233,8 +343,8 @@ def _verdict(figures):
     return f'{p99:.3f} vs {solver + 0.5:.3f} -> ' + ('met' if p99 <= solver + 0.5 else 'MISSED')
 
 
-def _fmt(value):
-    return f'{"-":>8}' if value is None else f'{value:>8.3f}'
+def _fmt(value, width=7):
+    return f'{"-":>{width}}' if value is None else f'{value:>{width}.3f}'
 
 
 if __name__ == '__main__':

@@ -257,6 +257,11 @@ class QuadrotorPlant:
         return np.array(states)
 
 
+# RK4 at 5 ms predicts the attitude over a delay of a few ms to ~1e-12 rad: the plant's
+# 1 ms substep would only spend the controller's time
+PREDICTION_MAX_SUBSTEP_S = 5e-3
+
+
 def predict_state(params: QuadrotorParams, x, torque, horizon_s: float) -> np.ndarray:
     """
     Return the state ``horizon_s`` ahead of ``x`` with ``torque`` held (delay compensation).
@@ -267,7 +272,7 @@ def predict_state(params: QuadrotorParams, x, torque, horizon_s: float) -> np.nd
     """
     if horizon_s <= 0.0:
         return np.asarray(x, dtype=float).copy()
-    return QuadrotorPlant(params, x).step(torque, horizon_s)
+    return QuadrotorPlant(params, x, max_substep=PREDICTION_MAX_SUBSTEP_S).step(torque, horizon_s)
 
 
 def state_jacobians(x: np.ndarray, params: QuadrotorParams):

@@ -10,6 +10,9 @@ The launch arguments:
   everything on sim time); ``false`` runs against wall time.
 - ``namespace`` (default none): namespace of the three nodes, e.g. ``/uav1``. In lockstep
   /clock is remapped to ``<namespace>/clock``, so several loops can share a domain.
+- ``controller_fifo_priority`` (default ``0``): P > 0 runs the controller under
+  ``chrt -f P`` (SCHED_FIFO; needs CAP_SYS_NICE or an rtprio limit), which is what keeps
+  its latency tail below 1 ms on a loaded machine (README, Performance).
 
 Example: ``ros2 launch flmpc_ros closed_loop.launch.py scenario:=case3 lockstep:=true``.
 ``flmpc-closed-loop`` runs the same nodes without ros2 launch and records the result.
@@ -33,11 +36,22 @@ ARGUMENTS = (
     ('controller', 'flmpc', 'controller_type: flmpc, lmpc, ampc or cascaded'),
     ('lockstep', 'false', 'true: sim_node owns /clock and steps on each torque command'),
     ('namespace', '', 'namespace of the loop, e.g. /uav1 (default: none)'),
+    ('controller_fifo_priority', '0',
+     'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an rtprio '
+     'limit); 0: the normal scheduler'),
 )
 
 
 def _flag(text: str) -> bool:
     return text.strip().lower() in ('true', '1', 'yes', 'on')
+
+
+def fifo_prefix(priority: str):
+    """Return the ``chrt -f`` launch prefix of a SCHED_FIFO priority (None for 0)."""
+    level = int(priority)
+    if not 0 <= level <= 99:
+        raise ValueError(f'controller_fifo_priority must be in [0, 99], got {priority!r}')
+    return f'chrt -f {level}' if level else None
 
 
 def _loop(context):
@@ -63,7 +77,7 @@ def _loop(context):
         }])
     controller = Node(
         package=PACKAGE, executable='controller', name='controller', output='screen',
-        remappings=remappings,
+        remappings=remappings, prefix=fifo_prefix(values['controller_fifo_priority']),
         parameters=[flmpc_yaml, os.path.join(config, 'quadrotor.yaml'), {
             'controller_type': values['controller'], 'use_sim_time': lockstep,
             'loop_mode': 'per_state' if lockstep else 'timer', 'reliable_state': lockstep,

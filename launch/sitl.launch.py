@@ -12,7 +12,8 @@ Arguments: ``autopilot`` (px4 | ardupilot; picks config/bridge_<autopilot>.yaml)
 ``connection`` (a pymavlink string; empty: that file's SITL default), ``mask_mode``
 (attitude | rates | attitude_rates), ``controller_params`` (the controller's
 parameter file), ``loop_mode`` (the controller's: per_state, one step per autopilot
-state, by default; or timer) and ``namespace``. The setpoint goes to ``setpoint/euler``
+state, by default; or timer), ``controller_fifo_priority`` (0: normal scheduling; P: the
+controller runs under ``chrt -f P``) and ``namespace``. The setpoint goes to ``setpoint/euler``
 (geometry_msgs/Vector3Stamped, REP 103 roll, pitch, yaw) in that namespace.
 """
 
@@ -35,7 +36,7 @@ def _arguments():
         DeclareLaunchArgument('connection', default_value='',
                               description='pymavlink connection string; empty: the '
                                           'SITL default of config/bridge_<autopilot>.yaml'),
-        DeclareLaunchArgument('mask_mode', default_value='attitude',
+        DeclareLaunchArgument('mask_mode', default_value='attitude_rates',
                               choices=['attitude', 'rates', 'attitude_rates'],
                               description='SET_ATTITUDE_TARGET fields the bridge sends'),
         DeclareLaunchArgument('controller_params',
@@ -47,6 +48,10 @@ def _arguments():
                                           'state, or one every ts'),
         DeclareLaunchArgument('namespace', default_value='',
                               description='namespace of both nodes (e.g. uav1)'),
+        DeclareLaunchArgument('controller_fifo_priority', default_value='0',
+                              description='SCHED_FIFO priority of the controller (chrt -f; '
+                                          'needs CAP_SYS_NICE or an rtprio limit); 0: the '
+                                          'normal scheduler'),
     ]
 
 
@@ -56,6 +61,12 @@ def _bridge_parameters():
     bridge_file = [FindPackageShare(PACKAGE), '/config/bridge_', autopilot, '.yaml']
     overrides = {'autopilot': autopilot, 'mask_mode': LaunchConfiguration('mask_mode')}
     return [bridge_file, overrides]
+
+
+def _fifo_prefix(priority):
+    # 'chrt -f P' for P > 0, else '' (launch splits the prefix with shlex: '' adds nothing)
+    return PythonExpression(["'chrt -f ' + str(int(", priority, ')) if int(', priority,
+                             ") > 0 else ''"])
 
 
 def generate_launch_description():
@@ -69,6 +80,7 @@ def generate_launch_description():
                     {'state_input': 'imu', 'loop_mode': LaunchConfiguration('loop_mode'),
                      'delay_compensation': False}],
         remappings=[(topics.STATE_IMU, topics.AUTOPILOT_IMU)],
+        prefix=_fifo_prefix(LaunchConfiguration('controller_fifo_priority')),
         output='screen', emulate_tty=True)
     bridge_default = Node(
         package=PACKAGE, executable='mavlink_bridge', name='mavlink_bridge',

@@ -16,6 +16,10 @@ Behaviour in brief:
 - The torque command carries the header stamp of the state it answers, so a
   lockstep simulator can match command to state; safe outputs sent because the
   state is stale carry the node clock's time instead.
+- The torque is published first, then the attitude and rate targets. The latency
+  in the diagnostics runs from the middleware's receipt of the state message to the
+  return of the torque publish, on the system clock (in timer mode it includes the
+  wait for the tick).
 - Malformed inputs are dropped and counted per reason; nothing non-finite is
   ever published.
 - Parameter changes are validated as a whole set and applied without restart
@@ -29,6 +33,7 @@ import argparse
 from collections import Counter, deque
 from dataclasses import dataclass
 import sys
+import time
 from typing import Optional
 
 from builtin_interfaces.msg import Time as TimeMsg
@@ -52,7 +57,6 @@ from ..model import predict_state
 NODE_NAME = 'controller'
 BODY_FRAME = 'base_link'
 WORLD_FRAME = 'map'
-SOLVE_WINDOW = 1000  # steps in the rolling solve-time statistics
 
 NODE_SCHEMA = (
     ParamSpec('state_input', 'str', '-',
@@ -79,6 +83,9 @@ NODE_SCHEMA = (
     ParamSpec('actuation_delay_s', 'float', 's',
               'extra delay after publishing until the torque acts (autopilot, ESCs)',
               0.0, 0.1),
+    ParamSpec('statistics_window', 'int', 'steps',
+              'steps in the rolling solve-time and latency statistics; a change restarts them',
+              10, 1000000),
 )
 NODE_DEFAULTS = {
     'state_input': 'imu',
@@ -89,6 +96,7 @@ NODE_DEFAULTS = {
     'diagnostics_period_s': 1.0,
     'delay_compensation': True,
     'actuation_delay_s': 0.0,
+    'statistics_window': 1000,
 }
 
 
@@ -99,13 +107,15 @@ class Latest:
     value: np.ndarray
     stamp: TimeMsg
     received: Time
+    receipt_ns: int = 0  # middleware receipt, system clock (latency statistics)
 
 
 class StepStats:
-    """Counters and rolling solve times for the diagnostics report (no ROS in here)."""
+    """Counters and rolling solve times and latencies for the diagnostics (no ROS in here)."""
 
-    def __init__(self, window: int = SOLVE_WINDOW):
+    def __init__(self, window: int):
         self.solve_ms = deque(maxlen=window)
+        self.latency_ms = deque(maxlen=window)
         self.steps = 0
         self.fallbacks = 0
         self.safe_outputs = 0
@@ -122,6 +132,15 @@ class StepStats:
         self.solve_ms.append(1e3 * info.solve_time_s)
         self.last_status = info.status
 
+    def record_latency(self, seconds: float):
+        """Record one receipt-to-publish latency."""
+        self.latency_ms.append(1e3 * seconds)
+
+    def restart_windows(self, window: int):
+        """Empty the rolling statistics and give them a new length; counters stay."""
+        self.solve_ms = deque(maxlen=window)
+        self.latency_ms = deque(maxlen=window)
+
     def record_safe(self, reason: str):
         """Count one safe (zero-torque) output."""
         self.safe_outputs += 1
@@ -129,16 +148,30 @@ class StepStats:
 
     def solve_summary(self) -> dict:
         """Mean, median, p99 and max solve time in ms over the window (nan before any step)."""
-        if not self.solve_ms:
-            return {key: float('nan') for key in ('mean', 'p50', 'p99', 'max')}
-        times = np.fromiter(self.solve_ms, dtype=float)
-        p50, p99 = np.percentile(times, [50.0, 99.0])
-        return {'mean': times.mean(), 'p50': p50, 'p99': p99, 'max': times.max()}
+        return _summary(self.solve_ms)
+
+    def latency_summary(self) -> dict:
+        """Mean, median, p99 and max receipt-to-publish latency in ms over the window."""
+        return _summary(self.latency_ms)
 
     def problems(self) -> tuple:
         """Return the counters whose growth makes a report WARN."""
         return (self.fallbacks, self.controller_errors, self.non_finite_outputs,
                 sum(self.rejected.values()))
+
+
+def _summary(window) -> dict:
+    if not window:
+        return {key: float('nan') for key in ('mean', 'p50', 'p99', 'max')}
+    values = np.fromiter(window, dtype=float)
+    p50, p99 = np.percentile(values, [50.0, 99.0])
+    return {'mean': values.mean(), 'p50': p50, 'p99': p99, 'max': values.max()}
+
+
+def _receipt_ns(info) -> int:
+    """Return the middleware's receipt time of a message (system clock), else now."""
+    received = info.get('received_timestamp') if info else None
+    return received if received else time.time_ns()
 
 
 def _newer(a: TimeMsg, b: TimeMsg) -> TimeMsg:
@@ -177,7 +210,7 @@ class ControllerNode(Node):
         self._last_torque = np.zeros(3)
         self._controller = self._build(self._settings)
         self._failures_before = 0  # solver failures of controllers replaced at runtime
-        self._stats = StepStats()
+        self._stats = StepStats(self._option('statistics_window'))
         self._problems_reported = self._stats.problems()
         self._state: Optional[Latest] = None
         self._parts = {}  # split input: 'attitude' / 'rates' -> Latest
@@ -266,7 +299,7 @@ class ControllerNode(Node):
         self._stats.rejected[reason] += 1
         self.get_logger().warning(f'rejected {source}: {error}', throttle_duration_sec=1.0)
 
-    def _on_imu(self, msg: Imu):
+    def _on_imu(self, msg: Imu, info=None):
         # sensor_msgs/Imu: covariance[0] = -1 means the field holds no estimate
         if msg.orientation_covariance[0] == -1.0 or msg.angular_velocity_covariance[0] == -1.0:
             self._reject('state', 'Imu without orientation or angular velocity',
@@ -278,25 +311,28 @@ class ControllerNode(Node):
         except ValueError as error:
             self._reject('state', error, q + rates)
             return
-        self._accept_state(Latest(state, msg.header.stamp, self.get_clock().now()), True)
+        self._accept_state(Latest(state, msg.header.stamp, self.get_clock().now(),
+                                  _receipt_ns(info)), True)
 
-    def _on_attitude(self, msg: QuaternionStamped):
+    def _on_attitude(self, msg: QuaternionStamped, info=None):
         q = _quaternion(msg.quaternion)
         try:
             euler = frames.ros_quaternion_to_core_euler(q)
         except ValueError as error:
             self._reject('state', error, q)
             return
-        self._accept_part('attitude', Latest(euler, msg.header.stamp, self.get_clock().now()))
+        self._accept_part('attitude', Latest(euler, msg.header.stamp, self.get_clock().now(),
+                                             _receipt_ns(info)))
 
-    def _on_rates(self, msg: Vector3Stamped):
+    def _on_rates(self, msg: Vector3Stamped, info=None):
         rates = _vector(msg.vector)
         try:
             rates_frd = frames.body_flu_to_frd(frames.checked_vector(rates, 'angular velocity'))
         except ValueError as error:
             self._reject('state', error, rates)
             return
-        self._accept_part('rates', Latest(rates_frd, msg.header.stamp, self.get_clock().now()))
+        self._accept_part('rates', Latest(rates_frd, msg.header.stamp, self.get_clock().now(),
+                                          _receipt_ns(info)))
 
     def _accept_part(self, name: str, part: Latest):
         """Combine the split attitude and rates into one state once both have arrived."""
@@ -308,7 +344,7 @@ class ControllerNode(Node):
         # the older part decides staleness; the newer stamp names the state it completes
         state = Latest(np.concatenate((attitude.value, rates.value)),
                        _newer(attitude.stamp, rates.stamp),
-                       _older(attitude.received, rates.received))
+                       _older(attitude.received, rates.received), part.receipt_ns)
         complete = len(self._fresh_parts) == 2
         if complete:
             self._fresh_parts.clear()
@@ -371,7 +407,7 @@ class ControllerNode(Node):
             self._publish_safe('controller error', state.stamp)
             return
         self._stats.record_step(info)
-        self._publish_outputs(torque, info, state.stamp)
+        self._publish_outputs(torque, info, state)
 
     def _compensated(self, state: Latest) -> np.ndarray:
         """Return the state predicted to when this step's torque acts (lockstep: as is)."""
@@ -386,15 +422,21 @@ class ControllerNode(Node):
         self._stats.last_compensation_s = horizon
         return predict_state(self._quad, state.value, self._last_torque, horizon)
 
-    def _publish_outputs(self, torque, info, stamp: TimeMsg):
+    def _publish_outputs(self, torque, info, state: Latest):
+        """Publish the torque at once (latency ends there), then the targets."""
+        stamp = state.stamp
         torque_flu = frames.body_frd_to_flu(torque)
-        attitude = frames.core_euler_to_ros_quaternion(info.predicted_attitude)
-        rates_flu = frames.body_frd_to_flu(info.predicted_rates)
-        if not all(np.all(np.isfinite(v)) for v in (torque_flu, attitude, rates_flu)):
+        if not np.all(np.isfinite(torque_flu)):
             self._stats.non_finite_outputs += 1
             self._publish_safe('non-finite output', stamp)
             return
         self._publish_torque(torque_flu, stamp)
+        self._stats.record_latency((time.time_ns() - state.receipt_ns) * 1e-9)
+        attitude = frames.core_euler_to_ros_quaternion(info.predicted_attitude)
+        rates_flu = frames.body_frd_to_flu(info.predicted_rates)
+        if not (np.all(np.isfinite(attitude)) and np.all(np.isfinite(rates_flu))):
+            self._stats.non_finite_outputs += 1  # the torque was finite and went out
+            return
         target = QuaternionStamped()
         target.header.stamp, target.header.frame_id = stamp, WORLD_FRAME
         target.quaternion.x, target.quaternion.y, target.quaternion.z, target.quaternion.w = (
@@ -451,6 +493,8 @@ class ControllerNode(Node):
         if controller is not None:
             self._failures_before += self._controller.failures
             self._controller = controller
+        if old_node['statistics_window'] != node_settings['statistics_window']:
+            self._stats.restart_windows(node_settings['statistics_window'])
 
         def changed(*names):
             return any(old_node[n] != node_settings[n] for n in names)
@@ -484,6 +528,9 @@ class ControllerNode(Node):
             'controller_type': self._settings['controller_type'],
             'steps': stats.steps,
             **{f'solve_ms_{key}': f'{value:.4f}' for key, value in solve.items()},
+            **{f'latency_ms_{key}': f'{value:.4f}'
+               for key, value in stats.latency_summary().items()},
+            'statistics_samples': len(stats.latency_ms),
             'last_status': stats.last_status,
             'solver_failures': self._failures_before + self._controller.failures,
             'rejected_inputs': sum(stats.rejected.values()),

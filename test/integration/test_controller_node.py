@@ -2,13 +2,14 @@
 The controller node as an installed executable, over real DDS.
 
 Each test starts ``$VIRTUAL_ENV/lib/flmpc_ros/controller`` on its own
-ROS_DOMAIN_ID (120-127), LOCALHOST discovery only, and talks to it from an
+ROS_DOMAIN_ID (120-129), LOCALHOST discovery only, and talks to it from an
 rclpy node in the test process.
 """
 
 import math
 import os
 import subprocess
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from flmpc_ros import frames, topics
@@ -38,7 +39,8 @@ KEEP_ALL = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTIC_KEYS = (
     'controller_type', 'steps', 'solve_ms_mean', 'solve_ms_p50', 'solve_ms_p99',
     'solve_ms_max', 'last_status', 'solver_failures', 'rejected_inputs', 'state_age_s',
-    'safe_output_count')
+    'safe_output_count', 'latency_ms_p50', 'latency_ms_p99', 'latency_ms_max',
+    'statistics_samples')
 AT_REST = (0.0, 0.0, 0.0)
 
 
@@ -213,6 +215,41 @@ def test_diagnostics_report_has_every_key(ros_processes, ros_client_factory):
     assert float(values['solve_ms_p50']) <= float(values['solve_ms_max'])
     assert 0.0 <= float(values['state_age_s']) < STATE_TIMEOUT
     assert values['reference_source'] == 'hold level at first yaw'
+
+
+def test_latency_statistics_are_bounded_by_the_round_trip(ros_processes, ros_client_factory):
+    """
+    The node's receipt-to-publish latency of each state is at most this test's round trip.
+
+    Each state is timed here from publish to the arrival of its torque; the node's own
+    figure is a part of that interval, so its max and median cannot exceed the round
+    trips'. A statistics_window change restarts the window (5 samples, not 8).
+    """
+    s = Session(ros_processes, ros_client_factory, 129, loop_mode='per_state',
+                state_timeout_s=1.0)
+    state_pub = s.publisher(topics.STATE_IMU, Imu)
+    for _ in range(3):
+        first_commanded_step(s, state_pub, lambda: imu_msg(s.ros))
+    results = s.ros.set_parameters('/controller', {'statistics_window': 10})
+    assert results[0].successful, results[0].reason
+    round_trips = []
+    for _ in range(5):
+        sent = time.monotonic()
+        msg = imu_msg(s.ros)
+        pub_stamp = stamp_ns(msg.header.stamp)
+        state_pub.publish(msg)
+        assert s.ros.spin_until(lambda: any(
+            stamp_ns(c.header.stamp) == pub_stamp for c in s.commands), 2.0), s.log()
+        round_trips.append(1e3 * (time.monotonic() - sent))
+    status = wait_for_status(s.ros, s.reports,
+                             lambda st: int(status_values(st)['statistics_samples']) == 5)
+    values = status_values(status)
+    assert 0.0 < float(values['latency_ms_max']) <= max(round_trips)
+    assert float(values['latency_ms_p50']) <= float(np.median(round_trips))
+    assert float(values['latency_ms_p50']) <= float(values['latency_ms_p99']) \
+        <= float(values['latency_ms_max'])
+    refused = s.ros.set_parameters('/controller', {'statistics_window': 5})
+    assert not refused[0].successful and 'statistics_window' in refused[0].reason
 
 
 def test_parameters_update_refuse_and_file_equals_defaults(ros_processes, ros_client_factory):

@@ -1,29 +1,38 @@
 """
 Delay compensation: predicting the measured state to when the torque acts.
 
-The reference is an explicit simulation of a loop whose torque takes effect one
-control period after the state it was computed from.
+The references are scipy's solve_ivp for the prediction itself, and an explicit
+simulation of a loop whose torque takes effect one control period after the state it
+was computed from.
 """
 
 from flmpc_ros.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.controllers import make_controller
-from flmpc_ros.model import predict_state, QuadrotorPlant
+from flmpc_ros.model import attitude_dynamics, predict_state, QuadrotorPlant
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
 
 QUAD = load_quadrotor_params()
 CASE2 = [0.2, 0.8, 1.3]
 
 
-def test_predict_state_is_the_plant_stepped_over_the_horizon():
-    """predict_state equals an explicit plant run with the torque held; 0 s is a copy."""
-    x = np.array([0.1, -0.2, 0.3, 0.5, -0.4, 0.2])
+@pytest.mark.parametrize('horizon_s', [0.0005, 0.007, 0.012, 0.03, 0.51])
+def test_predict_state_solves_the_model_over_the_horizon(horizon_s):
+    """predict_state equals solve_ivp of eq. 5 with the torque held, to 1e-10."""
+    x = np.array([0.1, -0.2, 0.3, 1.5, -1.4, 1.2])
     torque = np.array([0.05, -0.02, 0.01])
-    plant = QuadrotorPlant(QUAD, x)
-    for _ in range(7):
-        plant.step(torque, 0.001)
-    np.testing.assert_allclose(predict_state(QUAD, x, torque, 0.007), plant.state, atol=1e-12)
-    np.testing.assert_array_equal(predict_state(QUAD, x, torque, 0.0), x)
+    exact = solve_ivp(lambda _, s: attitude_dynamics(s, torque, QUAD.inertia, np.sin, np.cos),
+                      (0.0, horizon_s), x,
+                      method='DOP853', rtol=1e-13, atol=1e-14).y[:, -1]
+    np.testing.assert_allclose(predict_state(QUAD, x, torque, horizon_s), exact, atol=1e-10)
+
+
+def test_predict_state_over_zero_is_a_copy():
+    x = np.array([0.1, -0.2, 0.3, 0.5, -0.4, 0.2])
+    predicted = predict_state(QUAD, x, np.zeros(3), 0.0)
+    np.testing.assert_array_equal(predicted, x)
+    assert predicted is not x
 
 
 def delayed_loop(compensate: bool, delay_steps: int = 10, sub_dt: float = 0.001):
