@@ -38,6 +38,7 @@ from . import processes, topics
 
 PIPELINES = ('controller', 'passthrough')
 WARMUP_S = 3.0
+ANSWER_TIMEOUT_S = 30.0
 PROBE_QUEUE_DEPTH = 1000
 
 
@@ -137,10 +138,15 @@ def measure(pipeline, rate, duration, domain_id, priority=0):
     procs = {name: processes.start_process(command, domain_id)
              for name, command in node_commands(pipeline, rate, latency_file, priority).items()}
     context = rclpy.Context()
-    _set_own_priority(priority)  # the probe must not be starved by what it measures
+    # the probe must neither be starved by the normal processes nor delay the node under
+    # test: one FIFO level below it
+    _set_own_priority(max(priority - 1, 0))
     try:
         rclpy.init(context=context, domain_id=domain_id)
         probe = _Probe(context)
+        # discovery can take seconds on a loaded machine: warm up once answers flow
+        if not probe.spin_until_answering(ANSWER_TIMEOUT_S):
+            raise RuntimeError(f'{pipeline} answered no state in {ANSWER_TIMEOUT_S:g} s')
         probe.spin_for(WARMUP_S)
         if pipeline == 'controller':
             probe.restart_controller_statistics(window_steps)
@@ -191,6 +197,7 @@ class _Probe:
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.states, self.torques, self.window = {}, {}, None
+        self.seen, self.answering = set(), False
         self.in_node_ms, self.report = [], {}
         # the instrument must not drop what it measures: its own queues are deep
         self.node.create_subscription(Imu, topics.STATE_IMU, self._on_state,
@@ -205,12 +212,16 @@ class _Probe:
         return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
     def _on_state(self, msg, info):
+        key = self._key(msg)
+        self.seen.add(key)
         if self.window == 'open':
-            self.states[self._key(msg)] = info['source_timestamp']
+            self.states[key] = info['source_timestamp']
 
     def _on_torque(self, msg, info):
         # kept whatever the order: the answer can reach this node before the state does
-        self.torques.setdefault(self._key(msg), info['source_timestamp'])
+        key = self._key(msg)
+        self.torques.setdefault(key, info['source_timestamp'])
+        self.answering = self.answering or key in self.seen
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
@@ -234,6 +245,13 @@ class _Probe:
         deadline = time.monotonic() + timeout
         while not self.report and time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.05)
+
+    def spin_until_answering(self, timeout) -> bool:
+        """Spin until a torque answers a state this probe saw; False on timeout."""
+        deadline = time.monotonic() + timeout
+        while not self.answering and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+        return self.answering
 
     def spin_for(self, seconds):
         deadline = time.monotonic() + seconds
@@ -284,6 +302,7 @@ def run_passthrough(latency_file) -> int:
     from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import Imu
+    from .nodes.lifecycle import settle_garbage_collector
     rclpy.init()
     node = rclpy.create_node('passthrough')
     publisher = node.create_publisher(WrenchStamped, topics.TORQUE_COMMAND,
@@ -298,6 +317,7 @@ def run_passthrough(latency_file) -> int:
         received = info.get('received_timestamp') or time.time_ns()
         latencies[_Probe._key(msg)] = (time.time_ns() - received) * 1e-6
     node.create_subscription(Imu, topics.STATE_IMU, answer, topics.qos(topics.STATE_IMU))
+    settle_garbage_collector()  # as every node of the package does
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -1,5 +1,7 @@
 """How every node of the package starts, spins and stops."""
 
+import gc
+
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
@@ -24,6 +26,7 @@ def run_node(make_node, name: str, argv, spin=None) -> int:
         except (ValueError, ParameterException) as error:
             rclpy.logging.get_logger(name).fatal(f'invalid parameters: {error}')
             return INVALID_PARAMETERS
+        settle_garbage_collector()
         (spin or rclpy.spin)(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -32,6 +35,17 @@ def run_node(make_node, name: str, argv, spin=None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def settle_garbage_collector():
+    """
+    Collect once and freeze what start-up built (modules, messages, the controller).
+
+    A full collection otherwise walks those ~10^5 long-lived objects now and then, a
+    pause of milliseconds in the middle of a control step.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def wants_help(argv) -> bool:
