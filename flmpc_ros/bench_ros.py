@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     if args.passthrough_node:
         return run_passthrough(args.passthrough_node)
     duration = 3.0 if args.quick else args.duration
-    priorities = [p for p in args.fifo_priority if p == 0 or _fifo_allowed(p)]
+    priorities = [p for p in args.fifo_priority if p == 0 or processes.fifo_allowed(p)]
     skipped = sorted(set(args.fifo_priority) - set(priorities))
     if skipped:
         print(f'[bench ros] SCHED_FIFO not permitted here: priorities {skipped} skipped',
@@ -90,24 +90,6 @@ def _run_name(pipeline, rate, priority):
     return f'{pipeline}@{rate:g}' + (f' fifo{priority}' if priority else '')
 
 
-def _fifo_allowed(priority) -> bool:
-    try:
-        _set_own_priority(priority)
-    except (OSError, ValueError):
-        return False
-    _set_own_priority(0)
-    return True
-
-
-def _set_own_priority(priority):
-    """Run this process at SCHED_FIFO ``priority``, or the normal scheduler for 0."""
-    import os
-    if priority:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    else:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-
-
 def node_commands(pipeline, rate, latency_file, priority=0):
     """Return the command lines of the pipeline's processes."""
     share = Path(sys.prefix) / 'share' / 'flmpc_ros' / 'config'
@@ -122,8 +104,7 @@ def node_commands(pipeline, rate, latency_file, priority=0):
     else:
         under_test = [sys.executable, '-m', 'flmpc_ros.bench_ros',
                       '--passthrough-node', str(latency_file)]
-    if priority:
-        under_test = ['chrt', '-f', str(priority)] + under_test
+    under_test = processes.with_fifo_priority(under_test, priority)
     return {'sim_node': sim, 'reference': reference, pipeline: under_test}
 
 
@@ -140,7 +121,7 @@ def measure(pipeline, rate, duration, domain_id, priority=0):
     context = rclpy.Context()
     # the probe must neither be starved by the normal processes nor delay the node under
     # test: one FIFO level below it
-    _set_own_priority(max(priority - 1, 0))
+    processes.set_own_fifo_priority(max(priority - 1, 0))
     try:
         rclpy.init(context=context, domain_id=domain_id)
         probe = _Probe(context)
@@ -163,7 +144,7 @@ def measure(pipeline, rate, duration, domain_id, priority=0):
         if context.ok():
             rclpy.shutdown(context=context)
         processes.stop_processes(procs.values())
-        _set_own_priority(0)
+        processes.set_own_fifo_priority(0)
     if pipeline == 'passthrough':
         probe.in_node_ms = _passthrough_latencies(latency_file, probe.states)
     return probe.figures(rate, cpu)

@@ -11,10 +11,11 @@ The peer is a minimal autopilot written here (pymavlink): it sends a heartbeat
 This process subscribes to the torque and /diagnostics and reports:
 
 - the RSS growth of each process, from /proc, after a warm-up (target < 5 MB);
-- cycles later than Ts: torque intervals above 1.5 Ts and above 2 Ts (target: none
-  above 2 Ts), from the receive times here;
-- the latency, receive time of a torque minus its header stamp (the stamp of the
-  state it answers), and its maximum;
+- cycles later than Ts: intervals between the controller's torque publications (their
+  DDS source timestamps, so this probe's own scheduling does not count) above 1.5 Ts
+  and above 2 Ts (target: none above 2 Ts); the intervals as received here beside them;
+- the latency, the publication of a torque minus its header stamp (the stamp of the
+  state it answers: the state's age when its torque went out), and its maximum;
 - solver failures and non-finite outputs (target: none) from the controller's
   diagnostics and the torques themselves; the SET_ATTITUDE_TARGET rate at the peer.
 """
@@ -44,6 +45,9 @@ def build_parser():
     parser = argparse.ArgumentParser(prog='flmpc-bench soak', description=__doc__.split('\n')[1])
     parser.add_argument('--minutes', type=float, default=10.0, help='measured minutes')
     parser.add_argument('--domain-id', type=int, default=89)
+    parser.add_argument('--fifo-priority', type=int, default=0, metavar='P',
+                        help='run the controller under chrt -f P (SCHED_FIFO) and this probe '
+                             'one level below; 0: the normal scheduler (default)')
     parser.add_argument('--out', default='out/bench')
     return parser
 
@@ -51,7 +55,10 @@ def build_parser():
 def main(argv=None) -> int:
     """Run the soak, print the figures, write bench_soak.json; 1 when a target is missed."""
     args = build_parser().parse_args(argv)
-    report = soak(60.0 * args.minutes, args.domain_id)
+    if args.fifo_priority and not processes.fifo_allowed(args.fifo_priority):
+        print('flmpc-bench soak: SCHED_FIFO is not permitted here', file=sys.stderr)
+        return 2
+    report = soak(60.0 * args.minutes, args.domain_id, args.fifo_priority)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / 'bench_soak.json').write_text(json.dumps(report, indent=2))
@@ -121,7 +128,7 @@ def _free_udp_port() -> int:
         return probe.getsockname()[1]
 
 
-def node_commands(bridge_port: int) -> dict:
+def node_commands(bridge_port: int, priority: int = 0) -> dict:
     """Return the command lines of the soak's processes."""
     share = Path(sys.prefix) / 'share' / 'flmpc_ros' / 'config'
     exe = processes.installed_executable
@@ -129,9 +136,9 @@ def node_commands(bridge_port: int) -> dict:
         'sim_node': processes.node_command(exe('sim_node'), params={
             'rate_hz': 1000.0, 'state_rate_hz': 250.0, 'scenario': 'case2'}),
         'reference': processes.node_command(exe('reference'), params={'scenario': 'case2'}),
-        'controller': processes.node_command(
+        'controller': processes.with_fifo_priority(processes.node_command(
             exe('controller'), params_file=share / 'flmpc.yaml',
-            params={'loop_mode': 'timer', 'ts': TS}),
+            params={'loop_mode': 'timer', 'ts': TS}), priority),
         'mavlink_bridge': processes.node_command(exe('mavlink_bridge'), params={
             'connection': f'udpin:127.0.0.1:{bridge_port}', 'rate_hz': 50.0}),
     }
@@ -149,7 +156,7 @@ class _Probe:
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.recording = False
-        self.arrivals, self.latencies = [], []
+        self.arrivals, self.published, self.latencies = [], [], []
         self.non_finite = 0
         self.out_of_bounds = 0
         self.diagnostics = {}
@@ -158,10 +165,10 @@ class _Probe:
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
                                       topics.qos(topics.DIAGNOSTICS))
 
-    def _on_torque(self, msg):
+    def _on_torque(self, msg, info):
         if not self.recording:
             return
-        now_wall, now = time.time(), time.monotonic()
+        now = time.monotonic()
         t = msg.wrench.torque
         torque = (t.x, t.y, t.z)
         if not all(math.isfinite(v) for v in torque):
@@ -169,8 +176,10 @@ class _Probe:
         elif max(abs(v) for v in torque) > 1.0 + 1e-9:
             self.out_of_bounds += 1
         self.arrivals.append(now)
+        published = info['source_timestamp'] * 1e-9
+        self.published.append(published)
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        self.latencies.append(now_wall - stamp)
+        self.latencies.append(published - stamp)
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
@@ -183,15 +192,16 @@ class _Probe:
             self.executor.spin_once(timeout_sec=0.01)
 
 
-def soak(duration_s: float, domain_id: int) -> dict:
+def soak(duration_s: float, domain_id: int, priority: int = 0) -> dict:
     """Run the loop for ``duration_s`` after a warm-up and return the figures."""
     os.environ.update(processes.ros_environment(domain_id))  # this process too: LOCALHOST
     import rclpy
     bridge_port = _free_udp_port()
     procs = {name: processes.start_process(command, domain_id)
-             for name, command in node_commands(bridge_port).items()}
+             for name, command in node_commands(bridge_port, priority).items()}
     peer = MinimalPeer(bridge_port)
     context = rclpy.Context()
+    processes.set_own_fifo_priority(max(priority - 1, 0))
     try:
         rclpy.init(context=context, domain_id=domain_id)
         probe = _Probe(context)
@@ -204,6 +214,7 @@ def soak(duration_s: float, domain_id: int) -> dict:
         rss_max = dict(rss_start)
         samples = {name: [] for name in procs}  # (seconds since start, RSS) every 5 s
         failures_start = int(probe.diagnostics.get('solver_failures', 0))
+        safe_start = int(probe.diagnostics.get('safe_output_count', 0))
         targets_start, started = peer.targets, time.monotonic()
         probe.recording = True
         while time.monotonic() - started < duration_s:
@@ -220,7 +231,8 @@ def soak(duration_s: float, domain_id: int) -> dict:
                    for name, proc in procs.items()}
         probe.spin_for(0.5)  # one more diagnostics report
         report = _figures(probe, peer, rss_start, rss_end, rss_max, alive, elapsed,
-                          failures_start, peer.targets - targets_start)
+                          failures_start, peer.targets - targets_start, priority)
+        report['safe_outputs_in_window'] = report['safe_output_count'] - safe_start
         report['rss_samples'] = samples
         return report
     finally:
@@ -228,11 +240,13 @@ def soak(duration_s: float, domain_id: int) -> dict:
         if context.ok():
             rclpy.shutdown(context=context)
         processes.stop_processes(procs.values())
+        processes.set_own_fifo_priority(0)
 
 
 def _figures(probe, peer, rss_start, rss_end, rss_max, alive, elapsed, failures_start,
-             targets) -> dict:
-    intervals = np.diff(np.asarray(probe.arrivals))
+             targets, priority=0) -> dict:
+    intervals = np.diff(np.sort(np.asarray(probe.published)))
+    received_intervals = np.diff(np.asarray(probe.arrivals))
     latencies = np.asarray(probe.latencies) * 1e3
     growth = {name: None if rss_end[name] is None else rss_end[name] - rss_start[name]
               for name in rss_start}
@@ -247,7 +261,9 @@ def _figures(probe, peer, rss_start, rss_end, rss_max, alive, elapsed, failures_
         'rss_growth_bytes': growth,
         'torques': len(probe.arrivals),
         'torque_rate_hz': len(probe.arrivals) / elapsed,
+        'fifo_priority': priority,
         'interval_ms': _percentiles(intervals * 1e3),
+        'received_interval_ms': _percentiles(received_intervals * 1e3),
         'cycles_later_than_1_5_ts': int(np.count_nonzero(intervals > 1.5 * TS)),
         'cycles_later_than_2_ts': int(np.count_nonzero(intervals > 2.0 * TS)),
         'latency_ms': _percentiles(latencies),
@@ -256,6 +272,8 @@ def _figures(probe, peer, rss_start, rss_end, rss_max, alive, elapsed, failures_
         'torques_out_of_bounds': probe.out_of_bounds,
         'set_attitude_target_rate_hz': targets / elapsed,
         'safe_output_count': int(diagnostics.get('safe_output_count', 0)),
+        'rejected_inputs': {key: int(value) for key, value in diagnostics.items()
+                            if key.startswith('rejected_inputs')},
     }
     report['targets'] = {
         'all processes alive': all(alive.values()),
@@ -289,14 +307,18 @@ def format_report(report) -> str:
         shown = 'exited' if growth is None else f'{growth / 2 ** 20:+.2f} MB'
         lines.append(f'  rss {name:<15} {start:8.1f} MB start, growth {shown}')
     interval, latency = report['interval_ms'], report['latency_ms']
-    lines.append(f'  torque interval ms: {_triple(interval)}')
+    lines.append(f'  controller fifo priority: {report.get("fifo_priority", 0)}')
+    lines.append(f'  torque interval ms (published): {_triple(interval)}; as received here: '
+                 f'{_triple(report["received_interval_ms"])}')
     lines.append(f'  cycles later than 1.5 Ts: {report["cycles_later_than_1_5_ts"]}, '
                  f'later than 2 Ts: {report["cycles_later_than_2_ts"]}')
-    lines.append(f'  latency (torque receipt - state stamp) ms: {_triple(latency)}')
+    lines.append(f'  latency (torque published - state stamp) ms: {_triple(latency)}')
     lines.append(f'  solver failures {report["solver_failures"]}, non-finite outputs '
                  f'{report["non_finite_outputs"]}, out of bounds '
                  f'{report["torques_out_of_bounds"]}, safe outputs '
-                 f'{report["safe_output_count"]}')
+                 f'{report["safe_output_count"]} since start-up, '
+                 f'{report["safe_outputs_in_window"]} in the window; rejected inputs '
+                 f'{report["rejected_inputs"]}')
     for target, met in report['targets'].items():
         lines.append(f'  target {target}: {"met" if met else "MISSED"}')
     return '\n'.join(lines)

@@ -155,3 +155,26 @@ def rss_bytes(pid: int) -> int:
         if line.startswith('VmRSS:'):
             return int(line.split()[1]) * 1024
     return 0
+
+
+def with_fifo_priority(command: Sequence[str], priority: int) -> List[str]:
+    """Prefix a command with ``chrt -f priority`` (SCHED_FIFO); 0 leaves it as it is."""
+    return (['chrt', '-f', str(int(priority))] if priority else []) + list(command)
+
+
+def set_own_fifo_priority(priority: int):
+    """Run the calling thread (and threads it starts) at SCHED_FIFO ``priority``; 0: normal."""
+    if priority:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    else:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def fifo_allowed(priority: int) -> bool:
+    """Return True if this process may use SCHED_FIFO ``priority`` (CAP_SYS_NICE, rtprio)."""
+    try:
+        set_own_fifo_priority(priority)
+    except (OSError, ValueError):
+        return False
+    set_own_fifo_priority(0)
+    return True

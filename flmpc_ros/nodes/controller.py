@@ -12,7 +12,12 @@ Behaviour in brief:
   first state it receives (reference (0, 0, psi_first)).
 - Each step uses the latest state only. No state, or a state older than
   ``state_timeout_s`` on the node clock, gives zero torque (the safe output)
-  and an ERROR diagnostic; control resumes by itself when state returns.
+  and an ERROR diagnostic; control resumes by itself when state returns. A state's
+  age is the older of its receive time and its header stamp (unless unstamped,
+  stamp 0): a message that arrives late (a DDS backlog, a starved process) is not
+  fresh. A message whose stamp is already older than ``state_timeout_s`` is
+  rejected and counted (``state_stale_stamp``) and the last good state kept; a stamp
+  ahead of the node clock (clock skew) is accepted.
 - The torque command carries the header stamp of the state it answers, so a
   lockstep simulator can match command to state; safe outputs sent because the
   state is stale carry the node clock's time instead.
@@ -55,6 +60,7 @@ from ..controllers import make_controller
 from ..model import predict_state
 
 NODE_NAME = 'controller'
+NS_PER_S = 1_000_000_000
 BODY_FRAME = 'base_link'
 WORLD_FRAME = 'map'
 
@@ -299,11 +305,26 @@ class ControllerNode(Node):
         self._stats.rejected[reason] += 1
         self.get_logger().warning(f'rejected {source}: {error}', throttle_duration_sec=1.0)
 
+    def _stamp_is_stale(self, stamp: TimeMsg) -> bool:
+        """Reject (and count) a state message whose stamp is older than the timeout."""
+        stamp_ns = stamp.sec * NS_PER_S + stamp.nanosec
+        now_ns = self.get_clock().now().nanoseconds
+        if stamp_ns == 0 or now_ns == 0:  # unstamped, or sim time before the first /clock
+            return False
+        age = (now_ns - stamp_ns) / NS_PER_S
+        if age <= self._option('state_timeout_s'):
+            return False
+        self._reject('state', f'header stamp {age:.3f} s old (state_timeout_s '
+                     f'{self._option("state_timeout_s")} s)', kind='stale_stamp')
+        return True
+
     def _on_imu(self, msg: Imu, info=None):
         # sensor_msgs/Imu: covariance[0] = -1 means the field holds no estimate
         if msg.orientation_covariance[0] == -1.0 or msg.angular_velocity_covariance[0] == -1.0:
             self._reject('state', 'Imu without orientation or angular velocity',
                          kind='missing_field')
+            return
+        if self._stamp_is_stale(msg.header.stamp):
             return
         q, rates = _quaternion(msg.orientation), _vector(msg.angular_velocity)
         try:
@@ -315,6 +336,8 @@ class ControllerNode(Node):
                                   _receipt_ns(info)), True)
 
     def _on_attitude(self, msg: QuaternionStamped, info=None):
+        if self._stamp_is_stale(msg.header.stamp):
+            return
         q = _quaternion(msg.quaternion)
         try:
             euler = frames.ros_quaternion_to_core_euler(q)
@@ -325,6 +348,8 @@ class ControllerNode(Node):
                                              _receipt_ns(info)))
 
     def _on_rates(self, msg: Vector3Stamped, info=None):
+        if self._stamp_is_stale(msg.header.stamp):
+            return
         rates = _vector(msg.vector)
         try:
             rates_frd = frames.body_flu_to_frd(frames.checked_vector(rates, 'angular velocity'))
@@ -379,9 +404,16 @@ class ControllerNode(Node):
     # ----- the loop -----------------------------------------------------------------------
 
     def _state_age(self) -> float:
+        """Return the older of the state's receive age and its stamp's age (if stamped)."""
         if self._state is None:
             return float('inf')
-        return (self.get_clock().now() - self._state.received).nanoseconds * 1e-9
+        now = self.get_clock().now()
+        age = (now - self._state.received).nanoseconds / NS_PER_S
+        stamp = self._state.stamp
+        stamp_ns = stamp.sec * NS_PER_S + stamp.nanosec
+        if stamp_ns and age >= 0.0:  # a negative age (clock jumped back) is stale anyway
+            age = max(age, (now.nanoseconds - stamp_ns) / NS_PER_S)
+        return age
 
     def _state_is_stale(self) -> bool:
         # a negative age means the clock jumped back (simulation reset): not trusted either

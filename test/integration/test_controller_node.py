@@ -2,7 +2,7 @@
 The controller node as an installed executable, over real DDS.
 
 Each test starts ``$VIRTUAL_ENV/lib/flmpc_ros/controller`` on its own
-ROS_DOMAIN_ID (120-129), LOCALHOST discovery only, and talks to it from an
+ROS_DOMAIN_ID (120-130), LOCALHOST discovery only, and talks to it from an
 rclpy node in the test process.
 """
 
@@ -353,6 +353,43 @@ def test_watchdog_zero_torque_error_and_recovery(ros_processes, ros_client_facto
     assert s.ros.spin_until(lambda: s.commands and torque_of(s.commands[-1])[0] > 0.0, 5.0)
     wait_for_status(s.ros, s.reports, lambda st: st.level != DiagnosticStatus.ERROR)
     assert_all_finite_and_bounded(s.commands)
+
+
+def test_watchdog_judges_the_stamp_not_only_the_arrival(ros_processes, ros_client_factory):
+    """
+    A state stamped 90 ms ago (timeout 100 ms) is fresh for only ~10 ms after it arrives.
+
+    Judged by its arrival alone it would be answered for 100 ms, about ten ticks; judged
+    by its stamp too, one or two ticks answer it (none if it arrives stale, and then it is
+    refused and counted). A state stamped 1 s ago is refused and counted, the last good
+    state kept.
+    """
+    s = Session(ros_processes, ros_client_factory, 130, loop_mode='timer')
+    state_pub = s.publisher(topics.STATE_IMU, Imu)
+    s.set_setpoint_euler((0.2, 0.0, 0.0))
+    s.stream_states(state_pub)
+    assert s.ros.spin_until(lambda: s.commands and torque_of(s.commands[-1])[0] > 0.0, 5.0)
+    s.stop_states()
+    s.ros.spin_for(2 * STATE_TIMEOUT)  # the watchdog has tripped: safe outputs only
+    now_ns = s.ros.node.get_clock().now().nanoseconds
+    late = imu_msg(s.ros, stamp_ns_value=now_ns - int(0.09e9))
+    state_pub.publish(late)
+    s.ros.spin_for(3 * STATE_TIMEOUT)
+    answers = [c for c in s.commands if c.header.stamp == late.header.stamp]
+    values = status_values(wait_for_status(
+        s.ros, s.reports, lambda st: st.level == DiagnosticStatus.ERROR))
+    refused = int(values.get('rejected_inputs.state_stale_stamp', 0))
+    assert (1 <= len(answers) <= 3 and refused == 0) or (not answers and refused == 1), \
+        (len(answers), values)
+
+    old = imu_msg(s.ros, stamp_ns_value=s.ros.node.get_clock().now().nanoseconds - int(1e9))
+    state_pub.publish(old)
+    values = status_values(wait_for_status(
+        s.ros, s.reports,
+        lambda st: int(status_values(st).get('rejected_inputs.state_stale_stamp', 0))
+        == refused + 1))
+    assert not any(c.header.stamp == old.header.stamp for c in s.commands)
+    assert s.proc.poll() is None, s.log()
 
 
 def test_malformed_inputs_rejected_and_counted(ros_processes, ros_client_factory):

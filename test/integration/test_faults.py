@@ -92,6 +92,13 @@ class Controller:
                                     with_time=True)
         self.reports = ros.collect(topics.DIAGNOSTICS, DiagnosticArray, KEEP_ALL)
         self.reliable = bool(params.get('reliable_state', False))
+        # (DDS source timestamp in s = when the controller published, msg): what the
+        # controller did, whatever this process's own delivery and scheduling delays
+        self.published = []
+        ros.node.create_subscription(
+            WrenchStamped, topics.TORQUE_COMMAND,
+            lambda msg, info: self.published.append((info['source_timestamp'] * 1e-9, msg)),
+            KEEP_ALL)
 
     def log(self):
         return read_log(self.proc)
@@ -130,11 +137,14 @@ class Controller:
 
 # ----- state fuzzing -------------------------------------------------------------------------
 
-MALFORMED = ('nan', 'inf', 'zero_quaternion', 'non_unit_quaternion', 'missing_field')
-VALID = ('valid', 'past_stamp', 'future_stamp', 'zero_stamp', 'empty_frame', 'huge_rates')
+# a stamp older than state_timeout_s is refused (stale); one ahead of the clock is accepted
+MALFORMED = ('nan', 'inf', 'zero_quaternion', 'non_unit_quaternion', 'missing_field',
+             'past_stamp')
+VALID = ('valid', 'future_stamp', 'zero_stamp', 'empty_frame', 'huge_rates')
 REASON = {'nan': 'state_non_finite', 'inf': 'state_non_finite',
           'zero_quaternion': 'state_bad_quaternion',
-          'non_unit_quaternion': 'state_bad_quaternion', 'missing_field': 'state_missing_field'}
+          'non_unit_quaternion': 'state_bad_quaternion', 'missing_field': 'state_missing_field',
+          'past_stamp': 'state_stale_stamp'}
 
 
 def random_unit_quaternion(rng, max_angle=0.6):
@@ -187,19 +197,21 @@ def test_state_fuzzing_10000_messages_counted_and_torque_bounded(
     pub = c.state_publisher(KEEP_ALL)
     c.setpoint((0.2, -0.1, 0.3))
     kinds = MALFORMED + VALID
-    weights = np.array([2, 2, 1, 2, 1, 4, 1, 1, 1, 1, 2], dtype=float)
+    weights = np.array([2, 2, 1, 2, 1, 1, 4, 1, 1, 1, 2], dtype=float)
     sent = dict.fromkeys(kinds, 0)
     total, batch = 10_000, 4
-    base_ns = c.ros.node.get_clock().now().nanoseconds
+    last_ns = 0
     sentinel_ns = []
     for start in range(0, total, batch):
         for k in range(start, min(start + batch, total)):
             kind = kinds[rng.choice(len(kinds), p=weights / weights.sum())]
             sent[kind] += 1
-            pub.publish(fuzz_message(c.ros, rng, kind, base_ns + 1000 * k))
+            # now, and unique: a fresh stamp for every message
+            last_ns = max(c.ros.node.get_clock().now().nanoseconds, last_ns + 1)
+            pub.publish(fuzz_message(c.ros, rng, kind, last_ns))
         # a valid state ends each batch; its answer means the batch was taken: the
         # controller's reader keeps only 5 samples, so never more than that in flight
-        stamp = c.ros.node.get_clock().now().nanoseconds
+        stamp = last_ns = max(c.ros.node.get_clock().now().nanoseconds, last_ns + 1)
         sentinel_ns.append(stamp)
         pub.publish(imu_msg(c.ros, stamp_ns_value=stamp))
         assert c.ros.spin_until(
@@ -351,11 +363,6 @@ def arrival_gaps(c, since) -> str:
     return f'{len(arrivals)} commands since, largest gap between arrivals {gap:.3f} s'
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'known defect, not fixed: now and then control commands follow a kill of sim_node for '
-    'a few hundred ms. The watchdog judges a state by its receipt time, and states that '
-    'DDS delivers late (a backlog after the writer died) count as fresh; it should also '
-    'judge the header stamp. Fails in about 1 of 3 runs on this 2-core machine.'))
 def test_sim_node_killed_and_restarted_five_times(ros_processes, ros_client_factory):
     c = Controller(ros_processes, ros_client_factory, 187)
     states = c.ros.collect(topics.STATE_IMU, Imu, topics.qos(topics.STATE_IMU), with_time=True)
@@ -379,17 +386,21 @@ def test_sim_node_killed_and_restarted_five_times(ros_processes, ros_client_fact
         delays.append(resumed - (stamp_ns(answer.header.stamp) * 1e-9 - wall_minus_monotonic))
         c.ros.spin_for(0.3)
         kill(sim)
-        killed = time.monotonic()
-        assert c.ros.spin_until(lambda: any(
-            t >= killed and is_safe(m) for t, m in c.commands), 1.0), \
-            f'cycle {cycle}: no safe output within 1 s; {arrival_gaps(c, killed)}'
-        first_safe = next(t for t, m in c.commands if t >= killed and is_safe(m))
+        killed = time.time()
+        limit = killed + STATE_TIMEOUT + TS + 0.03
+        # judged by publish time (DDS source timestamps): delivery to this process can stall
+        # for ~1 s after a participant is SIGKILLed (about once in 7 runs), which says
+        # nothing about when the controller acted
+        if not c.ros.spin_until(lambda: any(t >= limit + 0.1 for t, _ in c.published), 3.0):
+            pytest.fail(f'cycle {cycle}: nothing published since the kill arrived in 3 s; '
+                        f'{arrival_gaps(c, time.monotonic() - 3.0)}\n{c.log()}')
+        first_safe = next((t for t, m in c.published if t >= killed and is_safe(m)), None)
+        assert first_safe is not None, f'cycle {cycle}: no safe output after the kill'
         # the last state arrived before the kill; 30 ms for delivery and scheduling
         safe_after.append(first_safe - killed)
-        c.ros.spin_for(0.2)
-        limit = killed + STATE_TIMEOUT + TS + 0.03
-        assert all(is_safe(m) for m in c.messages(since=limit)), \
-            f'cycle {cycle}: control after the watchdog limit; {arrival_gaps(c, killed)}'
+        late_control = [t - killed for t, m in c.published if t >= limit and not is_safe(m)]
+        assert not late_control, \
+            f'cycle {cycle}: control published {late_control[:3]} s after the kill'
     assert max(delays) <= 1.0, delays
     assert max(safe_after) <= STATE_TIMEOUT + TS + 0.03, safe_after
     assert_finite_and_bounded(c.messages())
