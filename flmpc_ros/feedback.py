@@ -17,12 +17,13 @@ import numpy as np
 
 from .model import (
     attitude_trig,
+    coupling_coefficients,
     euler_rate_matrix,
     euler_rate_matrix_from_trig,
     euler_rate_matrix_inverse,
     euler_rate_matrix_inverse_from_trig,
     euler_rates,
-    gyroscopic_coupling,
+    gyroscopic_coupling_with,
     matvec,
     QuadrotorParams,
 )
@@ -45,6 +46,7 @@ class FeedbackLinearization:
             raise ValueError(f'theta_guard_mode must be one of {GUARD_MODES}, got {guard_mode!r}')
         self.params = params
         self.inertia = params.inertia
+        self._coupling = coupling_coefficients(params.inertia)
         self.gains = gains
         self.theta_guard = float(theta_guard_rad)
         self.guard_mode = guard_mode
@@ -58,8 +60,8 @@ class FeedbackLinearization:
         if np.ndim(theta) == 0:  # the per-step case: plain floats are ~10x cheaper
             return self._guarded_scalar(float(theta), strict)
         theta = np.asarray(theta, dtype=float)
-        if not strict:  # predictions of finite states: clip, no checks
-            return np.clip(theta, -self.theta_guard, self.theta_guard), False
+        if not strict:  # predictions of finite states: clip, no checks (np.clip is slower)
+            return np.minimum(np.maximum(theta, -self.theta_guard), self.theta_guard), False
         if not np.all(np.isfinite(theta)):
             raise ValueError(f'theta must be finite, got {theta!r}')
         beyond = np.abs(theta) > self.theta_guard
@@ -114,7 +116,7 @@ class FeedbackLinearization:
         trig = attitude_trig(phi, theta)
         m = euler_rate_matrix_from_trig(*trig)
         m_inv = euler_rate_matrix_inverse_from_trig(*trig)
-        sigma = gyroscopic_coupling(matvec(m_inv, z[..., 1::2]), self.inertia)
+        sigma = gyroscopic_coupling_with(matvec(m_inv, z[..., 1::2]), self._coupling)
         tan_t, sec_t = trig[2] / trig[3], 1.0 / trig[3]
         k = self.gains
         n = matvec(m, sigma)  # W (sigma) part of f, then W_dot omega and the target terms

@@ -51,8 +51,13 @@ class QuadrotorParams:
 
 def gyroscopic_coupling(rates: np.ndarray, inertia: np.ndarray) -> np.ndarray:
     """Return sigma = ((Iy-Iz)/Ix q r, (Iz-Ix)/Iy r p, (Ix-Iy)/Iz p q); rates may be (..., 3)."""
+    return gyroscopic_coupling_with(rates, coupling_coefficients(inertia))
+
+
+def gyroscopic_coupling_with(rates: np.ndarray, coefficients) -> np.ndarray:
+    """Return sigma with the coefficients precomputed by ``coupling_coefficients``."""
     p, q, r = rates[..., 0], rates[..., 1], rates[..., 2]
-    c1, c2, c3 = coupling_coefficients(inertia)
+    c1, c2, c3 = coefficients
     sigma = np.empty(np.shape(rates))
     sigma[..., 0], sigma[..., 1], sigma[..., 2] = c1 * q * r, c2 * r * p, c3 * p * q
     return sigma

@@ -33,13 +33,13 @@ def check_state_and_reference(state, reference):
     if x.shape != (STATE_SIZE,):
         raise ValueError(
             f'state must have 6 entries (phi, theta, psi, p, q, r), got shape {x.shape}')
-    if not np.all(np.isfinite(x)):
+    if not np.isfinite(x).all():
         raise ValueError(f'state has a non-finite entry: {x.tolist()}')
     ref = np.array(reference, dtype=float).reshape(-1)
     if ref.shape != (3,):
         raise ValueError(
             f'reference must have 3 entries (phi_r, theta_r, psi_r), got shape {ref.shape}')
-    if not np.all(np.isfinite(ref)):
+    if not np.isfinite(ref).all():
         raise ValueError(f'reference has a non-finite entry: {ref.tolist()}')
     return x, ref
 

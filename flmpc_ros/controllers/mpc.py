@@ -165,7 +165,7 @@ class IncrementalMPC(AttitudeController):
         healthy = data_sane and finite
         if not finite:  # never return NaN
             torque, status = np.zeros(3), f'non-finite torque replaced by zero ({status})'
-        torque = np.clip(torque, self.torque_min, self.torque_max)
+        torque = np.minimum(np.maximum(torque, self.torque_min), self.torque_max)
         info = self._info(result, plan, free, desired, context, status)
         self._sanitize_setpoint(info, x)
         if healthy:
@@ -249,6 +249,12 @@ class FLMPC(IncrementalMPC):
         ad, bd = zoh(a, b, self.ts)
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
         self.tril = np.tril(np.ones((self.nc, self.nc)))
+        self._tril_blocks = self.tril[:, None, :, None]
+        # views into A (no copies), so that the exact constraints are written in place
+        self._input_blocks = self.a_dense[self.rows_input, :self.n_dv].reshape(
+            self.nc, 3, self.nc, 3)
+        self._rate_blocks = self.a_dense[self.rows_rate_lo, :self.n_dv].reshape(
+            self.np_, 3, self.n_dv)
         if self.exact:
             input_mask = np.kron(self.tril, W_INV_PATTERN) != 0
             rate_mask = np.einsum('ab,ibj->iaj', W_INV_PATTERN, np.abs(self.h_rates))
@@ -320,10 +326,12 @@ class FLMPC(IncrementalMPC):
     def _exact_constraints(self, context, euler_rates):
         """Map u_min <= M^-1 (v - N) <= u_max and omega_min <= M^-1 Omega_dot <= omega_max."""
         m_inv, m_inv_rate = context['m_inv_in'], context['m_inv_rate']
-        self.a_dense[self.rows_input, :self.n_dv] = (
-            self.tril[:, None, :, None] * m_inv[:, :, None, :]).reshape(self.n_dv, self.n_dv)
-        c_rate = np.matmul(m_inv_rate, self.h_rates).reshape(-1, self.n_dv)
-        self._fill(None, c_rate)
+        # written in place through block views of A: block (j, l) of the input rows is
+        # tril[j, l] M^-1[k+j]; the rate rows of step i are M^-1[k+i] H_rates[i]
+        np.multiply(self._tril_blocks, m_inv[:, :, None, :], out=self._input_blocks)
+        np.matmul(m_inv_rate, self.h_rates, out=self._rate_blocks)
+        if self.soft:
+            self._fill(None, self.a_dense[self.rows_rate_lo, :self.n_dv])
         offset = matvec(m_inv, self.prev_input - context['n_in'])
         rate_offset = matvec(m_inv_rate, euler_rates)
         self._set_bounds((self.u_min - offset).ravel(), (self.u_max - offset).ravel(),
