@@ -305,6 +305,21 @@ def check_controller_settings(settings: Settings):
             raise ValueError(f'{low}[{axis}]={lo[axis]} must be below {high}[{axis}]={hi[axis]}')
 
 
+def load_node_defaults(file_name: str, node_name: str, schema: Sequence[ParamSpec]) -> dict:
+    """
+    Return a node's own parameter defaults from config/<file_name>, each validated.
+
+    The file may hold a subset of ``schema`` (sim_node takes the rest from its scenario);
+    a name the schema does not know is an error.
+    """
+    values = read_parameter_file(config_dir() / file_name, node_name)
+    specs = {spec.name: spec for spec in schema}
+    unknown = sorted(set(values) - set(specs))
+    if unknown:
+        raise ValueError(f'{file_name}: unknown parameter(s) {unknown}')
+    return {name: specs[name].validate(value) for name, value in values.items()}
+
+
 def load_controller_settings(path=None, overrides: Optional[Mapping[str, Any]] = None,
                              node_name: Optional[str] = None) -> Settings:
     """Shipped config/flmpc.yaml, then a user file, then overrides, all validated."""

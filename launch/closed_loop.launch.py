@@ -70,7 +70,7 @@ def _loop(context):
         remappings=remappings,
         # No quadrotor.yaml here: its inertias would override the scenario's model
         # mismatch; sim_node reads the nominal values from it itself.
-        parameters=[{
+        parameters=[os.path.join(config, 'sim_node.yaml'), {
             'scenario': values['scenario'], 'lockstep': lockstep,
             'control_period_s': float(read_parameter_file(flmpc_yaml)['ts']),
             'lockstep_wait_setpoint': lockstep,
@@ -78,14 +78,15 @@ def _loop(context):
     controller = Node(
         package=PACKAGE, executable='controller', name='controller', output='screen',
         remappings=remappings, prefix=fifo_prefix(values['controller_fifo_priority']),
-        parameters=[flmpc_yaml, os.path.join(config, 'quadrotor.yaml'), {
+        parameters=[flmpc_yaml, os.path.join(config, 'quadrotor.yaml'),
+                    os.path.join(config, 'controller_node.yaml'), {
             'controller_type': values['controller'], 'use_sim_time': lockstep,
             'loop_mode': 'per_state' if lockstep else 'timer', 'reliable_state': lockstep,
         }])
     reference = Node(
         package=PACKAGE, executable='reference', name='reference', output='screen',
         remappings=remappings,
-        parameters=[{
+        parameters=[os.path.join(config, 'reference.yaml'), {
             'scenario': values['scenario'], 'use_sim_time': lockstep,
             # lockstep: hold the first setpoint until controller and sim_node hear it
             'wait_subscribers': 2 if lockstep else 0,

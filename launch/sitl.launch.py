@@ -74,7 +74,9 @@ def generate_launch_description():
     connection = LaunchConfiguration('connection')
     controller = Node(
         package=PACKAGE, executable='controller', name='controller', namespace=namespace,
-        parameters=[LaunchConfiguration('controller_params'),
+        parameters=[PathJoinSubstitution([FindPackageShare(PACKAGE), 'config',
+                                          'controller_node.yaml']),
+                    LaunchConfiguration('controller_params'),
                     # delay compensation predicts a torque-driven plant; the autopilot
                     # follows the attitude/rate targets instead, so it is off here
                     {'state_input': 'imu', 'loop_mode': LaunchConfiguration('loop_mode'),

@@ -48,6 +48,7 @@ from typing import Optional
 from builtin_interfaces.msg import Time
 from flmpc_ros import frames
 from flmpc_ros import topics
+from flmpc_ros.config import load_node_defaults
 from flmpc_ros.config import load_quadrotor_params
 from flmpc_ros.config import ParamSpec
 from flmpc_ros.config import Settings
@@ -131,12 +132,7 @@ SIM_SCHEMA = (
     ParamSpec('max_sim_time_s', 'float', 's',
               'stop (exit code 0) at this plant time; 0 = run forever', 0.0, 1e7),
 )
-FIXED_DEFAULTS = {
-    'scenario': '', 'rate_hz': 1000.0, 'state_rate_hz': 250.0, 'lockstep': False,
-    'control_period_s': 0.01, 'lockstep_timeout_s': 1.0, 'lockstep_wait_setpoint': False,
-    'lockstep_setpoint_settle_s': 0.002,
-    'lockstep_wait_subscribers': 0, 'max_sim_time_s': 0.0,
-}
+FIXED_DEFAULTS = load_node_defaults('sim_node.yaml', '/**/sim_node', SIM_SCHEMA)
 SCENARIO_SPEC = SIM_SCHEMA[0]
 
 

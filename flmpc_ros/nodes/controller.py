@@ -55,7 +55,8 @@ from .lifecycle import run_node
 from .params import constraint_text, declare_schema, schema_changes
 from .. import frames, topics
 from ..config import (
-    CONTROLLER_SCHEMA, load_controller_settings, load_quadrotor_params, ParamSpec, Settings)
+    CONTROLLER_SCHEMA, load_controller_settings, load_node_defaults, load_quadrotor_params,
+    ParamSpec, Settings)
 from ..controllers import make_controller
 from ..model import predict_state
 
@@ -93,17 +94,7 @@ NODE_SCHEMA = (
               'steps in the rolling solve-time and latency statistics; a change restarts them',
               10, 1000000),
 )
-NODE_DEFAULTS = {
-    'state_input': 'imu',
-    'setpoint_input': 'euler',
-    'loop_mode': 'timer',
-    'state_timeout_s': 0.1,
-    'reliable_state': False,
-    'diagnostics_period_s': 1.0,
-    'delay_compensation': True,
-    'actuation_delay_s': 0.0,
-    'statistics_window': 1000,
-}
+NODE_DEFAULTS = load_node_defaults('controller_node.yaml', '/**/controller', NODE_SCHEMA)
 
 
 @dataclass

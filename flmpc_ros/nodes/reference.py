@@ -41,7 +41,7 @@ from rosgraph_msgs.msg import Clock
 from .lifecycle import run_node, wants_help
 from .params import declare_schema
 from .. import frames, topics
-from ..config import ParamSpec, Settings
+from ..config import load_node_defaults, ParamSpec, Settings
 from ..scenario import load_scenario, resolve_scenario
 
 WORLD_FRAME_ID = 'map'
@@ -54,7 +54,8 @@ REFERENCE_SCHEMA = (
               'publish only while the setpoint topic has at least this many matched '
               'subscribers (lockstep start-up: controller, simulator, recorders)', 0, 100),
 )
-REFERENCE_DEFAULTS = {'scenario': 'case2', 'rate_hz': 100.0, 'wait_subscribers': 0}
+REFERENCE_DEFAULTS = load_node_defaults('reference.yaml', '/**/reference',
+                                        REFERENCE_SCHEMA)
 
 
 def setpoint_message(scenario, t: float, stamp) -> Vector3Stamped:

@@ -1,0 +1,17 @@
+# The controller node's own parameters; the control settings are config/flmpc.yaml.
+# `ros2 run flmpc_ros controller --ros-args --params-file config/flmpc.yaml
+# --params-file config/controller_node.yaml`. Every value is a ROS 2 parameter of the node,
+# changeable at run time; units and valid ranges are given per line, and
+# flmpc_ros/nodes/controller.py NODE_SCHEMA validates every value. The node reads its
+# defaults from this file.
+/**/controller:
+  ros__parameters:
+    state_input: imu              # -, imu | split: sensor_msgs/Imu on state/imu, or state/attitude + state/rates
+    setpoint_input: euler         # -, euler | quaternion: Vector3Stamped on setpoint/euler, or QuaternionStamped on setpoint/attitude
+    loop_mode: timer              # -, timer | per_state: one step every ts, or one per state message
+    state_timeout_s: 0.1          # s, (0, 10]: an older state gives zero torque and an ERROR diagnostic
+    reliable_state: false         # -, reliable QoS on the state topics (lockstep); false: sensor-data QoS
+    diagnostics_period_s: 1.0     # s, (0, 60]: period of the /diagnostics report
+    delay_compensation: true      # -, predict the state from its stamp to when the torque acts
+    actuation_delay_s: 0.0        # s, [0, 0.1]: extra delay after publishing until the torque acts
+    statistics_window: 1000       # steps, [10, 1e6]: rolling solve-time and latency statistics
