@@ -14,4 +14,5 @@
     lockstep_wait_setpoint: false   # -, lockstep: send the state of t only once a setpoint stamped t has arrived
     lockstep_setpoint_settle_s: 0.002  # s, [0, 1]: lockstep: wait between that setpoint and the state
     lockstep_wait_subscribers: 0    # -, [0, 100]: lockstep: matched subscribers of sim/true_imu before t = 0
+    realtime_wait_subscribers: 0    # -, [0, 100]: real time: hold the run until state/imu has this many subscribers and command/torque a publisher
     max_sim_time_s: 0.0             # s, [0, 1e7]: stop (exit code 0) at this plant time; 0 = run forever

@@ -193,15 +193,17 @@ def node_commands(plan, lib: Path, share: Path) -> dict:
     remaps = [f'{topics.CLOCK}:={ns}{topics.CLOCK}'] if lockstep and ns else []  # own clock
     params = {
         # controller, sim_node and the recorder must all hear the first setpoint
+        # (real time: the controller and the recorder; t = 0 once they are matched)
         'reference': {'scenario': str(plan['scenario_path']), 'use_sim_time': lockstep,
-                      'wait_subscribers': 3 if lockstep else 0},
+                      'wait_subscribers': 3 if lockstep else 2},
         'controller': {'controller_type': plan['controller'], 'use_sim_time': lockstep,
                        'loop_mode': 'per_state' if lockstep else 'timer',
                        'reliable_state': lockstep},
         'sim_node': {'scenario': str(plan['scenario_path']), 'lockstep': lockstep,
                      'rate_hz': float(scenario.plant_rate_hz), 'control_period_s': ts,
                      'max_sim_time_s': float(scenario.duration_s),
-                     'lockstep_wait_setpoint': lockstep, 'lockstep_wait_subscribers': 1},
+                     'lockstep_wait_setpoint': lockstep, 'lockstep_wait_subscribers': 1,
+                     'realtime_wait_subscribers': 0 if lockstep else 2},
     }
     params_files = {'controller': share / 'config' / 'flmpc.yaml'}
     return {name: processes.node_command(lib / name, params_files.get(name), params[name],

@@ -54,6 +54,7 @@ from flmpc_ros.config import ParamSpec
 from flmpc_ros.config import Settings
 from flmpc_ros.model import QuadrotorPlant
 from flmpc_ros.nodes.lifecycle import run_node
+from flmpc_ros.nodes.lifecycle import spin_node
 from flmpc_ros.nodes.lifecycle import wants_help
 from flmpc_ros.nodes.params import declare_schema
 from flmpc_ros.scenario import load_scenario
@@ -65,12 +66,10 @@ from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import Vector3Stamped
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
-import rclpy
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -128,6 +127,10 @@ SIM_SCHEMA = (
               'being sent, so that the controller surely has the setpoint first', 0.0, 1.0),
     ParamSpec('lockstep_wait_subscribers', 'int', '-',
               'lockstep: matched subscribers of sim/true_imu needed before t = 0 is sent',
+              0, 100),
+    ParamSpec('realtime_wait_subscribers', 'int', '-',
+              'real time: hold the run (nothing published, time not advancing) until '
+              'state/imu has this many matched subscribers and command/torque a publisher',
               0, 100),
     ParamSpec('max_sim_time_s', 'float', 's',
               'stop (exit code 0) at this plant time; 0 = run forever', 0.0, 1e7),
@@ -301,6 +304,11 @@ class SimNode(Node):
         self._deadline = None
         self._outbox = None
         self._last_setpoint_ns = None
+        self._restart_wall_time()
+        self._held = not self.settings['lockstep'] and \
+            self.settings['realtime_wait_subscribers'] > 0
+
+    def _restart_wall_time(self):
         self._wall_start = time.monotonic()
         self._stamp_base_ns = self.get_clock().now().nanoseconds
         self._steps_done = 0
@@ -367,8 +375,23 @@ class SimNode(Node):
 
     # ----- real time ----------------------------------------------------------------------
 
+    def _loop_connected(self) -> bool:
+        """Real time: True once the controller and the recorders are matched (or not asked)."""
+        if self._held:
+            wanted = self.settings['realtime_wait_subscribers']
+            if self._pubs[topics.STATE_IMU].get_subscription_count() < wanted or \
+                    self._command_sub.get_publisher_count() < 1:
+                return False
+            self._held = False
+            self.get_logger().info(f'{wanted} state subscriber(s) and a torque publisher '
+                                   'matched: t = 0 starts now')
+        return True
+
     def _on_tick(self):
         if self._phase == 'done':
+            return
+        if not self._loop_connected():
+            self._restart_wall_time()  # t = 0 is when the loop is connected
             return
         rate = self.settings['rate_hz']
         due = int((time.monotonic() - self._wall_start) * rate) - self._steps_done
@@ -527,14 +550,8 @@ def main(args=None) -> int:
 def _spin_until_finished(node):
     # Not rclpy.spin_until_future_complete: in rclpy 7.1 every pass of it adds a
     # done-callback to the future, which in real time never completes, so memory grew
-    # by ~64 KB/s. spin_once in a loop keeps no state between passes.
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok() and not node.finished.done():
-            executor.spin_once(timeout_sec=0.1)
-    finally:
-        executor.shutdown()
+    # by ~64 KB/s. spin_node's loop of spin_once keeps no state between passes.
+    spin_node(node, until=node.finished.done)
 
 
 if __name__ == '__main__':

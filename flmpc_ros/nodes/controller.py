@@ -46,7 +46,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import Imu
@@ -626,17 +625,4 @@ def main(args=None):
     """Run the node; ``args`` is a full argv (program name first), default ``sys.argv``."""
     argv = list(sys.argv if args is None else args)
     parse_command_line(argv)
-    return run_node(ControllerNode, NODE_NAME, argv, spin=_spin_single_threaded)
-
-
-def _spin_single_threaded(node):
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        executor.spin()
-    finally:
-        executor.shutdown()
-
-
-if __name__ == '__main__':
-    sys.exit(main())
+    return run_node(ControllerNode, NODE_NAME, argv)

@@ -1,13 +1,15 @@
 """How every node of the package starts, spins and stops."""
 
 import gc
+import traceback
 
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.utilities import remove_ros_args
 
 INVALID_PARAMETERS = 2
+SPIN_PERIOD_S = 0.1  # how often the loop looks at its stop condition when idle
 
 
 def run_node(make_node, name: str, argv, spin=None) -> int:
@@ -16,7 +18,7 @@ def run_node(make_node, name: str, argv, spin=None) -> int:
 
     Invalid parameters (ValueError or ParameterException while building) give exit code
     2 with the reason logged; Ctrl-C and SIGTERM are normal ways to stop (exit 0).
-    ``spin`` replaces ``rclpy.spin`` (e.g. to stop when the node says it is finished).
+    ``spin`` replaces ``spin_node`` (e.g. to stop when the node says it is finished).
     """
     rclpy.init(args=argv)
     node = None
@@ -27,7 +29,7 @@ def run_node(make_node, name: str, argv, spin=None) -> int:
             rclpy.logging.get_logger(name).fatal(f'invalid parameters: {error}')
             return INVALID_PARAMETERS
         settle_garbage_collector()
-        (spin or rclpy.spin)(node)
+        (spin or spin_node)(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -35,6 +37,39 @@ def run_node(make_node, name: str, argv, spin=None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def spin_node(node, until=None):
+    """
+    Spin ``node`` on a single-threaded executor until shutdown (or ``until()`` is true).
+
+    An exception out of one pass (a callback's, or rclpy's own: under load, rclpy 7.1's
+    ``take_message`` now and then raises "Unable to convert call argument '0' to Python
+    object", seen at shutdown as in ros/joint_state_publisher#117) is logged and the loop
+    goes on, so the node never dies of one bad message; at shutdown it ends the loop.
+    """
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    failures = 0
+    try:
+        while rclpy.ok() and not (until is not None and until()):
+            try:
+                executor.spin_once(timeout_sec=SPIN_PERIOD_S)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                raise
+            except Exception as error:  # noqa: BLE001 - survive it, say so, count it
+                if not rclpy.ok():
+                    break
+                failures += 1
+                # the whole traceback once; after that one throttled line per second
+                detail = traceback.format_exc() if failures == 1 else \
+                    f'{type(error).__name__}: {error}'
+                node.get_logger().error(
+                    f'executor pass failed ({failures} so far), spinning on: {detail}',
+                    throttle_duration_sec=0.0 if failures == 1 else 1.0)
+    finally:
+        executor.shutdown()
+    return failures
 
 
 def settle_garbage_collector():

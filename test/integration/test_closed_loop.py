@@ -5,7 +5,7 @@ The independent reference is the in-process runner (flmpc-reproduce's functions)
 same controller against the same plant with no ROS in between. Over DDS in lockstep the
 controller sees the state through quaternions and the setpoint through REP 103 angles,
 so the trajectories agree to rounding, not bit for bit; two lockstep runs over DDS,
-though, must agree bit for bit. Each test uses its own ROS_DOMAIN_ID (150-153, 159).
+though, must agree bit for bit. Each test uses its own ROS_DOMAIN_ID (150-154, 159).
 """
 
 import json
@@ -119,6 +119,27 @@ def test_case2_over_dds_converges_like_in_process(case2_run, tmp_path):
     assert reproduce.summary_table({}).splitlines()[0] in case2_run['stdout']
     assert 'case2' in case2_run['stdout']
     assert case2_run['info']['mode'] == 'lockstep'
+
+
+def test_realtime_run_records_the_whole_scenario_and_converges(tmp_path):
+    """
+    Against wall time, sim_node starts t = 0 only once controller and recorder are matched.
+
+    Before that gate, DDS discovery (seconds) ate the start of the scenario. Settling must
+    stay within 20 % of the in-process run; real-time delays may cost a few samples above
+    the rate bound, so violations are not asserted here.
+    """
+    run = run_closed_loop(tmp_path / 'rt', 154, '--realtime')
+    assert run['info']['mode'] == 'realtime'
+    t = run['trace']['t']
+    assert t[-1] - t[0] >= 0.95 * 5.0, (t[0], t[-1])
+    reference = in_process(tmp_path / 'in_process', '--case', '2')
+    for axis in AXES:
+        ours = run['metrics']['settling_time_s'][axis]
+        theirs = reference['metrics']['settling_time_s'][axis]
+        assert ours is not None and ours == pytest.approx(theirs, rel=0.2), (axis, ours, theirs)
+    final = run['trace']['state'][-1]
+    np.testing.assert_allclose(final[0:3], [0.2, 0.8, 1.3], atol=0.02)
 
 
 def test_lockstep_repeats_bit_for_bit(case2_run, tmp_path):
