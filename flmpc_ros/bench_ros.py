@@ -69,7 +69,8 @@ def main(argv=None) -> int:
     priorities = [p for p in args.fifo_priority if p == 0 or processes.fifo_allowed(p)]
     skipped = sorted(set(args.fifo_priority) - set(priorities))
     if skipped:
-        print(f'[bench ros] SCHED_FIFO not permitted here: priorities {skipped} skipped',
+        print(f'[bench ros] SCHED_FIFO not available here (no chrt, or not permitted): '
+              f'priorities {skipped} skipped',
               file=sys.stderr, flush=True)
     results = {}
     for priority in priorities:

@@ -56,7 +56,8 @@ def main(argv=None) -> int:
     """Run the soak, print the figures, write bench_soak.json; 1 when a target is missed."""
     args = build_parser().parse_args(argv)
     if args.fifo_priority and not processes.fifo_allowed(args.fifo_priority):
-        print('flmpc-bench soak: SCHED_FIFO is not permitted here', file=sys.stderr)
+        print('flmpc-bench soak: SCHED_FIFO is not available here (no chrt, or not permitted)',
+              file=sys.stderr)
         return 2
     report = soak(60.0 * args.minutes, args.domain_id, args.fifo_priority)
     out = Path(args.out)

@@ -10,6 +10,7 @@ ROS_DOMAIN_ID asked for; static peers (which could reach other hosts) are remove
 
 import os
 from pathlib import Path
+import shutil
 import signal
 import subprocess
 import sys
@@ -171,7 +172,9 @@ def set_own_fifo_priority(priority: int):
 
 
 def fifo_allowed(priority: int) -> bool:
-    """Return True if this process may use SCHED_FIFO ``priority`` (CAP_SYS_NICE, rtprio)."""
+    """Return True if ``chrt`` exists and SCHED_FIFO ``priority`` is permitted here."""
+    if shutil.which('chrt') is None:
+        return False
     try:
         set_own_fifo_priority(priority)
     except (OSError, ValueError):
