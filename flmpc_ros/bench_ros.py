@@ -252,13 +252,13 @@ class _Probe:
                                if k in self.torques]) * 1e-6
         missed = len(self.states) - end_to_end.size
         if self.in_node_ms:
-            latency = _percentiles(np.array(self.in_node_ms))
+            latency = percentiles(np.array(self.in_node_ms))
         else:
             latency = {key: self._reported(f'latency_ms_{key}') for key in ('p50', 'p99', 'max')}
         return {
             'states': len(self.states), 'answered': int(end_to_end.size), 'missed': int(missed),
             'late': int(np.count_nonzero(end_to_end > period_ms)),
-            'latency_ms': latency, 'end_to_end_ms': _percentiles(end_to_end),
+            'latency_ms': latency, 'end_to_end_ms': percentiles(end_to_end),
             'cpu_percent': 100.0 * cpu, 'solver_p99_ms': self._reported('solve_ms_p99'),
         }
 
@@ -267,7 +267,8 @@ class _Probe:
         return None if value is None else float(value)
 
 
-def _percentiles(values):
+def percentiles(values):
+    """Return the median, 99th percentile and maximum of an array (None for each if empty)."""
     if values.size == 0:
         return {'p50': None, 'p99': None, 'max': None}
     return {'p50': float(np.percentile(values, 50)), 'p99': float(np.percentile(values, 99)),

@@ -33,6 +33,7 @@ import time
 import numpy as np
 
 from . import processes, topics
+from .bench_ros import percentiles
 
 WARMUP_S = 5.0
 RSS_SAMPLE_S = 5.0
@@ -263,11 +264,11 @@ def _figures(probe, peer, rss_start, rss_end, rss_max, alive, elapsed, failures_
         'torques': len(probe.arrivals),
         'torque_rate_hz': len(probe.arrivals) / elapsed,
         'fifo_priority': priority,
-        'interval_ms': _percentiles(intervals * 1e3),
-        'received_interval_ms': _percentiles(received_intervals * 1e3),
+        'interval_ms': percentiles(intervals * 1e3),
+        'received_interval_ms': percentiles(received_intervals * 1e3),
         'cycles_later_than_1_5_ts': int(np.count_nonzero(intervals > 1.5 * TS)),
         'cycles_later_than_2_ts': int(np.count_nonzero(intervals > 2.0 * TS)),
-        'latency_ms': _percentiles(latencies),
+        'latency_ms': percentiles(latencies),
         'solver_failures': failures,
         'non_finite_outputs': non_finite,
         'torques_out_of_bounds': probe.out_of_bounds,
@@ -284,13 +285,6 @@ def _figures(probe, peer, rss_start, rss_end, rss_max, alive, elapsed, failures_
         'zero non-finite outputs': non_finite == 0,
     }
     return report
-
-
-def _percentiles(values):
-    if values.size == 0:
-        return {'p50': None, 'p99': None, 'max': None}
-    return {'p50': float(np.percentile(values, 50)), 'p99': float(np.percentile(values, 99)),
-            'max': float(values.max())}
 
 
 def _triple(figures) -> str:

@@ -47,12 +47,7 @@ def checked_quaternion_xyzw(q) -> np.ndarray:
 
 def _checked_quaternion_floats(q) -> list:
     """``checked_quaternion_xyzw`` as a list of floats (the hot path's form)."""
-    try:
-        values = [float(v) for v in q]
-    except (TypeError, ValueError):
-        values = np.asarray(q, dtype=float).reshape(-1).tolist()
-    if len(values) != 4 or not all(math.isfinite(v) for v in values):
-        raise ValueError(f'quaternion must be 4 finite numbers, got {values}')
+    values = _checked_floats(q, 'quaternion', 4)
     norm = math.sqrt(sum(v * v for v in values))
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise ValueError(f'quaternion norm {norm:.6g} is not 1 (zero or non-unit quaternion)')
@@ -91,14 +86,14 @@ def checked_vector(v, what: str) -> np.ndarray:
     return v
 
 
-def _checked_floats(v, what: str) -> list:
-    """``checked_vector`` as a list of floats (the hot path's form)."""
+def _checked_floats(v, what: str, size: int = 3) -> list:
+    """``size`` finite numbers as a list of floats (the hot path's form), else ValueError."""
     try:
         values = [float(a) for a in v]
     except (TypeError, ValueError):
         values = np.asarray(v, dtype=float).reshape(-1).tolist()
-    if len(values) != 3 or not all(math.isfinite(a) for a in values):
-        raise ValueError(f'{what} must be 3 finite numbers, got {values}')
+    if len(values) != size or not all(math.isfinite(a) for a in values):
+        raise ValueError(f'{what} must be {size} finite numbers, got {values}')
     return values
 
 
