@@ -216,10 +216,12 @@ class _Probe:
         client = AsyncParameterClient(self.node, 'controller')
         if not client.wait_for_services(timeout_sec=5.0):
             raise RuntimeError('the controller has no parameter services')
-        future = client.set_parameters([Parameter('statistics_window', value=steps)])
-        self.executor.spin_until_future_complete(future, timeout_sec=5.0)
-        if not (future.done() and future.result().results[0].successful):
-            raise RuntimeError('the controller refused statistics_window')
+        from flmpc_ros.nodes.lifecycle import call_until_answered
+        response = call_until_answered(
+            self.executor,
+            lambda: client.set_parameters([Parameter('statistics_window', value=steps)]), 10.0)
+        if response is None or not response.results[0].successful:
+            raise RuntimeError('the controller did not take statistics_window')
 
     def wait_for_report(self, timeout):
         """Wait for the controller's next diagnostics report."""

@@ -209,6 +209,7 @@ class ControllerNode(Node):
         self._stats = StepStats(self._option('statistics_window'))
         self._problems_reported = self._stats.problems()
         self._state: Optional[Latest] = None
+        self._safe_since: Optional[Time] = None  # when the watchdog last tripped, if it holds
         self._parts = {}  # split input: 'attitude' / 'rates' -> Latest
         self._fresh_parts = set()
         self._reference = None
@@ -413,11 +414,11 @@ class ControllerNode(Node):
         if self._option('loop_mode') == 'timer':
             self._step()
         elif self._state_is_stale():
-            self._publish_safe('state stale', self.get_clock().now().to_msg())
+            self._hold_safe_output()
 
     def _step(self):
         if self._state_is_stale():
-            self._publish_safe('state stale', self.get_clock().now().to_msg())
+            self._hold_safe_output()
             return
         state = self._state
         try:
@@ -430,6 +431,8 @@ class ControllerNode(Node):
             return
         self._stats.record_step(info)
         self._publish_outputs(torque, info, state)
+        if self._safe_since is not None:
+            self._log_control_resumed()
 
     def _compensated(self, state: Latest) -> np.ndarray:
         """Return the state predicted to when this step's torque acts (lockstep: as is)."""
@@ -476,6 +479,25 @@ class ControllerNode(Node):
         msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (
             float(v) for v in torque_flu)
         self._torque_pub.publish(msg)
+
+    def _hold_safe_output(self):
+        """Publish the safe output for a stale state; log once when the watchdog trips."""
+        now = self.get_clock().now()
+        if self._safe_since is None:
+            self._safe_since = now
+            detail = 'no state received yet' if self._state is None else \
+                f'state age {self._state_age():.3f} s'
+            # one line per trip, stamped by the logger: the record of when control stopped
+            timeout = self._option('state_timeout_s')
+            self.get_logger().warning(
+                f'watchdog tripped ({detail} > state_timeout_s {timeout} s): '
+                'publishing zero torque')
+        self._publish_safe('state stale', now.to_msg())
+
+    def _log_control_resumed(self):
+        held = (self.get_clock().now() - self._safe_since).nanoseconds / NS_PER_S
+        self._safe_since = None
+        self.get_logger().info(f'state fresh again: control resumed after {held:.3f} s safe')
 
     def _publish_safe(self, reason: str, stamp: TimeMsg):
         self._stats.record_safe(reason)

@@ -1,6 +1,7 @@
 """How every node of the package starts, spins and stops."""
 
 import gc
+import time
 import traceback
 
 import rclpy
@@ -10,6 +11,7 @@ from rclpy.utilities import remove_ros_args
 
 INVALID_PARAMETERS = 2
 SPIN_PERIOD_S = 0.1  # how often the loop looks at its stop condition when idle
+RESEND_S = 2.0  # a service request unanswered this long is sent again
 
 
 def run_node(make_node, name: str, argv, spin=None) -> int:
@@ -70,6 +72,30 @@ def spin_node(node, until=None):
     finally:
         executor.shutdown()
     return failures
+
+
+def call_until_answered(executor, send, timeout: float, resend_s: float = RESEND_S):
+    """
+    Send an idempotent service request until answered; return the response, or None.
+
+    ``send()`` sends one and returns its future; it is called again every ``resend_s``
+    until a response comes, and None is returned once ``timeout`` s have passed.
+
+    A server can answer before it has discovered the client's response reader, and
+    rmw_fastrtps then drops the response (ros2/rmw_fastrtps#842): the service looked
+    ready, and the call would wait forever. A new request after discovery is answered.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        future = send()
+        resend_at = min(deadline, time.monotonic() + resend_s)
+        while not future.done() and time.monotonic() < resend_at:
+            executor.spin_once(timeout_sec=0.01)
+        if future.done():
+            return future.result()
+        future.cancel()
+        if time.monotonic() >= deadline:
+            return None
 
 
 def settle_garbage_collector():

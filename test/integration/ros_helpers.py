@@ -47,6 +47,7 @@ import time
 from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence
 
 from flmpc_ros import processes
+from flmpc_ros.nodes.lifecycle import call_until_answered
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 import rclpy
@@ -215,10 +216,12 @@ class RosClient:
             raise TimeoutError(f'parameter services of {node_name} not available')
         return client
 
-    def _wait(self, future, timeout: float, what: str):
-        if not self.spin_until(future.done, timeout):
+    def _call(self, send: Callable[[], Any], timeout: float, what: str):
+        """Send an idempotent request until answered (see lifecycle.call_until_answered)."""
+        response = call_until_answered(self.executor, send, timeout)
+        if response is None:
             raise TimeoutError(f'{what}: no response within {timeout} s')
-        return future.result()
+        return response
 
     def set_parameters(self, node_name: str, values: Mapping[str, Any],
                        timeout: float = 5.0) -> list:
@@ -229,7 +232,7 @@ class RosClient:
         array (write 1.0, not 1, for a double).
         """
         client = self._parameter_client(node_name, timeout)
-        response = self._wait(client.set_parameters(_parameters(values)), timeout,
+        response = self._call(lambda: client.set_parameters(_parameters(values)), timeout,
                               'set_parameters')
         return list(response.results)
 
@@ -237,8 +240,8 @@ class RosClient:
                                   timeout: float = 5.0):
         """Call ``<node_name>/set_parameters_atomically``; return one SetParametersResult."""
         client = self._parameter_client(node_name, timeout)
-        response = self._wait(client.set_parameters_atomically(_parameters(values)), timeout,
-                              'set_parameters_atomically')
+        response = self._call(lambda: client.set_parameters_atomically(_parameters(values)),
+                              timeout, 'set_parameters_atomically')
         return response.result
 
     def get_parameters(self, node_name: str, names: Iterable[str],
@@ -246,7 +249,7 @@ class RosClient:
         """Call ``<node_name>/get_parameters``; return plain Python values by name."""
         names = list(names)
         client = self._parameter_client(node_name, timeout)
-        response = self._wait(client.get_parameters(names), timeout, 'get_parameters')
+        response = self._call(lambda: client.get_parameters(names), timeout, 'get_parameters')
         values = {}
         for name, message in zip(names, response.values):
             value = Parameter.from_parameter_msg(ParameterMsg(name=name, value=message)).value

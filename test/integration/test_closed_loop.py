@@ -18,6 +18,7 @@ import sys
 from flmpc_ros import frames
 from flmpc_ros import reproduce
 from flmpc_ros import topics
+from flmpc_ros.nodes.lifecycle import call_until_answered
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import pytest
@@ -224,9 +225,10 @@ def test_sim_reset_service_and_bad_commands():
             client = ros.node.create_client(Trigger, topics.SIM_RESET)
             assert ros.spin_until(client.service_is_ready, 10.0)
             before = len(true_states)
-            future = client.call_async(Trigger.Request())
-            assert ros.spin_until(future.done, 10.0)
-            assert future.result().success, future.result().message
+            # a reset is idempotent here: every one goes back to x0 at t = 0
+            response = call_until_answered(
+                ros.executor, lambda: client.call_async(Trigger.Request()), 10.0)
+            assert response is not None and response.success, response
             assert ros.spin_until(
                 lambda: any(_stamp_s(m) == 0.0 for m in true_states[before:]), 10.0)
             first = next(m for m in true_states[before:] if _stamp_s(m) == 0.0)

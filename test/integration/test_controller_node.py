@@ -8,6 +8,7 @@ rclpy node in the test process.
 
 import math
 import os
+import re
 import subprocess
 import time
 
@@ -353,6 +354,13 @@ def test_watchdog_zero_torque_error_and_recovery(ros_processes, ros_client_facto
     assert s.ros.spin_until(lambda: s.commands and torque_of(s.commands[-1])[0] > 0.0, 5.0)
     wait_for_status(s.ros, s.reports, lambda st: st.level != DiagnosticStatus.ERROR)
     assert_all_finite_and_bounded(s.commands)
+    # each trip and each recovery is logged once, in turn: at least the start-up (no state
+    # yet) and the stop (a stall of this process's state timer could add a pair)
+    log = s.log()
+    events = re.findall(r'watchdog tripped|control resumed after', log)
+    assert len(events) >= 4 and events == ['watchdog tripped', 'control resumed after'] * (
+        len(events) // 2), log
+    assert 'watchdog tripped (no state received yet > state_timeout_s 0.1 s)' in log
 
 
 def test_watchdog_judges_the_stamp_not_only_the_arrival(ros_processes, ros_client_factory):

@@ -9,6 +9,7 @@ not repeated here; the garbage case there is small, the one here is 1 MiB.
 
 import math
 import os
+import re
 import signal
 import time
 
@@ -357,6 +358,14 @@ def test_parameter_fuzzing_refused_with_reason_node_keeps_old_values(
 # ----- neighbour loss ------------------------------------------------------------------------
 
 
+WATCHDOG_TRIP = re.compile(r'^\[WARN\] \[(\d+\.\d+)\] \[[^\]]*\]: watchdog tripped', re.M)
+
+
+def watchdog_trips(log: str, since: float) -> list:
+    """Return the wall times (s) of the controller's watchdog trips logged since ``since``."""
+    return [float(t) for t in WATCHDOG_TRIP.findall(log) if float(t) >= since]
+
+
 def arrival_gaps(c, since) -> str:
     arrivals = [t for t, _ in c.commands if t >= since - 0.05]
     gap = max(np.diff(arrivals)) if len(arrivals) > 1 else math.nan
@@ -388,21 +397,27 @@ def test_sim_node_killed_and_restarted_five_times(ros_processes, ros_client_fact
         kill(sim)
         killed = time.time()
         limit = killed + STATE_TIMEOUT + TS + 0.03
-        # judged by publish time (DDS source timestamps): delivery to this process can stall
-        # for ~1 s after a participant is SIGKILLed (about once in 7 runs), which says
-        # nothing about when the controller acted
         if not c.ros.spin_until(lambda: any(t >= limit + 0.1 for t, _ in c.published), 3.0):
             pytest.fail(f'cycle {cycle}: nothing published since the kill arrived in 3 s; '
                         f'{arrival_gaps(c, time.monotonic() - 3.0)}\n{c.log()}')
-        first_safe = next((t for t, m in c.published if t >= killed and is_safe(m)), None)
-        assert first_safe is not None, f'cycle {cycle}: no safe output after the kill'
-        # the last state arrived before the kill; 30 ms for delivery and scheduling
-        safe_after.append(first_safe - killed)
+        # When control stopped is read from the controller's own log line (its logger's wall
+        # clock), not from torques seen here: delivery to this process can stall for ~1 s
+        # after a participant is SIGKILLed, and the torque writer's keep-last history then
+        # overwrites what was published meanwhile, so the first safe torque seen here can
+        # be seconds late while the controller was on time.
+        trips = watchdog_trips(c.log(), since=killed)
+        assert trips, f'cycle {cycle}: the watchdog did not trip after the kill\n{c.log()}'
+        first_seen = next((t for t, m in c.published if t >= killed and is_safe(m)), None)
+        assert first_seen is not None, f'cycle {cycle}: no safe output after the kill'
+        safe_after.append((trips[0] - killed, first_seen - killed))
+        # published times are DDS source timestamps: what arrived, arrived with its real time
         late_control = [t - killed for t, m in c.published if t >= limit and not is_safe(m)]
         assert not late_control, \
             f'cycle {cycle}: control published {late_control[:3]} s after the kill'
     assert max(delays) <= 1.0, delays
-    assert max(safe_after) <= STATE_TIMEOUT + TS + 0.03, safe_after
+    # the last state arrived before the kill; 30 ms for delivery and scheduling
+    assert max(trip for trip, _ in safe_after) <= STATE_TIMEOUT + TS + 0.03, \
+        f'(watchdog trip, first safe torque seen) after each kill: {safe_after}'
     assert_finite_and_bounded(c.messages())
     assert c.proc.poll() is None, c.log()
 

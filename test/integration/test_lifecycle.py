@@ -5,16 +5,24 @@ A node whose callback raises must not die of it: the loop logs the error, counts
 and goes on taking messages (rclpy 7.1 itself raises from ``take_message`` now and then
 under load). The test node lives in this process on the default context (ROS_DOMAIN_ID
 131, LOCALHOST); the messages come from a second context, as from another node.
+
+call_until_answered resends a request whose response rmw_fastrtps dropped
+(ros2/rmw_fastrtps#842). That race cannot be forced on demand, so the dropped
+response is a future nothing will complete; the resent request goes to a real
+std_srvs service over DDS.
 """
 
 import threading
+import time
 
-from flmpc_ros.nodes.lifecycle import spin_node
+from flmpc_ros.nodes.lifecycle import call_until_answered, spin_node
 import pytest
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from ros_helpers import RosClient
 from std_msgs.msg import Int32
+from std_srvs.srv import Trigger
 
 pytestmark = pytest.mark.integration
 
@@ -50,3 +58,51 @@ def test_a_raising_callback_is_survived_counted_and_the_loop_goes_on():
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
+
+
+def test_a_request_whose_response_was_lost_is_sent_again_and_answered():
+    with RosClient(DOMAIN) as server, RosClient(DOMAIN, 'caller') as caller:
+        served = []
+
+        def on_request(request, response):
+            served.append(time.monotonic())
+            response.success, response.message = True, f'request {len(served)}'
+            return response
+
+        server.node.create_service(Trigger, 'reset_for_test', on_request)
+        client = caller.node.create_client(Trigger, 'reset_for_test')
+        assert caller.spin_until(client.service_is_ready, 20.0)
+        sent = []
+
+        def send():
+            sent.append(time.monotonic())
+            if len(sent) == 1:
+                return Future()  # this response never comes
+            return client.call_async(Trigger.Request())
+
+        # the server spins in its own thread, as in its own process
+        serving = threading.Event()
+        spinner = threading.Thread(target=lambda: server.spin_until(serving.is_set, 30.0))
+        spinner.start()
+        try:
+            response = call_until_answered(caller.executor, send, timeout=10.0, resend_s=0.5)
+        finally:
+            serving.set()
+            spinner.join()
+        assert response is not None and response.success
+        assert response.message == 'request 1' and len(served) == 1
+        assert len(sent) == 2 and sent[1] - sent[0] >= 0.5
+
+
+def test_a_request_never_answered_gives_none_after_the_timeout():
+    with RosClient(DOMAIN) as caller:
+        sent = []
+
+        def send():
+            sent.append(time.monotonic())
+            return Future()
+
+        started = time.monotonic()
+        assert call_until_answered(caller.executor, send, timeout=1.0, resend_s=0.3) is None
+        assert time.monotonic() - started >= 1.0
+        assert len(sent) == 4  # at 0, 0.3, 0.6 and 0.9 s
