@@ -420,6 +420,8 @@ class ControllerNode(Node):
         if self._state_is_stale():
             self._hold_safe_output()
             return
+        if self._safe_since is not None:
+            self._resume_control()
         state = self._state
         try:
             torque, info = self._controller.step(self._compensated(state), self._reference)
@@ -431,8 +433,6 @@ class ControllerNode(Node):
             return
         self._stats.record_step(info)
         self._publish_outputs(torque, info, state)
-        if self._safe_since is not None:
-            self._log_control_resumed()
 
     def _compensated(self, state: Latest) -> np.ndarray:
         """Return the state predicted to when this step's torque acts (lockstep: as is)."""
@@ -494,7 +494,12 @@ class ControllerNode(Node):
                 'publishing zero torque')
         self._publish_safe('state stale', now.to_msg())
 
-    def _log_control_resumed(self):
+    def _resume_control(self):
+        """Start the controller afresh: its memory predates the gap."""
+        # An incremental MPC would take the state change over the whole gap for one
+        # period's, and build on an input that was not applied: zero torque was.
+        self._controller.reset()
+        self._last_torque = np.zeros(3)
         held = (self.get_clock().now() - self._safe_since).nanoseconds / NS_PER_S
         self._safe_since = None
         self.get_logger().info(f'state fresh again: control resumed after {held:.3f} s safe')

@@ -349,6 +349,19 @@ def test_watchdog_zero_torque_error_and_recovery(ros_processes, ros_client_facto
     status = wait_for_status(s.ros, s.reports, lambda st: st.level == DiagnosticStatus.ERROR)
     assert 'state stale' in status.message
 
+    # the first step after the gap is a fresh controller's: the memory of an incremental MPC
+    # (z[k-1], v[k-1]) predates the gap, and zero torque, not v[k-1], was applied meanwhile
+    _, command = first_commanded_step(s, state_pub, lambda: imu_msg(s.ros))
+    x = frames.ros_imu_to_core_state(LEVEL_QUAT, AT_REST)
+    reference = frames.ros_rpy_to_core_euler((0.2, 0.0, 0.0))
+    fresh = make_controller(SETTINGS['controller_type'], SETTINGS, QUAD)
+    expected = frames.body_frd_to_flu(fresh.step(x, reference)[0])
+    np.testing.assert_allclose(torque_of(command), expected, rtol=0.0, atol=1e-6)
+    remembering = make_controller(SETTINGS['controller_type'], SETTINGS, QUAD)
+    for _ in range(30):
+        remembered = frames.body_frd_to_flu(remembering.step(x, reference)[0])
+    assert np.max(np.abs(remembered - expected)) > 0.1  # so the comparison tells them apart
+
     s.commands.clear()
     s.stream_states(state_pub)
     assert s.ros.spin_until(lambda: s.commands and torque_of(s.commands[-1])[0] > 0.0, 5.0)
