@@ -430,12 +430,6 @@ class AMPC(LMPC):
     def _free_response(self, current, delta, context):
         return self.i_bar @ current + self.drift_response
 
-    def _qp_data_sane(self) -> bool:
-        """Check that q is finite and every bound finite, ordered and inside +-INFINITY."""
-        lower, upper = self.lower, self.upper  # NaN fails every comparison below
-        return bool((lower <= upper).all() and lower.min() >= -INFINITY
-                    and upper.max() <= INFINITY and np.abs(self.q_vector).max() < MAX_QP_DATA)
-
     def _hessian_update(self):
         return self.hessian
 
