@@ -11,8 +11,9 @@ of them alike while each runs with warm caches, as it would in its own loop. Eac
 controller keeps its own memory along the replay. Ratios, not absolute times, are
 the figures that carry across machines. Floors, measured in the same replay:
 
-- ``qp_floor``: the bare ``solve()`` of FLMPC's own QP by its solver (DAQP, the
-  default; ``qp_floor_osqp`` for OSQP), matrices built;
+- ``qp_floor``: the solver's own work on FLMPC's QP of each step, matrices built by
+  the controller: its ``update`` (where a new A is factorised or transformed) and its
+  ``solve`` (DAQP, the default; ``qp_floor_osqp`` for OSQP);
 - ``unconstrained``: the unconstrained optimum -H^-1 q, one matrix-vector product.
 
 Quality: each controller runs the scenario in closed loop; the accumulated cost

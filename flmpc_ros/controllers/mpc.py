@@ -107,8 +107,8 @@ class IncrementalMPC(AttitudeController):
         else:
             self.lower[self.rows_rate_lo], self.upper[self.rows_rate_lo] = rate_lo, rate_hi
 
-    def _setup_solver(self, input_mask, rate_mask, hessian_mask=None):
-        """Set OSQP up once, with the structural patterns of A and P."""
+    def _setup_solver(self, input_mask, rate_mask, hessian_mask=None, matrices_change=True):
+        """Set the solver up once (OSQP: with the structural patterns of A and P)."""
         a_mask = self.a_dense != 0.0
         a_mask[self.rows_input, :self.n_dv] |= input_mask
         a_mask[self.rows_rate_lo, :self.n_dv] |= rate_mask
@@ -120,7 +120,8 @@ class IncrementalMPC(AttitudeController):
             self.q_vector[self.n_dv:] = self.rho
         if self.settings['solver'] == 'daqp':
             self.qp = DenseActiveSetQP(self.hessian, self.q_vector, self.a_dense, self.lower,
-                                       self.upper, self.settings['daqp.iter_limit'])
+                                       self.upper, self.settings['daqp.iter_limit'],
+                                       matrices_change)
         else:
             self.qp = PersistentQP(self.hessian, hessian_mask, self.a_dense, a_mask,
                                    self.q_vector, self.lower, self.upper,
@@ -263,7 +264,7 @@ class FLMPC(IncrementalMPC):
             self._fill(self.cumulative, self.h_rates.reshape(3 * self.np_, self.n_dv))
             input_mask = self.cumulative != 0
             rate_mask = self.h_rates.reshape(3 * self.np_, self.n_dv) != 0
-        self._setup_solver(input_mask, rate_mask)
+        self._setup_solver(input_mask, rate_mask, matrices_change=self.exact)
 
     def _linearize(self, x, ref):
         z = self.fl.to_z(x)
@@ -355,7 +356,7 @@ class LMPC(IncrementalMPC):
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
         c_rate = self.h_rates.reshape(3 * self.np_, self.n_dv)
         self._fill(self.cumulative, c_rate)
-        self._setup_solver(self.cumulative != 0, c_rate != 0)
+        self._setup_solver(self.cumulative != 0, c_rate != 0, matrices_change=False)
 
     def _linearize(self, x, ref):
         return x, np.concatenate((ref, np.zeros(3))), {}

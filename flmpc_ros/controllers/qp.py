@@ -55,6 +55,7 @@ class PersistentQP:
         self.solver.setup(
             P=self.p_pattern.csc(np.triu(p_dense)), q=q, A=self.a_pattern.csc(a_dense),
             l=lower, u=upper, **solver_settings)
+        self._update_s = 0.0
 
     def update(self, q=None, lower=None, upper=None, p_dense=None, a_dense=None):
         changes = {}
@@ -68,12 +69,16 @@ class PersistentQP:
             changes['Px'] = self.p_pattern.values(p_dense)
         if a_dense is not None:
             changes['Ax'] = self.a_pattern.values(a_dense)
-        self.solver.update(**changes)
+        start = time.perf_counter()
+        self.solver.update(**changes)  # a new P or A is factorised here
+        self._update_s = time.perf_counter() - start
 
     def solve(self) -> QPResult:
+        """Solve; the time reported includes the solver's own work in the last update."""
         start = time.perf_counter()
         result = self.solver.solve(raise_error=False)
-        elapsed = time.perf_counter() - start
+        elapsed = time.perf_counter() - start + self._update_s
+        self._update_s = 0.0
         info = result.info
         x = result.x
         ok = info.status_val in _SOLVED and x is not None and bool(np.all(np.isfinite(x)))
@@ -99,24 +104,57 @@ class DenseActiveSetQP:
     """
     The same problem for DAQP, a dual active-set solver for small dense QPs.
 
-    Nothing is factorised ahead, so a changing A costs nothing extra; the active
-    set of the last solution warm-starts the next one (DAQP's ``sense`` flags).
+    With fixed matrices (``matrices_change=False``: FLMPC's paper boxes, LMPC) one
+    ``daqp.Model`` workspace is set up once, H factorised and A transformed there; a
+    step updates q and the bounds, and the workspace's last working set warm-starts
+    the next solve. Where H or A change every step (FLMPC's exact constraints, AMPC)
+    each step is one ``daqp.solve`` call, warm-started from the last active set
+    (``sense``): measured on case 2, ``Model.update`` with a new A costs 12 us against
+    9 us for the whole one-shot solve.
     """
 
-    def __init__(self, p_dense, q, a_dense, lower, upper, iteration_limit: int):
+    def __init__(self, p_dense, q, a_dense, lower, upper, iteration_limit: int,
+                 matrices_change: bool = True):
         try:
             import daqp
         except ImportError as error:
             raise ValueError('solver daqp needs the daqp package (pip install daqp==0.11.0); '
                              'or set solver: osqp') from error
-        self._solve = daqp.solve
         self.p_dense = np.ascontiguousarray(p_dense, dtype=float)
         self.a_dense = np.ascontiguousarray(a_dense, dtype=float)
         self.q, self.lower, self.upper = q, lower, upper
         self.sense = np.zeros(len(lower), dtype=np.int32)
-        self.iteration_limit = int(iteration_limit)
+        self.matrices_change = matrices_change
+        self._solve_once = daqp.solve
+        self.model = None
+        if not matrices_change:
+            self.model = daqp.Model()
+            self.model.setup(self.p_dense, q, self.a_dense, upper, lower, self.sense.copy())
+        self.iteration_limit = iteration_limit
+        self._update_s = 0.0
+
+    @property
+    def iteration_limit(self) -> int:
+        return self._iteration_limit
+
+    @iteration_limit.setter
+    def iteration_limit(self, limit: int):
+        self._iteration_limit = int(limit)
+        if self.model is not None:
+            self.model.settings = {'iter_limit': self._iteration_limit}
 
     def update(self, q=None, lower=None, upper=None, p_dense=None, a_dense=None):
+        if self.model is None:
+            self._keep(q, lower, upper, p_dense, a_dense)
+            return
+        if p_dense is not None or a_dense is not None:
+            raise ValueError('this DAQP problem was set up with fixed matrices '
+                             '(matrices_change=False)')
+        start = time.perf_counter()
+        self.model.update(f=q, bupper=upper, blower=lower)
+        self._update_s = time.perf_counter() - start
+
+    def _keep(self, q, lower, upper, p_dense, a_dense):
         if q is not None:
             self.q = q
         if lower is not None:
@@ -129,15 +167,25 @@ class DenseActiveSetQP:
             self.a_dense = np.ascontiguousarray(a_dense)
 
     def solve(self) -> QPResult:
+        """Solve; the time reported includes the solver's own work in the last update."""
         start = time.perf_counter()
-        x, _, flag, info = self._solve(self.p_dense, self.q, self.a_dense, self.upper,
-                                       self.lower, self.sense, iter_limit=self.iteration_limit)
-        elapsed = time.perf_counter() - start
+        if self.model is None:
+            x, _, flag, info = self._solve_once(
+                self.p_dense, self.q, self.a_dense, self.upper, self.lower, self.sense,
+                iter_limit=self._iteration_limit)
+        else:
+            x, _, flag, info = self.model.solve()
+        elapsed = time.perf_counter() - start + self._update_s
+        self._update_s = 0.0
         x, y = np.asarray(x), np.asarray(info['lam'])
         ok = flag in DAQP_OPTIMAL and bool(np.all(np.isfinite(x)))
-        if ok:
-            self.sense = (y != 0.0).astype(np.int32)  # warm start: last active set
-        else:
-            self.sense[:] = 0
+        self._warm_start(ok, y)
         return QPResult(x, y, f'daqp exit {flag}' if not ok else 'solved', ok,
                         int(info['iterations']), elapsed)
+
+    def _warm_start(self, ok: bool, y: np.ndarray):
+        """Start the next solve from this active set, or from none after a failure."""
+        if self.model is None:
+            self.sense = (y != 0.0).astype(np.int32) if ok else np.zeros_like(self.sense)
+        elif not ok:  # the workspace keeps its working set by itself; clear a failed one
+            self.model.update(sense=np.zeros_like(self.sense))

@@ -236,10 +236,13 @@ def test_yaw_is_tracked_the_short_way_across_pi():
     assert abs(plant.state[2] - (2 * np.pi - 3.0)) < 0.01
 
 
-@pytest.mark.parametrize('name', ['flmpc', 'ampc'])
-def test_daqp_failure_falls_back_and_recovers(name):
+@pytest.mark.parametrize('name, overrides, workspace', [
+    ('flmpc', {}, False), ('ampc', {}, False),  # H or A change: one daqp.solve per step
+    ('flmpc', {'constraint_mode': 'paper'}, True), ('lmpc', {}, True)])  # a daqp.Model
+def test_daqp_failure_falls_back_and_recovers(name, overrides, workspace):
     """DAQP with an iteration limit of 1 fails on the case-2 start; the fallback holds."""
-    controller = build(name, solver='daqp', **{'daqp.iter_limit': 1})
+    controller = build(name, solver='daqp', **{'daqp.iter_limit': 1}, **overrides)
+    assert (controller.qp.model is not None) == workspace
     plant = QuadrotorPlant(QUAD)
     torque, info = controller.step(plant.state, CASE2)
     assert info.fallback_used and 'daqp exit' in info.status
