@@ -120,6 +120,7 @@ class StepStats:
         self.rejected = Counter()
         self.last_status = 'no step yet'
         self.last_compensation_s = 0.0
+        self.compensation_skipped = 0
 
     def record_step(self, info):
         """Count one controller step and its solve time."""
@@ -445,7 +446,20 @@ class ControllerNode(Node):
             + self._option('actuation_delay_s')
         horizon = min(horizon, self._option('state_timeout_s') + self._option('actuation_delay_s'))
         self._stats.last_compensation_s = horizon
-        return predict_state(self._quad, state.value, self._last_torque, horizon)
+        try:
+            with np.errstate(all='ignore'):
+                predicted = predict_state(self._quad, state.value, self._last_torque, horizon)
+        except (ValueError, OverflowError):  # math.sin(inf) and the like
+            predicted = None
+        if predicted is None or not np.all(np.isfinite(predicted)):
+            # a finite state far outside the model's range (say 1e300 rad/s) has no
+            # prediction; the controller itself answers such a state with its fallback
+            self._stats.compensation_skipped += 1
+            self.get_logger().warning(
+                'delay compensation skipped: the state cannot be predicted '
+                f'(rates {state.value[3:].tolist()} rad/s)', throttle_duration_sec=1.0)
+            return state.value
+        return predicted
 
     def _publish_outputs(self, torque, info, state: Latest):
         """Publish the torque at once (latency ends there), then the targets."""
@@ -485,13 +499,18 @@ class ControllerNode(Node):
         now = self.get_clock().now()
         if self._safe_since is None:
             self._safe_since = now
-            detail = 'no state received yet' if self._state is None else \
+            waiting = self._state is None  # start-up: normal, not a fault
+            detail = 'no state received yet' if waiting else \
                 f'state age {self._state_age():.3f} s'
             # one line per trip, stamped by the logger: the record of when control stopped
             timeout = self._option('state_timeout_s')
-            self.get_logger().warning(
-                f'watchdog tripped ({detail} > state_timeout_s {timeout} s): '
-                'publishing zero torque')
+            message = f'watchdog tripped ({detail} > state_timeout_s {timeout} s): ' \
+                'publishing zero torque'
+            # two call sites: rclpy refuses a new severity at a site that has logged
+            if waiting:
+                self.get_logger().info(message)
+            else:
+                self.get_logger().warning(message)
         self._publish_safe('state stale', now.to_msg())
 
     def _resume_control(self):
@@ -586,6 +605,7 @@ class ControllerNode(Node):
             **{f'rejected_inputs.{reason}': count for reason, count in stats.rejected.items()},
             'state_age_s': f'{self._state_age():.4f}',
             'delay_compensation_s': f'{self._stats.last_compensation_s:.4f}',
+            'delay_compensation_skipped': self._stats.compensation_skipped,
             'safe_output_count': stats.safe_outputs,
             'controller_errors': stats.controller_errors,
             'non_finite_outputs': stats.non_finite_outputs,

@@ -244,6 +244,10 @@ def test_state_fuzzing_10000_messages_counted_and_torque_bounded(
         assert int(values.get(f'rejected_inputs.{reason}', 0)) == count, (reason, values)
     assert int(values['steps']) + int(values['controller_errors']) \
         + int(values['non_finite_outputs']) == valid, values
+    # a state with rates of 1e300 has no prediction: compensation is skipped (and counted),
+    # and the controller's own fallback answers it; no step fails
+    assert 0 < int(values['delay_compensation_skipped']) <= sent['huge_rates'], values
+    assert int(values['controller_errors']) == 0, values
     assert 'Traceback' not in c.log(), c.log()
 
 
