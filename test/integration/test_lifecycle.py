@@ -9,7 +9,7 @@ under load). The test node lives in this process on the default context (ROS_DOM
 call_until_answered resends a request whose response rmw_fastrtps dropped
 (ros2/rmw_fastrtps#842). That race cannot be forced on demand, so the dropped
 response is a future nothing will complete; the resent request goes to a real
-std_srvs service over DDS.
+std_srvs service over DDS (ROS_DOMAIN_ID 132; 133 for the timeout).
 """
 
 import threading
@@ -61,7 +61,7 @@ def test_a_raising_callback_is_survived_counted_and_the_loop_goes_on():
 
 
 def test_a_request_whose_response_was_lost_is_sent_again_and_answered():
-    with RosClient(DOMAIN) as server, RosClient(DOMAIN, 'caller') as caller:
+    with RosClient(132) as server, RosClient(132, 'caller') as caller:
         served = []
 
         def on_request(request, response):
@@ -95,7 +95,7 @@ def test_a_request_whose_response_was_lost_is_sent_again_and_answered():
 
 
 def test_a_request_never_answered_gives_none_after_the_timeout():
-    with RosClient(DOMAIN) as caller:
+    with RosClient(133) as caller:
         sent = []
 
         def send():
