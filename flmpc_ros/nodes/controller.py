@@ -121,6 +121,8 @@ class StepStats:
         self.last_status = 'no step yet'
         self.last_compensation_s = 0.0
         self.compensation_skipped = 0
+        self.publish_stalls = 0          # torque publish calls that took longer than Ts
+        self.publish_stall_max_s = 0.0
 
     def record_step(self, info):
         """Count one controller step and its solve time."""
@@ -492,7 +494,24 @@ class ControllerNode(Node):
         msg.header.stamp, msg.header.frame_id = stamp, BODY_FRAME
         msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (
             float(v) for v in torque_flu)
+        started = time.perf_counter()
         self._torque_pub.publish(msg)
+        took = time.perf_counter() - started
+        if took > self._settings['ts']:
+            self._report_publish_stall(took)
+
+    def _report_publish_stall(self, seconds: float):
+        """
+        Count and log a torque publish that blocked the loop for more than Ts.
+
+        Fast DDS 2.14 can hold a lock the publish needs while its discovery thread waits
+        up to 1 s on the shared-memory port of a peer that died (README, Reliability).
+        """
+        stats = self._stats
+        stats.publish_stalls += 1
+        stats.publish_stall_max_s = max(stats.publish_stall_max_s, seconds)
+        self.get_logger().warning(
+            f'torque publish blocked the loop for {seconds:.3f} s (in the middleware)')
 
     def _hold_safe_output(self):
         """Publish the safe output for a stale state; log once when the watchdog trips."""
@@ -609,6 +628,8 @@ class ControllerNode(Node):
             'safe_output_count': stats.safe_outputs,
             'controller_errors': stats.controller_errors,
             'non_finite_outputs': stats.non_finite_outputs,
+            'publish_stalls': stats.publish_stalls,
+            'publish_stall_max_s': f'{stats.publish_stall_max_s:.4f}',
             'reference_source': self._reference_source,
         }
         return {key: str(value) for key, value in values.items()}

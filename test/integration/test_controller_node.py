@@ -41,7 +41,7 @@ DIAGNOSTIC_KEYS = (
     'controller_type', 'steps', 'solve_ms_mean', 'solve_ms_p50', 'solve_ms_p99',
     'solve_ms_max', 'last_status', 'solver_failures', 'rejected_inputs', 'state_age_s',
     'safe_output_count', 'latency_ms_p50', 'latency_ms_p99', 'latency_ms_max',
-    'statistics_samples')
+    'statistics_samples', 'delay_compensation_skipped', 'publish_stalls', 'publish_stall_max_s')
 AT_REST = (0.0, 0.0, 0.0)
 
 

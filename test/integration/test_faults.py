@@ -365,9 +365,19 @@ def test_parameter_fuzzing_refused_with_reason_node_keeps_old_values(
 WATCHDOG_TRIP = re.compile(r'^\[WARN\] \[(\d+\.\d+)\] \[[^\]]*\]: watchdog tripped', re.M)
 
 
+PUBLISH_STALL = re.compile(
+    r'^\[WARN\] \[(\d+\.\d+)\] \[[^\]]*\]: torque publish blocked the loop for (\d+\.\d+) s',
+    re.M)
+
+
 def watchdog_trips(log: str, since: float) -> list:
     """Return the wall times (s) of the controller's watchdog trips logged since ``since``."""
     return [float(t) for t in WATCHDOG_TRIP.findall(log) if float(t) >= since]
+
+
+def publish_stall_seconds(log: str, since: float, until: float) -> float:
+    """Return how long torque publishes that returned in [since, until] blocked the loop."""
+    return sum(float(d) for t, d in PUBLISH_STALL.findall(log) if since <= float(t) <= until)
 
 
 def arrival_gaps(c, since) -> str:
@@ -409,19 +419,27 @@ def test_sim_node_killed_and_restarted_five_times(ros_processes, ros_client_fact
         # after a participant is SIGKILLed, and the torque writer's keep-last history then
         # overwrites what was published meanwhile, so the first safe torque seen here can
         # be seconds late while the controller was on time.
-        trips = watchdog_trips(c.log(), since=killed)
-        assert trips, f'cycle {cycle}: the watchdog did not trip after the kill\n{c.log()}'
+        log = c.log()
+        trips = watchdog_trips(log, since=killed)
+        assert trips, f'cycle {cycle}: the watchdog did not trip after the kill\n{log}'
         first_seen = next((t for t, m in c.published if t >= killed and is_safe(m)), None)
         assert first_seen is not None, f'cycle {cycle}: no safe output after the kill'
-        safe_after.append((trips[0] - killed, first_seen - killed))
+        # Fast DDS 2.14 at times holds the publish for up to 1 s after a peer dies (its
+        # discovery thread waits on the dead peer's shared-memory port under a lock the
+        # publish needs: README, Reliability); the controller measures and logs that.
+        stalled = publish_stall_seconds(log, killed, trips[0])
+        safe_after.append((trips[0] - killed, first_seen - killed, stalled))
         # published times are DDS source timestamps: what arrived, arrived with its real time
         late_control = [t - killed for t, m in c.published if t >= limit and not is_safe(m)]
         assert not late_control, \
             f'cycle {cycle}: control published {late_control[:3]} s after the kill'
     assert max(delays) <= 1.0, delays
-    # the last state arrived before the kill; 30 ms for delivery and scheduling
-    assert max(trip for trip, _ in safe_after) <= STATE_TIMEOUT + TS + 0.03, \
-        f'(watchdog trip, first safe torque seen) after each kill: {safe_after}'
+    # The last state arrived before the kill; 30 ms for delivery and scheduling. Only
+    # time the middleware measurably held the loop in a publish is not the watchdog's.
+    late = [trip for trip, _, stalled in safe_after
+            if trip > STATE_TIMEOUT + TS + 0.03 + stalled]
+    assert not late, \
+        f'(watchdog trip, first safe torque seen, publish stall) after each kill: {safe_after}'
     assert_finite_and_bounded(c.messages())
     assert c.proc.poll() is None, c.log()
 
