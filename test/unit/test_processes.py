@@ -9,4 +9,3 @@ def test_confined_to_this_machine_and_domain():
     assert env['ROS_DOMAIN_ID'] == '42' and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
     assert 'ROS_STATIC_PEERS' not in env and 'ROS_LOCALHOST_ONLY' not in env
     assert env['PATH'] == '/bin'
-
