@@ -482,11 +482,11 @@ class ControllerNode(Node):
         target.header.stamp, target.header.frame_id = stamp, WORLD_FRAME
         target.quaternion.x, target.quaternion.y, target.quaternion.z, target.quaternion.w = (
             float(v) for v in attitude)
-        self._attitude_pub.publish(target)
+        self._publish(self._attitude_pub, target)
         rate = Vector3Stamped()
         rate.header.stamp, rate.header.frame_id = stamp, BODY_FRAME
         rate.vector.x, rate.vector.y, rate.vector.z = (float(v) for v in rates_flu)
-        self._rate_pub.publish(rate)
+        self._publish(self._rate_pub, rate)
 
     def _publish_torque(self, torque_flu, stamp: TimeMsg):
         self._last_torque = frames.body_flu_to_frd(torque_flu)  # what acts over the next delay
@@ -494,24 +494,26 @@ class ControllerNode(Node):
         msg.header.stamp, msg.header.frame_id = stamp, BODY_FRAME
         msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (
             float(v) for v in torque_flu)
-        started = time.perf_counter()
-        self._torque_pub.publish(msg)
-        took = time.perf_counter() - started
-        if took > self._settings['ts']:
-            self._report_publish_stall(took)
+        self._publish(self._torque_pub, msg)
 
-    def _report_publish_stall(self, seconds: float):
+    def _publish(self, publisher, msg):
         """
-        Count and log a torque publish that blocked the loop for more than Ts.
+        Publish, and count and log a publish that blocked the loop for more than Ts.
 
         Fast DDS 2.14 can hold a lock the publish needs while its discovery thread waits
         up to 1 s on the shared-memory port of a peer that died (README, Reliability).
+        Every publish of this node runs on the loop's one thread, so each is timed.
         """
-        stats = self._stats
-        stats.publish_stalls += 1
-        stats.publish_stall_max_s = max(stats.publish_stall_max_s, seconds)
-        self.get_logger().warning(
-            f'torque publish blocked the loop for {seconds:.3f} s (in the middleware)')
+        started = time.perf_counter()
+        publisher.publish(msg)
+        took = time.perf_counter() - started
+        if took > self._settings['ts']:
+            stats = self._stats
+            stats.publish_stalls += 1
+            stats.publish_stall_max_s = max(stats.publish_stall_max_s, took)
+            self.get_logger().warning(
+                f'{publisher.topic_name} publish blocked the loop for {took:.3f} s '
+                '(in the middleware)')
 
     def _hold_safe_output(self):
         """Publish the safe output for a stale state; log once when the watchdog trips."""
@@ -643,7 +645,7 @@ class ControllerNode(Node):
         report = DiagnosticArray()
         report.header.stamp = self.get_clock().now().to_msg()
         report.status = [status]
-        self._diagnostics_pub.publish(report)
+        self._publish(self._diagnostics_pub, report)
 
 
 # ----- command line -----------------------------------------------------------------------

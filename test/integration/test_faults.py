@@ -366,7 +366,7 @@ WATCHDOG_TRIP = re.compile(r'^\[WARN\] \[(\d+\.\d+)\] \[[^\]]*\]: watchdog tripp
 
 
 PUBLISH_STALL = re.compile(
-    r'^\[WARN\] \[(\d+\.\d+)\] \[[^\]]*\]: torque publish blocked the loop for (\d+\.\d+) s',
+    r'^\[WARN\] \[(\d+\.\d+)\] \[[^\]]*\]: \S+ publish blocked the loop for (\d+\.\d+) s',
     re.M)
 
 
@@ -376,7 +376,7 @@ def watchdog_trips(log: str, since: float) -> list:
 
 
 def publish_stall_seconds(log: str, since: float, until: float) -> float:
-    """Return how long torque publishes that returned in [since, until] blocked the loop."""
+    """Return how long the publishes that returned in [since, until] blocked the loop."""
     return sum(float(d) for t, d in PUBLISH_STALL.findall(log) if since <= float(t) <= until)
 
 
