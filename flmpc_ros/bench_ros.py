@@ -213,10 +213,10 @@ class _Probe:
         """Set the controller's statistics_window: a change restarts its statistics."""
         from rclpy.parameter import Parameter
         from rclpy.parameter_client import AsyncParameterClient
+        from .nodes.lifecycle import call_until_answered
         client = AsyncParameterClient(self.node, 'controller')
         if not client.wait_for_services(timeout_sec=5.0):
             raise RuntimeError('the controller has no parameter services')
-        from flmpc_ros.nodes.lifecycle import call_until_answered
         response = call_until_answered(
             self.executor,
             lambda: client.set_parameters([Parameter('statistics_window', value=steps)]), 10.0)

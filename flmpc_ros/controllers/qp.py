@@ -124,7 +124,6 @@ class DenseActiveSetQP:
         self.a_dense = np.ascontiguousarray(a_dense, dtype=float)
         self.q, self.lower, self.upper = q, lower, upper
         self.sense = np.zeros(len(lower), dtype=np.int32)
-        self.matrices_change = matrices_change
         self._solve_once = daqp.solve
         self.model = None
         if not matrices_change:

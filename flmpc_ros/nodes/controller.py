@@ -121,7 +121,7 @@ class StepStats:
         self.last_status = 'no step yet'
         self.last_compensation_s = 0.0
         self.compensation_skipped = 0
-        self.publish_stalls = 0          # torque publish calls that took longer than Ts
+        self.publish_stalls = 0          # publish calls that blocked the loop longer than Ts
         self.publish_stall_max_s = 0.0
 
     def record_step(self, info):
@@ -171,6 +171,10 @@ def _receipt_ns(info) -> int:
     """Return the middleware's receipt time of a message (system clock), else now."""
     received = info.get('received_timestamp') if info else None
     return received if received else time.time_ns()
+
+
+def _stamp_ns(stamp: TimeMsg) -> int:
+    return stamp.sec * NS_PER_S + stamp.nanosec
 
 
 def _newer(a: TimeMsg, b: TimeMsg) -> TimeMsg:
@@ -301,7 +305,7 @@ class ControllerNode(Node):
 
     def _stamp_is_stale(self, stamp: TimeMsg) -> bool:
         """Reject (and count) a state message whose stamp is older than the timeout."""
-        stamp_ns = stamp.sec * NS_PER_S + stamp.nanosec
+        stamp_ns = _stamp_ns(stamp)
         now_ns = self.get_clock().now().nanoseconds
         if stamp_ns == 0 or now_ns == 0:  # unstamped, or sim time before the first /clock
             return False
@@ -403,8 +407,7 @@ class ControllerNode(Node):
             return float('inf')
         now = self.get_clock().now()
         age = (now - self._state.received).nanoseconds / NS_PER_S
-        stamp = self._state.stamp
-        stamp_ns = stamp.sec * NS_PER_S + stamp.nanosec
+        stamp_ns = _stamp_ns(self._state.stamp)
         if stamp_ns and age >= 0.0:  # a negative age (clock jumped back) is stale anyway
             age = max(age, (now.nanoseconds - stamp_ns) / NS_PER_S)
         return age
