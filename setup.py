@@ -24,6 +24,7 @@ setup(
         'scipy',
         'osqp',
         'daqp',
+        'numba',
         'pyyaml',
         'pymavlink',
         'matplotlib',

@@ -15,20 +15,54 @@ import math
 
 import numpy as np
 
+from .compiled import kernel
 from .model import (
-    attitude_trig,
+    body_rates_from_trig,
     coupling_coefficients,
+    coupling_terms,
+    euler_rate_entries,
+    euler_rate_inverse_entries,
     euler_rate_matrix,
-    euler_rate_matrix_from_trig,
     euler_rate_matrix_inverse,
-    euler_rate_matrix_inverse_from_trig,
     euler_rates,
-    gyroscopic_coupling_with,
+    euler_rates_from_trig,
     matvec,
     QuadrotorParams,
 )
 
 GUARD_MODES = ('saturate', 'fail')
+
+
+@kernel
+def fl_maps_kernel(states, theta_guard, gains, coupling, n, m, m_inv):
+    """
+    Write N, M = W and M^-1 = W^-1 of each row z of ``states`` into n, m, m_inv.
+
+    N = W sigma(omega) + W_dot omega + (target terms), omega = W^-1 Omega_dot, with
+    theta clipped to the guard inside the trigonometry (its raw value enters N's
+    target term, as the target system demands).
+    """
+    k0, k1, k2 = gains[0], gains[1], gains[2]
+    for i in range(states.shape[0]):
+        phi, phi_d, theta_raw = states[i, 0], states[i, 1], states[i, 2]
+        theta_d, psi, psi_d = states[i, 3], states[i, 4], states[i, 5]
+        theta = min(max(theta_raw, -theta_guard), theta_guard)
+        sp, cp, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+        p, q, r = body_rates_from_trig(sp, cp, st, ct, phi_d, theta_d, psi_d)
+        sigma_p, sigma_q, sigma_r = coupling_terms(p, q, r, coupling)
+        w_sigma = euler_rates_from_trig(sp, cp, st, ct, sigma_p, sigma_q, sigma_r)
+        tan_t, sec_t = st / ct, 1.0 / ct
+        n[i, 0] = w_sigma[0] + theta_d * (phi_d * tan_t + psi_d * sec_t) + phi + k0 * phi_d
+        n[i, 1] = w_sigma[1] - phi_d * psi_d * ct + theta_raw + k1 * theta_d
+        n[i, 2] = w_sigma[2] + theta_d * (phi_d * sec_t + psi_d * tan_t) + psi + k2 * psi_d
+        w01, w02, w11, w12, w21, w22 = euler_rate_entries(sp, cp, st, ct)
+        m[i, 0, 0], m[i, 0, 1], m[i, 0, 2] = 1.0, w01, w02
+        m[i, 1, 0], m[i, 1, 1], m[i, 1, 2] = 0.0, w11, w12
+        m[i, 2, 0], m[i, 2, 1], m[i, 2, 2] = 0.0, w21, w22
+        v02, v11, v12, v21, v22 = euler_rate_inverse_entries(sp, cp, st, ct)
+        m_inv[i, 0, 0], m_inv[i, 0, 1], m_inv[i, 0, 2] = 1.0, 0.0, v02
+        m_inv[i, 1, 0], m_inv[i, 1, 1], m_inv[i, 1, 2] = 0.0, v11, v12
+        m_inv[i, 2, 0], m_inv[i, 2, 1], m_inv[i, 2, 2] = 0.0, v21, v22
 
 
 class FeedbackLinearization:
@@ -108,22 +142,18 @@ class FeedbackLinearization:
         Return N(z), M(z), M(z)^-1 and the guard flag, vectorised over leading axes.
 
         One pass over the trigonometry serves all three, so the MPC can evaluate
-        them along a whole horizon at once.
+        them along a whole horizon at once (one compiled loop, see ``compiled``).
         """
         z = np.asarray(z, dtype=float)
-        phi, phi_d, theta_raw, theta_d, psi, psi_d = (z[..., i] for i in range(6))
-        theta, guard = self.guarded_theta(theta_raw, strict)
-        trig = attitude_trig(phi, theta)
-        m = euler_rate_matrix_from_trig(*trig)
-        m_inv = euler_rate_matrix_inverse_from_trig(*trig)
-        sigma = gyroscopic_coupling_with(matvec(m_inv, z[..., 1::2]), self._coupling)
-        tan_t, sec_t = trig[2] / trig[3], 1.0 / trig[3]
-        k = self.gains
-        n = matvec(m, sigma)  # W (sigma) part of f, then W_dot omega and the target terms
-        n[..., 0] += theta_d * (phi_d * tan_t + psi_d * sec_t) + phi + k[0] * phi_d
-        n[..., 1] += -phi_d * psi_d * trig[3] + theta_raw + k[1] * theta_d
-        n[..., 2] += theta_d * (phi_d * sec_t + psi_d * tan_t) + psi + k[2] * psi_d
-        return n, m, m_inv, guard
+        # the measured state: refusals (non-finite, guard_mode 'fail') and the guard flag
+        guard = self.guarded_theta(z[..., 2])[1] if strict else False
+        states = np.ascontiguousarray(z.reshape(-1, 6))
+        count = states.shape[0]
+        n, m, m_inv = np.empty((count, 3)), np.empty((count, 3, 3)), np.empty((count, 3, 3))
+        fl_maps_kernel(states, self.theta_guard, self.gains, self._coupling, n, m, m_inv)
+        lead = z.shape[:-1]
+        return (n.reshape(lead + (3,)), m.reshape(lead + (3, 3)), m_inv.reshape(lead + (3, 3)),
+                guard)
 
     def n_and_m(self, z):
         """Return N(z) (..., 3) and M(z) (..., 3, 3)."""

@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from .compiled import kernel, shared
+
 STATE_SIZE = 6
 INPUT_SIZE = 3
 
@@ -56,11 +58,17 @@ def gyroscopic_coupling(rates: np.ndarray, inertia: np.ndarray) -> np.ndarray:
 
 def gyroscopic_coupling_with(rates: np.ndarray, coefficients) -> np.ndarray:
     """Return sigma with the coefficients precomputed by ``coupling_coefficients``."""
-    p, q, r = rates[..., 0], rates[..., 1], rates[..., 2]
-    c1, c2, c3 = coefficients
     sigma = np.empty(np.shape(rates))
-    sigma[..., 0], sigma[..., 1], sigma[..., 2] = c1 * q * r, c2 * r * p, c3 * p * q
+    sigma[..., 0], sigma[..., 1], sigma[..., 2] = coupling_terms(
+        rates[..., 0], rates[..., 1], rates[..., 2], coefficients)
     return sigma
+
+
+@shared
+def coupling_terms(p, q, r, coefficients):
+    """Return the three gyroscopic terms of eq. 2 for scalars of any type."""
+    c1, c2, c3 = coefficients
+    return c1 * q * r, c2 * r * p, c3 * p * q
 
 
 def coupling_coefficients(inertia):
@@ -69,6 +77,7 @@ def coupling_coefficients(inertia):
     return (iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz
 
 
+@shared
 def euler_rate_entries(sin_phi, cos_phi, sin_theta, cos_theta):
     """
     Return the entries (w01, w02, w11, w12, w21, w22) of W; w00 = 1, the rest are 0.
@@ -83,11 +92,17 @@ def euler_rate_entries(sin_phi, cos_phi, sin_theta, cos_theta):
 
 def euler_rates(phi, theta, p, q, r, sin, cos):
     """Return Omega_dot = W(phi, theta) omega (eq. 4) for scalars of any type."""
-    w01, w02, w11, w12, w21, w22 = euler_rate_entries(sin(phi), cos(phi), sin(theta),
-                                                      cos(theta))
+    return euler_rates_from_trig(sin(phi), cos(phi), sin(theta), cos(theta), p, q, r)
+
+
+@shared
+def euler_rates_from_trig(sin_phi, cos_phi, sin_theta, cos_theta, p, q, r):
+    """Return W omega from precomputed sines and cosines."""
+    w01, w02, w11, w12, w21, w22 = euler_rate_entries(sin_phi, cos_phi, sin_theta, cos_theta)
     return p + w01 * q + w02 * r, w11 * q + w12 * r, w21 * q + w22 * r
 
 
+@shared
 def euler_rate_inverse_entries(sin_phi, cos_phi, sin_theta, cos_theta):
     """Return the entries (v02, v11, v12, v21, v22) of W^-1; v00 = 1, the rest are 0."""
     return -sin_theta, cos_phi, sin_phi * cos_theta, -sin_phi, cos_phi * cos_theta
@@ -95,8 +110,15 @@ def euler_rate_inverse_entries(sin_phi, cos_phi, sin_theta, cos_theta):
 
 def body_rates(phi, theta, phi_dot, theta_dot, psi_dot, sin, cos):
     """Return omega = W^-1(phi, theta) Omega_dot for scalars of any type."""
-    v02, v11, v12, v21, v22 = euler_rate_inverse_entries(sin(phi), cos(phi), sin(theta),
-                                                         cos(theta))
+    return body_rates_from_trig(sin(phi), cos(phi), sin(theta), cos(theta), phi_dot,
+                                theta_dot, psi_dot)
+
+
+@shared
+def body_rates_from_trig(sin_phi, cos_phi, sin_theta, cos_theta, phi_dot, theta_dot, psi_dot):
+    """Return W^-1 Omega_dot from precomputed sines and cosines."""
+    v02, v11, v12, v21, v22 = euler_rate_inverse_entries(sin_phi, cos_phi, sin_theta,
+                                                         cos_theta)
     return phi_dot + v02 * psi_dot, v11 * theta_dot + v12 * psi_dot, \
         v21 * theta_dot + v22 * psi_dot
 
@@ -120,10 +142,18 @@ def dynamics_coefficients(inertia):
 def attitude_dynamics_with(state, torque, coefficients, sin, cos):
     """Return eq. 5 with the constants precomputed by ``dynamics_coefficients``."""
     phi, theta, _, p, q, r = state
-    c1, c2, c3, inv_ix, inv_iy, inv_iz = coefficients
-    return euler_rates(phi, theta, p, q, r, sin, cos) + (
-        c1 * q * r + torque[0] * inv_ix, c2 * r * p + torque[1] * inv_iy,
-        c3 * p * q + torque[2] * inv_iz)
+    return attitude_dynamics_from_trig(sin(phi), cos(phi), sin(theta), cos(theta), p, q, r,
+                                       torque, coefficients)
+
+
+@shared
+def attitude_dynamics_from_trig(sin_phi, cos_phi, sin_theta, cos_theta, p, q, r, torque,
+                                coefficients):
+    """Return eq. 5 from precomputed sines and cosines of phi and theta."""
+    phi_d, theta_d, psi_d = euler_rates_from_trig(sin_phi, cos_phi, sin_theta, cos_theta, p, q, r)
+    sigma_p, sigma_q, sigma_r = coupling_terms(p, q, r, coefficients[:3])
+    return (phi_d, theta_d, psi_d, sigma_p + torque[0] * coefficients[3],
+            sigma_q + torque[1] * coefficients[4], sigma_r + torque[2] * coefficients[5])
 
 
 def euler_rate_matrix(phi, theta) -> np.ndarray:
@@ -282,22 +312,36 @@ def predict_state(params: QuadrotorParams, x, torque, horizon_s: float) -> np.nd
 
 def state_jacobians(x: np.ndarray, params: QuadrotorParams):
     """Analytic A = df/dx and B = df/dU of eq. 5 at state x (B does not depend on U)."""
-    phi, theta = x[0], x[1]
-    p, q, r = x[3:6]
-    sp, cp = np.sin(phi), np.cos(phi)
-    tt, sec = np.tan(theta), 1.0 / np.cos(theta)
-    ix, iy, iz = params.inertia
-    a = np.zeros((STATE_SIZE, STATE_SIZE))
-    a[0, 0] = (cp * q - sp * r) * tt
-    a[1, 0] = -sp * q - cp * r
-    a[2, 0] = (cp * q - sp * r) * sec
-    a[0, 1] = (sp * q + cp * r) * sec * sec
-    a[2, 1] = (sp * q + cp * r) * sec * tt
-    a[0:3, 3:6] = euler_rate_matrix(phi, theta)
-    c1, c2, c3 = (iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz
-    a[3, 4], a[3, 5] = c1 * r, c1 * q
-    a[4, 3], a[4, 5] = c2 * r, c2 * p
-    a[5, 3], a[5, 4] = c3 * q, c3 * p
-    b = np.zeros((STATE_SIZE, INPUT_SIZE))
-    b[3:6, :] = np.diag(1.0 / params.inertia)
-    return a, b
+    augmented = np.zeros((STATE_SIZE, STATE_SIZE + INPUT_SIZE + 1))
+    affine_model_kernel(np.asarray(x, dtype=float), np.zeros(INPUT_SIZE),
+                        dynamics_coefficients(params.inertia), augmented)
+    return augmented[:, :STATE_SIZE].copy(), augmented[:, STATE_SIZE:-1].copy()
+
+
+@kernel
+def affine_model_kernel(x, torque, coefficients, out):
+    """
+    Write eq. 5 linearized at (x, torque) into out = [A | B | f(x, torque)], (6, 10).
+
+    A = df/dx (analytic), B = df/dU = diag(1/I) in the rate rows; only the non-zero
+    entries are written (out starts zeroed and keeps its structural zeros).
+    """
+    phi, theta, p, q, r = x[0], x[1], x[3], x[4], x[5]
+    sp, cp, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+    tt, sec = st / ct, 1.0 / ct
+    out[0, 0] = (cp * q - sp * r) * tt
+    out[1, 0] = -sp * q - cp * r
+    out[2, 0] = (cp * q - sp * r) * sec
+    out[0, 1] = (sp * q + cp * r) * sec * sec
+    out[2, 1] = (sp * q + cp * r) * sec * tt
+    w01, w02, w11, w12, w21, w22 = euler_rate_entries(sp, cp, st, ct)
+    out[0, 3], out[0, 4], out[0, 5] = 1.0, w01, w02
+    out[1, 4], out[1, 5], out[2, 4], out[2, 5] = w11, w12, w21, w22
+    c1, c2, c3 = coefficients[0], coefficients[1], coefficients[2]
+    out[3, 4], out[3, 5] = c1 * r, c1 * q
+    out[4, 3], out[4, 5] = c2 * r, c2 * p
+    out[5, 3], out[5, 4] = c3 * q, c3 * p
+    out[3, 6], out[4, 7], out[5, 8] = coefficients[3], coefficients[4], coefficients[5]
+    f = attitude_dynamics_from_trig(sp, cp, st, ct, p, q, r, torque, coefficients)
+    for row in range(6):
+        out[row, 9] = f[row]

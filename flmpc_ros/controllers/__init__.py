@@ -1,8 +1,11 @@
 """Attitude controllers behind one interface: FLMPC, LMPC, AMPC and a cascaded baseline."""
 
+import numpy as np
+
 from .base import AttitudeController, StepInfo
 from .cascaded import CascadedController
 from .mpc import AMPC, FLMPC, LMPC
+from ..compiled import COMPILED
 from ..config import load_controller_settings, Settings
 
 _REGISTRY = {'flmpc': FLMPC, 'lmpc': LMPC, 'ampc': AMPC, 'cascaded': CascadedController}
@@ -17,7 +20,21 @@ def make_controller(name: str, settings, quad) -> AttitudeController:
             from None
     if not isinstance(settings, Settings):
         settings = load_controller_settings(overrides=dict(settings or {}))
+    if COMPILED:
+        _warm_up(cls(settings, quad))
     return cls(settings, quad)
+
+
+def _warm_up(controller: AttitudeController):
+    """
+    Step a throw-away controller twice, compiling its kernels now.
+
+    numba compiles them (or loads them from its cache) at the first call; this
+    moves that cost to start-up, out of the first control period.
+    """
+    hover, tilted = np.zeros(6), np.array([0.1, -0.1, 0.2, 0.3, -0.2, 0.1])
+    controller.step(hover, np.zeros(3))
+    controller.step(tilted, np.array([0.2, 0.1, -0.3]))
 
 
 __all__ = ['AttitudeController', 'StepInfo', 'make_controller']

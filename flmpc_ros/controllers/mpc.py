@@ -23,10 +23,10 @@ from scipy.linalg import expm
 
 from .base import AttitudeController, StepInfo
 from .qp import DenseActiveSetQP, INFINITY, osqp_settings, PersistentQP, QPResult
+from ..compiled import kernel
 from ..feedback import FeedbackLinearization
-from ..model import body_rates, matvec, state_derivative
-from ..model import state_jacobians
-from ..prediction import hover_linearization, incremental_prediction, input_response
+from ..model import affine_model_kernel, body_rates, dynamics_coefficients
+from ..prediction import hover_linearization, incremental_prediction
 from ..prediction import target_system, zoh
 
 # Structural non-zeros of W^-1(phi, theta) = [[1, 0, -s_t], [0, c_p, s_p c_t], [0, -s_p, c_p c_t]].
@@ -51,6 +51,7 @@ class IncrementalMPC(AttitudeController):
         self.q_bar = np.concatenate((np.tile(stage, self.np_ - 1), terminal))
         self.r_bar = np.tile(settings[f'{self.weight_prefix}.r'], self.nc)
         self.rate_min, self.rate_max = settings['rate_min'], settings['rate_max']
+        self._rate_min, self._rate_max = self.rate_min.tolist(), self.rate_max.tolist()
         self.n_dv = 3 * self.nc
         self.n_var = self.n_dv + (3 if self.soft else 0)
         self.cumulative = np.kron(np.tril(np.ones((self.nc, self.nc))), np.eye(3))
@@ -145,7 +146,8 @@ class IncrementalMPC(AttitudeController):
         self._evaluate_maps(free, context)
         if self.prev_input is None:  # first step: as if zero torque had been applied
             self.prev_input = self._input_from_torque(np.zeros(3), context)
-        self.q_vector[:self.n_dv] = self.weighted_h @ (free - self._stacked(desired))
+        free_error = free - self._stacked(desired)
+        self.q_vector[:self.n_dv] = self.weighted_h @ free_error
         a_changed = self._constraints(free, context)
         data_sane = self._qp_data_sane()
         if data_sane:
@@ -167,8 +169,7 @@ class IncrementalMPC(AttitudeController):
         if not finite:  # never return NaN
             torque, status = np.zeros(3), f'non-finite torque replaced by zero ({status})'
         torque = np.minimum(np.maximum(torque, self.torque_min), self.torque_max)
-        info = self._info(result, plan, free, desired, context, status)
-        self._sanitize_setpoint(info, x)
+        info = self._info(result, plan, free, free_error, x, context, status)
         if healthy:
             self.prev_input = self._input_from_torque(torque, context)
             self.prev_state, self.plan = current, plan
@@ -177,20 +178,22 @@ class IncrementalMPC(AttitudeController):
         info.solve_time_s = time.perf_counter() - start
         return torque, info
 
-    def _sanitize_setpoint(self, info, x):
+    def _sanitized_setpoint(self, attitude, rates, x):
         """Keep the next-step setpoint usable: finite attitude, rates within their bounds."""
-        if not math.isfinite(float(np.sum(info.predicted_attitude))):
-            info.predicted_attitude = x[0:3].copy()
-        rates = info.predicted_rates
-        if not math.isfinite(float(np.sum(rates))):
-            rates = np.zeros(3)
-        info.predicted_rates = np.minimum(np.maximum(rates, self.rate_min), self.rate_max)
+        if not all(map(math.isfinite, attitude)):
+            attitude = x[0:3].tolist()
+        if not all(map(math.isfinite, rates)):
+            rates = (0.0, 0.0, 0.0)
+        rates = [min(max(rate, low), high)
+                 for rate, low, high in zip(rates, self._rate_min, self._rate_max)]
+        return np.array(attitude), np.array(rates)
 
     def _qp_data_sane(self) -> bool:
         """Check that q is finite and every bound finite, ordered and inside +-INFINITY."""
         lower, upper = self.lower, self.upper  # NaN fails every comparison below
-        return bool((lower <= upper).all() and lower.min() >= -INFINITY
-                    and upper.max() <= INFINITY and np.abs(self.q_vector).max() < MAX_QP_DATA)
+        q = self.q_vector
+        return bool((upper - lower).min() >= 0.0 and lower.min() >= -INFINITY
+                    and upper.max() <= INFINITY and q @ q < MAX_QP_DATA ** 2)
 
     def _hessian_update(self):
         return None  # constant unless the model is re-linearized
@@ -198,11 +201,13 @@ class IncrementalMPC(AttitudeController):
     def _evaluate_maps(self, free, context):
         """Evaluate state-dependent maps once the free response is known (FLMPC)."""
 
-    def _info(self, result, plan, free, desired, context, status):
-        predicted = free + self.h @ plan
-        error = predicted - self._stacked(desired)
+    def _info(self, result, plan, free, free_error, x, context, status):
+        response = self.h @ plan
+        error = free_error + response
         cost = float(error @ (self.q_bar * error) + plan @ (self.r_bar * plan))
-        attitude, rates = self._attitude_and_rates(predicted[:self.n_state])
+        n = self.n_state
+        attitude, rates = self._sanitized_setpoint(
+            *self._attitude_and_rates((free[:n] + response[:n]).tolist()), x)
         return StepInfo(
             qp_time_s=result.solve_time_s, status=status, iterations=result.iterations,
             active_constraints=self._count_active(result) if result.ok else 0,
@@ -246,16 +251,11 @@ class FLMPC(IncrementalMPC):
         super().__init__(settings, quad)
         self.u_min = self.torque_min / quad.inertia
         self.u_max = self.torque_max / quad.inertia
+        self._bounds = np.array([self.u_min, self.u_max, self.rate_min, self.rate_max])
         a, b = target_system(settings['fl_gains'])
         ad, bd = zoh(a, b, self.ts)
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
         self.tril = np.tril(np.ones((self.nc, self.nc)))
-        self._tril_blocks = self.tril[:, None, :, None]
-        # views into A (no copies), so that the exact constraints are written in place
-        self._input_blocks = self.a_dense[self.rows_input, :self.n_dv].reshape(
-            self.nc, 3, self.nc, 3)
-        self._rate_blocks = self.a_dense[self.rows_rate_lo, :self.n_dv].reshape(
-            self.np_, 3, self.n_dv)
         if self.exact:
             input_mask = np.kron(self.tril, W_INV_PATTERN) != 0
             rate_mask = np.einsum('ab,ibj->iaj', W_INV_PATTERN, np.abs(self.h_rates))
@@ -304,41 +304,91 @@ class FLMPC(IncrementalMPC):
         return context['n'] + context['m'] @ (torque / self.quad.inertia)
 
     def _attitude_and_rates(self, z_next):
-        phi, phi_d, theta, theta_d, _, psi_d = z_next.tolist()
-        theta, _ = self.fl.guarded_theta(theta, strict=False)
+        phi, phi_d, theta_raw, theta_d, psi, psi_d = z_next
+        theta, _ = self.fl.guarded_theta(theta_raw, strict=False)
         rates = body_rates(phi, theta, phi_d, theta_d, psi_d, math.sin, math.cos)
-        return z_next[0::2].copy(), np.array(rates)
+        return (phi, theta_raw, psi), rates
 
     def _constraints(self, free, context):
         euler_rates = free.reshape(self.np_, 6)[:, 1::2]
         if self.exact:
             return self._exact_constraints(context, euler_rates)
-        v_a = matvec(context['m_in'], self.u_min) + context['n_in']
-        v_b = matvec(context['m_in'], self.u_max) + context['n_in']
-        r_a = matvec(context['m_rate'], self.rate_min)
-        r_b = matvec(context['m_rate'], self.rate_max)
-        # eq. 30-31 as boxes; min/max keeps each box non-empty where M has negative entries
-        self._set_bounds((np.minimum(v_a, v_b) - self.prev_input).ravel(),
-                         (np.maximum(v_a, v_b) - self.prev_input).ravel(),
-                         (np.minimum(r_a, r_b) - euler_rates).ravel(),
-                         (np.maximum(r_a, r_b) - euler_rates).ravel())
+        paper_boxes_kernel(context['m_in'], context['n_in'], context['m_rate'], self.prev_input,
+                           euler_rates, self._bounds, self.lower, self.upper,
+                           self.rows_rate_lo.start, self.rows_rate_hi.start)
         return False
 
     def _exact_constraints(self, context, euler_rates):
         """Map u_min <= M^-1 (v - N) <= u_max and omega_min <= M^-1 Omega_dot <= omega_max."""
-        m_inv, m_inv_rate = context['m_inv_in'], context['m_inv_rate']
-        # written in place through block views of A: block (j, l) of the input rows is
-        # tril[j, l] M^-1[k+j]; the rate rows of step i are M^-1[k+i] H_rates[i]
-        np.multiply(self._tril_blocks, m_inv[:, :, None, :], out=self._input_blocks)
-        np.matmul(m_inv_rate, self.h_rates, out=self._rate_blocks)
-        if self.soft:
-            self._fill(None, self.a_dense[self.rows_rate_lo, :self.n_dv])
-        offset = matvec(m_inv, self.prev_input - context['n_in'])
-        rate_offset = matvec(m_inv_rate, euler_rates)
-        self._set_bounds((self.u_min - offset).ravel(), (self.u_max - offset).ravel(),
-                         (self.rate_min - rate_offset).ravel(),
-                         (self.rate_max - rate_offset).ravel())
+        exact_rows_kernel(context['m_inv_in'], context['n_in'], context['m_inv_rate'],
+                          self.prev_input, euler_rates, self.h_rates, self._bounds, self.a_dense,
+                          self.lower, self.upper, self.rows_rate_lo.start,
+                          self.rows_rate_hi.start)
         return True
+
+
+@kernel
+def paper_boxes_kernel(m_in, n_in, m_rate, prev_input, euler_rates, bounds, lower, upper,
+                       rate_lo_row, rate_hi_row):
+    """
+    Write the paper's boxes (eq. 30-31) on the moves: v_lim = N + M u_lim, Omega_lim = M omega_lim.
+
+    The bounds of the input rows of step j are v_lim[k+j] - v[k-1], those of the
+    rate rows of step i Omega_lim[k+i] - the free Euler-angle rates; min/max of the
+    two mapped limits keeps each box non-empty where M has negative entries.
+    """
+    for j in range(n_in.shape[0]):
+        for row in range(3):
+            v_a, v_b = n_in[j, row], n_in[j, row]
+            for col in range(3):
+                v_a += m_in[j, row, col] * bounds[0, col]
+                v_b += m_in[j, row, col] * bounds[1, col]
+            lower[3 * j + row] = min(v_a, v_b) - prev_input[row]
+            upper[3 * j + row] = max(v_a, v_b) - prev_input[row]
+    for i in range(m_rate.shape[0]):
+        for row in range(3):
+            r_a, r_b = 0.0, 0.0
+            for col in range(3):
+                r_a += m_rate[i, row, col] * bounds[2, col]
+                r_b += m_rate[i, row, col] * bounds[3, col]
+            lower[rate_lo_row + 3 * i + row] = min(r_a, r_b) - euler_rates[i, row]
+            upper[rate_hi_row + 3 * i + row] = max(r_a, r_b) - euler_rates[i, row]
+
+
+@kernel
+def exact_rows_kernel(m_inv_in, n_in, m_inv_rate, prev_input, euler_rates, h_rates, bounds,
+                      a, lower, upper, rate_lo_row, rate_hi_row):
+    """
+    Write FLMPC's exact constraint rows and bounds into A, lower and upper, in place.
+
+    Input rows of step j: block (j, l) of A is M^-1[k+j] for l <= j (v[k+j] is
+    v[k-1] plus the moves up to j), bounds u_lim - M^-1[k+j] (v[k-1] - N[k+j]).
+    Rate rows of step i: M^-1[k+i] H_rates[i], bounds omega_lim - M^-1[k+i] times
+    the free Euler-angle rates. ``bounds`` = (u_min, u_max, omega_min, omega_max), (4, 3).
+    """
+    nc = n_in.shape[0]
+    for j in range(nc):
+        for row in range(3):
+            offset = 0.0
+            for col in range(3):
+                offset += m_inv_in[j, row, col] * (prev_input[col] - n_in[j, col])
+                for block in range(j + 1):
+                    a[3 * j + row, 3 * block + col] = m_inv_in[j, row, col]
+            lower[3 * j + row] = bounds[0, row] - offset
+            upper[3 * j + row] = bounds[1, row] - offset
+    for i in range(h_rates.shape[0]):
+        for row in range(3):
+            offset = 0.0
+            for col in range(3):
+                offset += m_inv_rate[i, row, col] * euler_rates[i, col]
+            for var in range(h_rates.shape[2]):
+                value = 0.0
+                for col in range(3):
+                    value += m_inv_rate[i, row, col] * h_rates[i, col, var]
+                a[rate_lo_row + 3 * i + row, var] = value
+                a[rate_hi_row + 3 * i + row, var] = value  # the same row unless soft
+            lower[rate_lo_row + 3 * i + row] = bounds[2, row] - offset
+            upper[rate_hi_row + 3 * i + row] = bounds[3, row] - offset
 
 
 class LMPC(IncrementalMPC):
@@ -349,6 +399,7 @@ class LMPC(IncrementalMPC):
 
     def __init__(self, settings, quad):
         super().__init__(settings, quad)
+        self._bounds = np.array([self.torque_min, self.torque_max, self.rate_min, self.rate_max])
         self._build_model()
 
     def _build_model(self):
@@ -368,13 +419,12 @@ class LMPC(IncrementalMPC):
         return torque
 
     def _attitude_and_rates(self, x_next):
-        return x_next[0:3].copy(), x_next[3:6].copy()
+        return x_next[0:3], x_next[3:6]
 
     def _constraints(self, free, context):
-        rates = free.reshape(self.np_, 6)[:, 3:6]
-        self._set_bounds(np.tile(self.torque_min - self.prev_input, self.nc),
-                         np.tile(self.torque_max - self.prev_input, self.nc),
-                         (self.rate_min - rates).ravel(), (self.rate_max - rates).ravel())
+        box_bounds_kernel(self.prev_input, free.reshape(self.np_, 6)[:, 3:6], self._bounds,
+                          self.nc, self.lower, self.upper, self.rows_rate_lo.start,
+                          self.rows_rate_hi.start)
         return False
 
 
@@ -393,8 +443,13 @@ class AMPC(LMPC):
 
     def _build_model(self):
         self.augmented = np.zeros((10, 10))
+        self._coefficients = dynamics_coefficients(self.quad.inertia)
+        self._zero_torque = np.zeros(3)
         ad, bd = zoh(*hover_linearization(self.quad.inertia), self.ts)
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
+        self.drift_response = np.zeros(6 * self.np_)
+        # H and H' Q_bar are updated in place every step (see condense_kernel)
+        self.weighted_h = np.ascontiguousarray(self.weighted_h)
         self._fill(self.cumulative, self.h_rates.reshape(3 * self.np_, self.n_dv))
         dense = np.ones((self.n_var, self.n_var), dtype=bool)
         if self.soft:
@@ -403,30 +458,13 @@ class AMPC(LMPC):
                            hessian_mask=dense)
 
     def _linearize(self, x, ref):
-        torque = np.zeros(3) if self.prev_input is None else self.prev_input
-        a, b = state_jacobians(x, self.quad)
-        self.augmented[:6, :6] = a
-        self.augmented[:6, 6:9] = b
-        self.augmented[:6, 9] = state_derivative(x, torque, self.quad)
+        torque = self._zero_torque if self.prev_input is None else self.prev_input
+        affine_model_kernel(x, torque, self._coefficients, self.augmented[:6])
         phi = expm(self.augmented * self.ts)
-        ad, bd, drift = phi[:6, :6], phi[:6, 6:9], phi[:6, 9]
-        self._update_prediction(ad, bd, drift)
+        condense_kernel(phi, self.q_bar, self.r_bar, self.h, self.drift_response,
+                        self.weighted_h, self.hessian, self.a_dense, self.rows_rate_lo.start,
+                        self.rows_rate_hi.start)
         return x, np.concatenate((ref, np.zeros(3))), {}
-
-    def _update_prediction(self, ad, bd, drift):
-        powers = np.empty((self.np_, 6, 6))
-        powers[0] = np.eye(6)
-        for i in range(1, self.np_):
-            powers[i] = powers[i - 1] @ ad
-        partial = np.cumsum(powers, axis=0)  # S_l = sum_{t<=l} Ad^t
-        self.drift_response = (partial @ drift).ravel()
-        h = input_response(partial @ bd, self.nc)
-        self.h = h
-        self.h_rates = h.reshape(self.np_, 6, self.n_dv)[:, 3:6, :]
-        weighted = h.T * self.q_bar
-        self.weighted_h = weighted
-        self.hessian[:self.n_dv, :self.n_dv] = weighted @ h + np.diag(self.r_bar)
-        self._fill(None, self.h_rates.reshape(3 * self.np_, self.n_dv))
 
     def _free_response(self, current, delta, context):
         return self.i_bar @ current + self.drift_response
@@ -437,3 +475,57 @@ class AMPC(LMPC):
     def _constraints(self, free, context):
         super()._constraints(free, context)
         return True
+
+
+@kernel
+def condense_kernel(phi, q_bar, r_bar, h, drift_response, weighted_h, hessian, a,
+                    rate_lo_row, rate_hi_row):
+    """
+    Write AMPC's prediction from phi = expm([[A, B, f0], [0, 0, 0]] Ts), written in place.
+
+    With S_l = sum_{t<=l} Ad^t: block (i, j) of H is S_{i-j} Bd (j <= i), the drift
+    response of step i is S_i d; then H' Q_bar, the Hessian H' Q_bar H + R_bar, and
+    the rate rows of A (the body-rate rows 3:6 of each block row of H).
+    """
+    n, m = 6, 3
+    horizon, nc = drift_response.size // n, h.shape[1] // m
+    ad, bd, drift = phi[:n, :n].copy(), phi[:n, n:n + m].copy(), phi[:n, n + m].copy()
+    power, partial = np.eye(n), np.zeros((n, n))
+    step_responses = np.empty((horizon, n, m))
+    for lag in range(horizon):
+        partial += power
+        step_responses[lag] = partial @ bd
+        drift_response[lag * n:(lag + 1) * n] = partial @ drift
+        power = power @ ad
+    for i in range(horizon):
+        for j in range(min(i + 1, nc)):
+            h[i * n:(i + 1) * n, j * m:(j + 1) * m] = step_responses[i - j]
+    for row in range(h.shape[0]):
+        weighted_h[:, row] = h[row, :] * q_bar[row]
+    n_dv = h.shape[1]
+    hessian[:n_dv, :n_dv] = weighted_h @ h
+    for k in range(n_dv):
+        hessian[k, k] += r_bar[k]
+    for i in range(horizon):
+        for rate in range(3):
+            a[rate_lo_row + 3 * i + rate, :n_dv] = h[i * n + 3 + rate, :]
+            a[rate_hi_row + 3 * i + rate, :n_dv] = h[i * n + 3 + rate, :]
+
+
+@kernel
+def box_bounds_kernel(prev_input, free_rates, bounds, nc, lower, upper, rate_lo_row,
+                      rate_hi_row):
+    """
+    Write LMPC's and AMPC's bounds: U_lim - U[k-1] on the input rows of each step j.
+
+    (U[k+j] = U[k-1] plus the moves up to j) and omega_lim - the free body rates on
+    the rate rows. ``bounds`` = (U_min, U_max, omega_min, omega_max), (4, 3).
+    """
+    for j in range(nc):
+        for axis in range(3):
+            lower[3 * j + axis] = bounds[0, axis] - prev_input[axis]
+            upper[3 * j + axis] = bounds[1, axis] - prev_input[axis]
+    for i in range(free_rates.shape[0]):
+        for axis in range(3):
+            lower[rate_lo_row + 3 * i + axis] = bounds[2, axis] - free_rates[i, axis]
+            upper[rate_hi_row + 3 * i + axis] = bounds[3, axis] - free_rates[i, axis]

@@ -7,6 +7,7 @@ only q, l, u and, where the model changes, the values of P and A are updated,
 and the solver is warm-started from its previous solution.
 """
 
+import math
 import time
 
 import numpy as np
@@ -81,7 +82,7 @@ class PersistentQP:
         self._update_s = 0.0
         info = result.info
         x = result.x
-        ok = info.status_val in _SOLVED and x is not None and bool(np.all(np.isfinite(x)))
+        ok = info.status_val in _SOLVED and x is not None and math.isfinite(x @ x)
         return QPResult(x, result.y, str(info.status), ok, int(info.iter), elapsed)
 
 
@@ -177,7 +178,7 @@ class DenseActiveSetQP:
         elapsed = time.perf_counter() - start + self._update_s
         self._update_s = 0.0
         x, y = np.asarray(x), np.asarray(info['lam'])
-        ok = flag in DAQP_OPTIMAL and bool(np.all(np.isfinite(x)))
+        ok = flag in DAQP_OPTIMAL and math.isfinite(x @ x)  # overflow is no solution either
         self._warm_start(ok, y)
         return QPResult(x, y, f'daqp exit {flag}' if not ok else 'solved', ok,
                         int(info['iterations']), elapsed)

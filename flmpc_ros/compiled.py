@@ -1,0 +1,40 @@
+"""
+Optional compilation of the per-step kernels with numba.
+
+A control step evaluates a few dozen small expressions; in numpy or plain Python
+each one costs 0.3-1 us of interpreter overhead whatever its size, so the step's
+time is that overhead, not arithmetic. The loops below the ``kernel`` decorator
+are compiled by numba where it is installed (cached on disk after the first
+run). Without numba, or with ``FLMPC_NO_JIT=1``, the very same functions run as
+plain Python: slower, never different.
+
+``shared`` marks a model formula (pure arithmetic on scalars) that kernels call:
+it stays an ordinary Python function for every other caller (floats, numpy
+arrays, CasADi symbols), so each equation is still written once.
+"""
+
+import os
+
+try:
+    if os.environ.get('FLMPC_NO_JIT', '') not in ('', '0'):
+        raise ImportError('disabled by FLMPC_NO_JIT')
+    import numba
+    from numba.extending import register_jitable
+except ImportError:
+    numba = None
+
+COMPILED = numba is not None
+
+
+def kernel(function):
+    """Compile ``function`` in nopython mode (cached), or return it unchanged."""
+    if numba is None:
+        return function
+    return numba.njit(cache=True, nogil=True)(function)
+
+
+def shared(function):
+    """Let kernels call ``function``; Python callers get the function itself."""
+    if numba is None:
+        return function
+    return register_jitable(function)

@@ -1,0 +1,223 @@
+"""
+Tests of the numba kernels of flmpc_ros.compiled's users.
+
+Each kernel is compiled where the pinned environment says, equals its own Python
+source run interpreted, and equals an independent numpy/scipy reference.
+"""
+
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+from flmpc_ros.compiled import COMPILED
+from flmpc_ros.config import load_controller_settings, load_quadrotor_params
+from flmpc_ros.controllers import make_controller
+from flmpc_ros.controllers.mpc import (
+    box_bounds_kernel, condense_kernel, exact_rows_kernel, FLMPC, paper_boxes_kernel)
+from flmpc_ros.feedback import fl_maps_kernel
+from flmpc_ros.model import (
+    affine_model_kernel, dynamics_coefficients, state_derivative, state_jacobians)
+from flmpc_ros.prediction import input_response
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+KERNELS = (fl_maps_kernel, exact_rows_kernel, paper_boxes_kernel, box_bounds_kernel,
+           condense_kernel, affine_model_kernel)
+PARAMS = load_quadrotor_params()
+SETTINGS = load_controller_settings()
+REPO = Path(__file__).resolve().parents[2]
+
+
+def interpreted(kernel):
+    """Return the kernel's own Python function (numba keeps it as ``py_func``)."""
+    return getattr(kernel, 'py_func', kernel)
+
+
+def test_kernels_are_compiled_in_the_pinned_environment():
+    """requirements.txt pins numba: the speed figures of the README assume compiled kernels."""
+    if os.environ.get('FLMPC_NO_JIT'):
+        pytest.skip('FLMPC_NO_JIT is set')
+    assert COMPILED
+    for kernel in KERNELS:
+        assert hasattr(kernel, 'py_func'), kernel
+
+
+def random_states(rng, count):
+    states = rng.uniform(-1.0, 1.0, (count, 6))
+    states[:, 2] = rng.uniform(-1.4, 1.4, count)  # theta, some beyond the 85 deg guard
+    return states
+
+
+def test_fl_maps_compiled_equals_interpreted():
+    rng = np.random.default_rng(3)
+    states = random_states(rng, 40)
+    args = (1.4835, np.array([2.0, 3.0, 4.0]), (0.1, -0.2, 0.3))
+    outputs = []
+    for run in (fl_maps_kernel, interpreted(fl_maps_kernel)):
+        n, m, m_inv = np.empty((40, 3)), np.empty((40, 3, 3)), np.empty((40, 3, 3))
+        run(states, *args, n, m, m_inv)
+        outputs.append((n, m, m_inv))
+    for compiled, plain in zip(*outputs):
+        np.testing.assert_allclose(compiled, plain, rtol=1e-13, atol=1e-13)
+
+
+def test_affine_model_equals_jacobians_and_eq5():
+    """[A | B | f] of the kernel: A, B as finite-differenced elsewhere; f = eq. 5."""
+    rng = np.random.default_rng(4)
+    coefficients = dynamics_coefficients(PARAMS.inertia)
+    for x in random_states(rng, 20):
+        torque = rng.uniform(-0.5, 0.5, 3)
+        out = np.zeros((6, 10))
+        affine_model_kernel(x, torque, coefficients, out)
+        a, b = state_jacobians(x, PARAMS)
+        np.testing.assert_allclose(out[:, :6], a, rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(out[:, 6:9], b, rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(out[:, 9], state_derivative(x, torque, PARAMS),
+                                   rtol=1e-13, atol=1e-13)
+        plain = np.zeros((6, 10))
+        interpreted(affine_model_kernel)(x, torque, coefficients, plain)
+        np.testing.assert_allclose(out, plain, rtol=1e-13, atol=1e-13)
+
+
+def test_condense_kernel_matches_numpy_prediction_matrices():
+    """H from lagged step responses (prediction.input_response), drift sums, H'QH + R."""
+    horizon, nc = 10, 4
+    rng = np.random.default_rng(5)
+    out = np.zeros((6, 10))
+    affine_model_kernel(random_states(rng, 1)[0], rng.uniform(-0.3, 0.3, 3),
+                        dynamics_coefficients(PARAMS.inertia), out)
+    augmented = np.zeros((10, 10))
+    augmented[:6] = out
+    phi = expm(augmented * 0.01)
+    ad, bd, drift = phi[:6, :6], phi[:6, 6:9], phi[:6, 9]
+    partial = np.cumsum([np.linalg.matrix_power(ad, t) for t in range(horizon)], axis=0)
+    h_ref = input_response(partial @ bd, nc)
+    q_bar, r_bar = rng.uniform(0.5, 2.0, 6 * horizon), rng.uniform(0.1, 1.0, 3 * nc)
+    rows_lo, rows_hi = 3 * nc, 3 * nc + 3 * horizon
+    h, drift_response = np.zeros_like(h_ref), np.zeros(6 * horizon)
+    weighted, hessian = np.zeros((3 * nc, 6 * horizon)), np.zeros((3 * nc + 3, 3 * nc + 3))
+    a = np.zeros((3 * nc + 6 * horizon + 3, 3 * nc + 3))
+    condense_kernel(phi, q_bar, r_bar, h, drift_response, weighted, hessian, a, rows_lo, rows_hi)
+    np.testing.assert_allclose(h, h_ref, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(drift_response, (partial @ drift).ravel(), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(weighted, h_ref.T * q_bar, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(hessian[:3 * nc, :3 * nc],
+                               h_ref.T @ np.diag(q_bar) @ h_ref + np.diag(r_bar),
+                               rtol=1e-12, atol=1e-14)
+    rate_rows = h_ref.reshape(horizon, 6, 3 * nc)[:, 3:6, :].reshape(3 * horizon, 3 * nc)
+    np.testing.assert_allclose(a[rows_lo:rows_hi, :3 * nc], rate_rows, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(a[rows_hi:rows_hi + 3 * horizon, :3 * nc], rate_rows,
+                               rtol=1e-12, atol=1e-15)
+    assert not hessian[3 * nc:].any() and not a[:rows_lo].any()  # nothing else touched
+
+
+def test_exact_rows_match_block_formula():
+    """A's blocks are tril x M^-1[k+j] and M^-1[k+i] H_rates[i]; bounds as in eq. 30-31."""
+    rng = np.random.default_rng(6)
+    nc, horizon, n_dv = 3, 5, 9
+    m_inv_in, m_inv_rate = rng.normal(size=(nc, 3, 3)), rng.normal(size=(horizon, 3, 3))
+    n_in, prev_input = rng.normal(size=(nc, 3)), rng.normal(size=3)
+    euler_rates, h_rates = rng.normal(size=(horizon, 3)), rng.normal(size=(horizon, 3, n_dv))
+    bounds = np.array([[-1.0, -2.0, -3.0], [1.0, 2.0, 3.0], [-4.0, -5.0, -6.0], [4, 5, 6]])
+    rows_lo = 3 * nc
+    results = []
+    for run in (exact_rows_kernel, interpreted(exact_rows_kernel)):
+        a = np.zeros((3 * nc + 3 * horizon, n_dv))
+        lower, upper = np.zeros(len(a)), np.zeros(len(a))
+        run(m_inv_in, n_in, m_inv_rate, prev_input, euler_rates, h_rates, bounds, a,
+            lower, upper, rows_lo, rows_lo)
+        results.append((a, lower, upper))
+    a_ref = np.zeros((3 * nc + 3 * horizon, n_dv))
+    a_ref[:rows_lo] = np.block([[m_inv_in[j] if col <= j else np.zeros((3, 3))
+                                 for col in range(nc)] for j in range(nc)])
+    a_ref[rows_lo:] = np.vstack([m_inv_rate[i] @ h_rates[i] for i in range(horizon)])
+    offset = np.concatenate([m_inv_in[j] @ (prev_input - n_in[j]) for j in range(nc)])
+    rate_offset = np.concatenate([m_inv_rate[i] @ euler_rates[i] for i in range(horizon)])
+    lower_ref = np.concatenate((np.tile(bounds[0], nc) - offset,
+                                np.tile(bounds[2], horizon) - rate_offset))
+    upper_ref = np.concatenate((np.tile(bounds[1], nc) - offset,
+                                np.tile(bounds[3], horizon) - rate_offset))
+    for a, lower, upper in results:
+        np.testing.assert_allclose(a, a_ref, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(lower, lower_ref, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(upper, upper_ref, rtol=1e-13, atol=1e-14)
+
+
+def test_paper_and_box_bounds_match_numpy():
+    rng = np.random.default_rng(7)
+    nc, horizon = 3, 5
+    m_in, m_rate = rng.normal(size=(nc, 3, 3)), rng.normal(size=(horizon, 3, 3))
+    n_in, prev_input, rates = rng.normal(size=(nc, 3)), rng.normal(size=3), \
+        rng.normal(size=(horizon, 3))
+    bounds = np.array([[-1.0, -2.0, -3.0], [1.0, 2.0, 3.0], [-4.0, -5.0, -6.0], [4, 5, 6]])
+    size = 3 * nc + 3 * horizon
+    for run in (paper_boxes_kernel, interpreted(paper_boxes_kernel)):
+        lower, upper = np.zeros(size), np.zeros(size)
+        run(m_in, n_in, m_rate, prev_input, rates, bounds, lower, upper, 3 * nc, 3 * nc)
+        v_a, v_b = m_in @ bounds[0] + n_in, m_in @ bounds[1] + n_in
+        r_a, r_b = m_rate @ bounds[2], m_rate @ bounds[3]
+        np.testing.assert_allclose(lower, np.concatenate(
+            ((np.minimum(v_a, v_b) - prev_input).ravel(), (np.minimum(r_a, r_b) - rates).ravel())),
+            rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(upper, np.concatenate(
+            ((np.maximum(v_a, v_b) - prev_input).ravel(), (np.maximum(r_a, r_b) - rates).ravel())),
+            rtol=1e-13, atol=1e-14)
+    for run in (box_bounds_kernel, interpreted(box_bounds_kernel)):
+        lower, upper = np.zeros(size), np.zeros(size)
+        run(prev_input, rates, bounds, nc, lower, upper, 3 * nc, 3 * nc)
+        np.testing.assert_array_equal(lower, np.concatenate(
+            (np.tile(bounds[0] - prev_input, nc), (bounds[2] - rates).ravel())))
+        np.testing.assert_array_equal(upper, np.concatenate(
+            (np.tile(bounds[1] - prev_input, nc), (bounds[3] - rates).ravel())))
+
+
+def test_warmed_up_controller_steps_like_a_fresh_one():
+    """make_controller's warm-up uses a throw-away copy: the returned controller is fresh."""
+    state, reference = np.array([0.1, -0.05, 0.2, 0.1, 0.0, -0.1]), np.array([0.3, 0.2, 0.1])
+    warmed = make_controller('flmpc', SETTINGS, PARAMS)
+    fresh = FLMPC(SETTINGS, PARAMS)
+    for _ in range(3):
+        torque_warmed, _ = warmed.step(state, reference)
+        torque_fresh, _ = fresh.step(state, reference)
+        np.testing.assert_array_equal(torque_warmed, torque_fresh)
+
+
+CLOSED_LOOP = """
+import json, sys
+import numpy as np
+from flmpc_ros.compiled import COMPILED
+from flmpc_ros.config import load_controller_settings, load_quadrotor_params
+from flmpc_ros.controllers import make_controller
+from flmpc_ros.scenario import builtin_scenario_path, load_scenario
+from flmpc_ros.simulation import run_closed_loop
+from dataclasses import replace
+settings, quad = load_controller_settings(), load_quadrotor_params()
+scenario = replace(load_scenario(builtin_scenario_path('case2')), duration_s=1.0)
+out = {'compiled': COMPILED}
+for kind, overrides in (('flmpc', {}), ('flmpc', {'constraint_mode': 'paper'}),
+                        ('ampc', {}), ('lmpc', {})):
+    controller = make_controller(kind, settings.updated(overrides), quad)
+    trace = run_closed_loop(scenario, controller, quad, settings['ts'])
+    out[kind + str(overrides)] = trace.state.tolist()
+json.dump(out, sys.stdout)
+"""
+
+
+@pytest.mark.slow
+def test_closed_loops_equal_with_and_without_numba():
+    """FLMPC_NO_JIT=1 runs the same source interpreted: the trajectories agree to 1e-12."""
+    runs = {}
+    for no_jit in ('0', '1'):
+        env = dict(os.environ, FLMPC_NO_JIT=no_jit, PYTHONPATH=str(REPO))
+        done = subprocess.run([sys.executable, '-c', CLOSED_LOOP], env=env, check=True,
+                              capture_output=True, text=True, timeout=300)
+        runs[no_jit] = json.loads(done.stdout)
+    assert runs['1']['compiled'] is False
+    assert runs['0']['compiled'] is (not os.environ.get('FLMPC_NO_JIT'))
+    for key in runs['0']:
+        if key != 'compiled':
+            np.testing.assert_allclose(runs['0'][key], runs['1'][key], rtol=0, atol=1e-12,
+                                       err_msg=key)
