@@ -150,10 +150,14 @@ class FeedbackLinearization:
         states = np.ascontiguousarray(z.reshape(-1, 6))
         count = states.shape[0]
         n, m, m_inv = np.empty((count, 3)), np.empty((count, 3, 3)), np.empty((count, 3, 3))
-        fl_maps_kernel(states, self.theta_guard, self.gains, self._coupling, n, m, m_inv)
+        self.maps_into(states, n, m, m_inv)
         lead = z.shape[:-1]
         return (n.reshape(lead + (3,)), m.reshape(lead + (3, 3)), m_inv.reshape(lead + (3, 3)),
                 guard)
+
+    def maps_into(self, states, n, m, m_inv):
+        """Write N, M, M^-1 of the states (k, 6) into n (k, 3), m and m_inv (k, 3, 3)."""
+        fl_maps_kernel(states, self.theta_guard, self.gains, self._coupling, n, m, m_inv)
 
     def n_and_m(self, z):
         """Return N(z) (..., 3) and M(z) (..., 3, 3)."""

@@ -72,6 +72,7 @@ class AttitudeController(ABC):
         self.torque_max = settings['torque_max']
         self.failures = 0
         self._yaw_unwrapped = None
+        self._yaw_wrap = bool(settings['yaw_wrap'])
 
     @abstractmethod
     def step(self, state, reference):
@@ -83,7 +84,7 @@ class AttitudeController(ABC):
 
     def _prepare(self, state, reference):
         x, ref = check_state_and_reference(state, reference)
-        if self.settings['yaw_wrap']:
+        if self._yaw_wrap:
             # yaw measured in (-pi, pi] jumps by 2 pi; keep it continuous, and chase the
             # reference the shortest way round
             yaw = float(x[2])

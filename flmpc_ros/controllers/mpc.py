@@ -256,6 +256,11 @@ class FLMPC(IncrementalMPC):
         ad, bd = zoh(a, b, self.ts)
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
         self.tril = np.tril(np.ones((self.nc, self.nc)))
+        # along the horizon: the states predicted by the last plan shifted by one step
+        self._h_shifted = self.h @ np.eye(self.n_dv, k=3)  # H @ shifted_plan() = this @ plan
+        self._horizon_states = np.empty((self.np_ + 1, 6))
+        self._horizon_maps = (np.empty((self.np_ + 1, 3)), np.empty((self.np_ + 1, 3, 3)),
+                              np.empty((self.np_ + 1, 3, 3)))
         if self.exact:
             input_mask = np.kron(self.tril, W_INV_PATTERN) != 0
             rate_mask = np.einsum('ab,ibj->iaj', W_INV_PATTERN, np.abs(self.h_rates))
@@ -281,10 +286,10 @@ class FLMPC(IncrementalMPC):
         z = context['z']
         if self.along_horizon:
             _, guard = self.fl.guarded_theta(z[2])  # the measured state obeys guard_mode
-            states = np.empty((self.np_ + 1, 6))
+            states, (n, m, m_inv) = self._horizon_states, self._horizon_maps
             states[0] = z
-            states[1:] = (free + self.h @ self.shifted_plan()).reshape(self.np_, 6)
-            n, m, m_inv, _ = self.fl.maps(states, strict=False)
+            np.add(free, self._h_shifted @ self.plan, out=states[1:].reshape(-1))
+            self.fl.maps_into(states, n, m, m_inv)
             context.update(n=n[0], m=m[0], m_inv=m_inv[0], guard=guard,
                            n_in=n[:self.nc], m_in=m[:self.nc], m_inv_in=m_inv[:self.nc],
                            m_rate=m[1:], m_inv_rate=m_inv[1:])
