@@ -82,6 +82,7 @@ class IncrementalMPC(AttitudeController):
         self.p, self.i_bar, self.h = p, i_bar, h
         n = p.shape[1]
         self._desired_stack = np.empty(self.np_ * n)
+        self._response = np.empty(self.np_ * n)
         self.n_state = n
         self.h_rates = h.reshape(self.np_, n, self.n_dv)[:, self.rate_rows, :]
         weighted = h.T * self.q_bar  # H' Q_bar
@@ -190,10 +191,7 @@ class IncrementalMPC(AttitudeController):
 
     def _qp_data_sane(self) -> bool:
         """Check that q is finite and every bound finite, ordered and inside +-INFINITY."""
-        lower, upper = self.lower, self.upper  # NaN fails every comparison below
-        q = self.q_vector
-        return bool((upper - lower).min() >= 0.0 and lower.min() >= -INFINITY
-                    and upper.max() <= INFINITY and q @ q < MAX_QP_DATA ** 2)
+        return qp_data_sane_kernel(self.q_vector, self.lower, self.upper, INFINITY, MAX_QP_DATA)
 
     def _hessian_update(self):
         return None  # constant unless the model is re-linearized
@@ -202,9 +200,8 @@ class IncrementalMPC(AttitudeController):
         """Evaluate state-dependent maps once the free response is known (FLMPC)."""
 
     def _info(self, result, plan, free, free_error, x, context, status):
-        response = self.h @ plan
-        error = free_error + response
-        cost = float(error @ (self.q_bar * error) + plan @ (self.r_bar * plan))
+        response = self._response
+        cost = plan_cost_kernel(self.h, plan, free_error, self.q_bar, self.r_bar, response)
         n = self.n_state
         attitude, rates = self._sanitized_setpoint(
             *self._attitude_and_rates((free[:n] + response[:n]).tolist()), x)
@@ -249,6 +246,7 @@ class FLMPC(IncrementalMPC):
         self.exact = settings['constraint_mode'] == 'exact'
         self.along_horizon = settings['mn_along_horizon']
         super().__init__(settings, quad)
+        self._inertia = quad.inertia  # the property builds a new array at every call
         self.u_min = self.torque_min / quad.inertia
         self.u_max = self.torque_max / quad.inertia
         self._bounds = np.array([self.u_min, self.u_max, self.rate_min, self.rate_max])
@@ -303,10 +301,10 @@ class FLMPC(IncrementalMPC):
                        m_inv_rate=np.broadcast_to(m_inv, (self.np_, 3, 3)))
 
     def _torque_from_input(self, v, context):
-        return self.quad.inertia * (context['m_inv'] @ (v - context['n']))
+        return self._inertia * (context['m_inv'] @ (v - context['n']))
 
     def _input_from_torque(self, torque, context):
-        return context['n'] + context['m'] @ (torque / self.quad.inertia)
+        return context['n'] + context['m'] @ (torque / self._inertia)
 
     def _attitude_and_rates(self, z_next):
         phi, phi_d, theta_raw, theta_d, psi, psi_d = z_next
@@ -330,6 +328,38 @@ class FLMPC(IncrementalMPC):
                           self.lower, self.upper, self.rows_rate_lo.start,
                           self.rows_rate_hi.start)
         return True
+
+
+@kernel
+def qp_data_sane_kernel(q, lower, upper, infinity, max_q):
+    """Return whether q is finite and below max_q, every bound ordered and inside +-infinity."""
+    for value in q:
+        if not abs(value) < max_q:  # NaN fails this too
+            return False
+    for row in range(lower.size):
+        if not -infinity <= lower[row] <= upper[row] <= infinity:
+            return False
+    return True
+
+
+@kernel
+def plan_cost_kernel(h, plan, free_error, q_bar, r_bar, response):
+    """
+    Write H dV into response; return J = e' Q_bar e + dV' R_bar dV, e = free - Z_d + H dV.
+
+    The MPC objective at the plan, as StepInfo reports it.
+    """
+    cost = 0.0
+    for row in range(h.shape[0]):
+        value = 0.0
+        for col in range(plan.size):
+            value += h[row, col] * plan[col]
+        response[row] = value
+        error = free_error[row] + value
+        cost += q_bar[row] * error * error
+    for col in range(plan.size):
+        cost += r_bar[col] * plan[col] * plan[col]
+    return cost
 
 
 @kernel

@@ -14,6 +14,8 @@ import numpy as np
 import osqp
 from scipy import sparse
 
+from ..compiled import kernel
+
 INFINITY = 1e30  # OSQP treats |bounds| >= 1e30 as infinite
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED,)
 
@@ -33,7 +35,17 @@ class FixedPattern:
         return matrix
 
     def values(self, dense: np.ndarray) -> np.ndarray:
-        return dense[self.rows, self.cols]
+        """Return the pattern's entries of ``dense`` in CSC order (a new array)."""
+        out = np.empty(self.rows.size)
+        gather_kernel(dense, self.rows, self.cols, out)
+        return out
+
+
+@kernel
+def gather_kernel(dense, rows, cols, out):
+    """Write dense[rows[k], cols[k]] into out[k] (numpy's fancy indexing, without its overhead)."""
+    for k in range(rows.size):
+        out[k] = dense[rows[k], cols[k]]
 
 
 class QPResult:

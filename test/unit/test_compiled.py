@@ -15,7 +15,9 @@ from flmpc_ros.compiled import COMPILED
 from flmpc_ros.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.controllers import make_controller
 from flmpc_ros.controllers.mpc import (
-    box_bounds_kernel, condense_kernel, exact_rows_kernel, FLMPC, paper_boxes_kernel)
+    box_bounds_kernel, condense_kernel, exact_rows_kernel, FLMPC, paper_boxes_kernel,
+    plan_cost_kernel, qp_data_sane_kernel)
+from flmpc_ros.controllers.qp import gather_kernel
 from flmpc_ros.feedback import fl_maps_kernel
 from flmpc_ros.model import (
     affine_model_kernel, dynamics_coefficients, state_derivative, state_jacobians)
@@ -25,7 +27,8 @@ import pytest
 from scipy.linalg import expm
 
 KERNELS = (fl_maps_kernel, exact_rows_kernel, paper_boxes_kernel, box_bounds_kernel,
-           condense_kernel, affine_model_kernel)
+           condense_kernel, affine_model_kernel, qp_data_sane_kernel, plan_cost_kernel,
+           gather_kernel)
 PARAMS = load_quadrotor_params()
 SETTINGS = load_controller_settings()
 REPO = Path(__file__).resolve().parents[2]
@@ -172,6 +175,40 @@ def test_paper_and_box_bounds_match_numpy():
             (np.tile(bounds[0] - prev_input, nc), (bounds[2] - rates).ravel())))
         np.testing.assert_array_equal(upper, np.concatenate(
             (np.tile(bounds[1] - prev_input, nc), (bounds[3] - rates).ravel())))
+
+
+@pytest.mark.parametrize('run', [qp_data_sane_kernel, interpreted(qp_data_sane_kernel)])
+def test_qp_data_check_refuses_each_kind_of_bad_data(run):
+    q, lower, upper = np.ones(4), -np.ones(6), np.ones(6)
+    assert run(q, lower, upper, 1e30, 1e20)
+    lower[2] = -1e30  # an infinite bound as OSQP writes it is fine
+    assert run(q, lower, upper, 1e30, 1e20)
+    for array, index, value in ((q, 1, np.nan), (q, 0, 1e21), (q, 3, -np.inf),
+                                (lower, 4, np.nan), (upper, 0, np.nan), (lower, 1, 2.0),
+                                (lower, 5, -1e31), (upper, 5, 1e31), (upper, 2, np.inf)):
+        saved = array[index]
+        array[index] = value
+        assert not run(q, lower, upper, 1e30, 1e20), (index, value)
+        array[index] = saved
+
+
+def test_plan_cost_and_gather_match_numpy():
+    rng = np.random.default_rng(8)
+    h, plan, free_error = rng.normal(size=(12, 6)), rng.normal(size=6), rng.normal(size=12)
+    q_bar, r_bar = rng.uniform(0, 2, 12), rng.uniform(0, 1, 6)
+    error = free_error + h @ plan
+    expected = error @ (q_bar * error) + plan @ (r_bar * plan)
+    for run in (plan_cost_kernel, interpreted(plan_cost_kernel)):
+        response = np.empty(12)
+        assert run(h, plan, free_error, q_bar, r_bar, response) == pytest.approx(expected,
+                                                                                  rel=1e-13)
+        np.testing.assert_allclose(response, h @ plan, rtol=1e-13, atol=1e-14)
+    dense = rng.normal(size=(7, 5))
+    rows, cols = np.nonzero(rng.uniform(size=(7, 5)) > 0.5)
+    for run in (gather_kernel, interpreted(gather_kernel)):
+        out = np.empty(rows.size)
+        run(dense, rows, cols, out)
+        np.testing.assert_array_equal(out, dense[rows, cols])
 
 
 def test_warmed_up_controller_steps_like_a_fresh_one():
