@@ -200,8 +200,8 @@ def test_plan_cost_and_gather_match_numpy():
     expected = error @ (q_bar * error) + plan @ (r_bar * plan)
     for run in (plan_cost_kernel, interpreted(plan_cost_kernel)):
         response = np.empty(12)
-        assert run(h, plan, free_error, q_bar, r_bar, response) == pytest.approx(expected,
-                                                                                  rel=1e-13)
+        cost = run(h, plan, free_error, q_bar, r_bar, response)
+        assert cost == pytest.approx(expected, rel=1e-13)
         np.testing.assert_allclose(response, h @ plan, rtol=1e-13, atol=1e-14)
     dense = rng.normal(size=(7, 5))
     rows, cols = np.nonzero(rng.uniform(size=(7, 5)) > 0.5)
