@@ -164,15 +164,15 @@ class IncrementalMPC(AttitudeController):
             self.failures += 1
             plan = self.shifted_plan()
             status = f'fallback ({result.status})'
-        torque = self._torque_from_input(self.prev_input + plan[:3], context)
-        finite = math.isfinite(float(torque.sum()))
+        torque, next_input = np.empty(3), np.empty(3)
+        finite = torque_command_kernel(self.prev_input, plan, *self._input_maps(context),
+                                       self.torque_min, self.torque_max, torque, next_input)
         healthy = data_sane and finite
-        if not finite:  # never return NaN
-            torque, status = np.zeros(3), f'non-finite torque replaced by zero ({status})'
-        torque = np.minimum(np.maximum(torque, self.torque_min), self.torque_max)
+        if not finite:  # never return NaN: the kernel gave the zero torque, clamped
+            status = f'non-finite torque replaced by zero ({status})'
         info = self._info(result, plan, free, free_error, x, context, status)
         if healthy:
-            self.prev_input = self._input_from_torque(torque, context)
+            self.prev_input = next_input
             self.prev_state, self.plan = current, plan
         else:
             self.reset()  # the memory is unusable: start afresh from the next state
@@ -283,7 +283,7 @@ class FLMPC(IncrementalMPC):
         """
         z = context['z']
         if self.along_horizon:
-            _, guard = self.fl.guarded_theta(z[2])  # the measured state obeys guard_mode
+            guard = bool(abs(z[2]) > self.fl.theta_guard)  # to_z refused what guard_mode refuses
             states, (n, m, m_inv) = self._horizon_states, self._horizon_maps
             states[0] = z
             np.add(free, self._h_shifted @ self.plan, out=states[1:].reshape(-1))
@@ -300,8 +300,8 @@ class FLMPC(IncrementalMPC):
                        m_rate=np.broadcast_to(m, (self.np_, 3, 3)),
                        m_inv_rate=np.broadcast_to(m_inv, (self.np_, 3, 3)))
 
-    def _torque_from_input(self, v, context):
-        return self._inertia * (context['m_inv'] @ (v - context['n']))
+    def _input_maps(self, context):
+        return context['n'], context['m'], context['m_inv'], self._inertia
 
     def _input_from_torque(self, torque, context):
         return context['n'] + context['m'] @ (torque / self._inertia)
@@ -328,6 +328,33 @@ class FLMPC(IncrementalMPC):
                           self.lower, self.upper, self.rows_rate_lo.start,
                           self.rows_rate_hi.start)
         return True
+
+
+@kernel
+def torque_command_kernel(prev_input, plan, n, m, m_inv, inertia, torque_min, torque_max,
+                          torque, next_input):
+    """
+    Write U = I M^-1 (v[k-1] + dv[k] - N), clamped, and v[k] = N + M U / I of that U.
+
+    (For LMPC and AMPC, N = 0, M = I and the inertia ones: v is the torque.) A
+    non-finite U becomes the zero torque, clamped; the return value says if U was finite.
+    """
+    finite = True
+    for row in range(3):
+        value = 0.0
+        for col in range(3):
+            value += m_inv[row, col] * (prev_input[col] + plan[col] - n[col])
+        torque[row] = inertia[row] * value
+        finite = finite and math.isfinite(torque[row])
+    for row in range(3):
+        value = torque[row] if finite else 0.0
+        torque[row] = min(max(value, torque_min[row]), torque_max[row])
+    for row in range(3):
+        value = n[row]
+        for col in range(3):
+            value += m[row, col] * torque[col] / inertia[col]
+        next_input[row] = value
+    return finite
 
 
 @kernel
@@ -435,6 +462,7 @@ class LMPC(IncrementalMPC):
     def __init__(self, settings, quad):
         super().__init__(settings, quad)
         self._bounds = np.array([self.torque_min, self.torque_max, self.rate_min, self.rate_max])
+        self._identity_maps = (np.zeros(3), np.eye(3), np.eye(3), np.ones(3))
         self._build_model()
 
     def _build_model(self):
@@ -447,8 +475,8 @@ class LMPC(IncrementalMPC):
     def _linearize(self, x, ref):
         return x, np.concatenate((ref, np.zeros(3))), {}
 
-    def _torque_from_input(self, torque, context):
-        return torque
+    def _input_maps(self, context):
+        return self._identity_maps  # the input is the torque itself
 
     def _input_from_torque(self, torque, context):
         return torque

@@ -16,9 +16,9 @@ from flmpc_ros.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.controllers import make_controller
 from flmpc_ros.controllers.mpc import (
     box_bounds_kernel, condense_kernel, exact_rows_kernel, FLMPC, paper_boxes_kernel,
-    plan_cost_kernel, qp_data_sane_kernel)
+    plan_cost_kernel, qp_data_sane_kernel, torque_command_kernel)
 from flmpc_ros.controllers.qp import gather_kernel
-from flmpc_ros.feedback import fl_maps_kernel
+from flmpc_ros.feedback import FeedbackLinearization, fl_maps_kernel
 from flmpc_ros.model import (
     affine_model_kernel, dynamics_coefficients, state_derivative, state_jacobians)
 from flmpc_ros.prediction import input_response
@@ -28,7 +28,7 @@ from scipy.linalg import expm
 
 KERNELS = (fl_maps_kernel, exact_rows_kernel, paper_boxes_kernel, box_bounds_kernel,
            condense_kernel, affine_model_kernel, qp_data_sane_kernel, plan_cost_kernel,
-           gather_kernel)
+           gather_kernel, torque_command_kernel)
 PARAMS = load_quadrotor_params()
 SETTINGS = load_controller_settings()
 REPO = Path(__file__).resolve().parents[2]
@@ -209,6 +209,29 @@ def test_plan_cost_and_gather_match_numpy():
         out = np.empty(rows.size)
         run(dense, rows, cols, out)
         np.testing.assert_array_equal(out, dense[rows, cols])
+
+
+@pytest.mark.parametrize('run', [torque_command_kernel, interpreted(torque_command_kernel)])
+def test_torque_command_is_the_fl_maps_clamped(run):
+    """U = I M^-1 (v - N) clamped, v[k] = N + M U / I (FeedbackLinearization's own maps)."""
+    fl = FeedbackLinearization(PARAMS, SETTINGS['fl_gains'])
+    rng = np.random.default_rng(9)
+    low, high = SETTINGS['torque_min'], SETTINGS['torque_max']
+    for z in random_states(rng, 30):
+        n, m, m_inv, _ = fl.maps(z, strict=False)
+        prev_input, plan = rng.normal(size=3) * 30, rng.normal(size=30)
+        torque, next_input = np.empty(3), np.empty(3)
+        assert run(prev_input, plan, n, m, m_inv, PARAMS.inertia, low, high, torque,
+                   next_input)
+        unclamped = fl.torque(z, prev_input + plan[:3])  # guard_mode saturate: never raises
+        np.testing.assert_allclose(torque, np.clip(unclamped, low, high), rtol=1e-12,
+                                   atol=1e-14)
+        np.testing.assert_allclose(next_input, n + m @ (torque / PARAMS.inertia), rtol=1e-12,
+                                   atol=1e-12)
+    torque = np.empty(3)
+    assert not run(np.array([np.nan, 0, 0]), np.zeros(30), n, m, m_inv, PARAMS.inertia,
+                   low, high, torque, np.empty(3))
+    np.testing.assert_array_equal(torque, np.clip(np.zeros(3), low, high))
 
 
 def test_warmed_up_controller_steps_like_a_fresh_one():
