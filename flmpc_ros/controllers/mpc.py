@@ -25,7 +25,7 @@ from .base import AttitudeController, StepInfo
 from .qp import DenseActiveSetQP, INFINITY, osqp_settings, PersistentQP, QPResult
 from ..compiled import kernel
 from ..feedback import FeedbackLinearization
-from ..model import affine_model_kernel, body_rates, dynamics_coefficients
+from ..model import affine_model_kernel, body_rates_from_trig, dynamics_coefficients
 from ..prediction import hover_linearization, incremental_prediction
 from ..prediction import target_system, zoh
 
@@ -51,7 +51,6 @@ class IncrementalMPC(AttitudeController):
         self.q_bar = np.concatenate((np.tile(stage, self.np_ - 1), terminal))
         self.r_bar = np.tile(settings[f'{self.weight_prefix}.r'], self.nc)
         self.rate_min, self.rate_max = settings['rate_min'], settings['rate_max']
-        self._rate_min, self._rate_max = self.rate_min.tolist(), self.rate_max.tolist()
         self.n_dv = 3 * self.nc
         self.n_var = self.n_dv + (3 if self.soft else 0)
         self.cumulative = np.kron(np.tril(np.ones((self.nc, self.nc))), np.eye(3))
@@ -81,7 +80,9 @@ class IncrementalMPC(AttitudeController):
         """Store Z = P dz + I_bar z + H dV and the cost terms that follow from it."""
         self.p, self.i_bar, self.h = p, i_bar, h
         n = p.shape[1]
-        self._desired_stack = np.empty(self.np_ * n)
+        # the free response Z_free = P_free (z - z_prev) + I_bar z + drift and Z_free - Z_d
+        self.p_free, self.drift = p, np.zeros(self.np_ * n)
+        self._free, self._free_error = np.empty(self.np_ * n), np.empty(self.np_ * n)
         self._response = np.empty(self.np_ * n)
         self.n_state = n
         self.h_rates = h.reshape(self.np_, n, self.n_dv)[:, self.rate_rows, :]
@@ -143,12 +144,13 @@ class IncrementalMPC(AttitudeController):
         current, desired, context = self._linearize(x, ref)
         if self.prev_state is None:
             self.prev_state = current.copy()
-        free = self._free_response(current, current - self.prev_state, context)
+        free, free_error = self._free, self._free_error
+        free_response_kernel(current, self.prev_state, self.p_free, self.i_bar, self.drift,
+                             desired, self.weighted_h, free, free_error,
+                             self.q_vector[:self.n_dv])
         self._evaluate_maps(free, context)
         if self.prev_input is None:  # first step: as if zero torque had been applied
             self.prev_input = self._input_from_torque(np.zeros(3), context)
-        free_error = free - self._stacked(desired)
-        self.q_vector[:self.n_dv] = self.weighted_h @ free_error
         a_changed = self._constraints(free, context)
         data_sane = self._qp_data_sane()
         if data_sane:
@@ -179,16 +181,6 @@ class IncrementalMPC(AttitudeController):
         info.solve_time_s = time.perf_counter() - start
         return torque, info
 
-    def _sanitized_setpoint(self, attitude, rates, x):
-        """Keep the next-step setpoint usable: finite attitude, rates within their bounds."""
-        if not all(map(math.isfinite, attitude)):
-            attitude = x[0:3].tolist()
-        if not all(map(math.isfinite, rates)):
-            rates = (0.0, 0.0, 0.0)
-        rates = [min(max(rate, low), high)
-                 for rate, low, high in zip(rates, self._rate_min, self._rate_max)]
-        return np.array(attitude), np.array(rates)
-
     def _qp_data_sane(self) -> bool:
         """Check that q is finite and every bound finite, ordered and inside +-INFINITY."""
         return qp_data_sane_kernel(self.q_vector, self.lower, self.upper, INFINITY, MAX_QP_DATA)
@@ -202,9 +194,9 @@ class IncrementalMPC(AttitudeController):
     def _info(self, result, plan, free, free_error, x, context, status):
         response = self._response
         cost = plan_cost_kernel(self.h, plan, free_error, self.q_bar, self.r_bar, response)
-        n = self.n_state
-        attitude, rates = self._sanitized_setpoint(
-            *self._attitude_and_rates((free[:n] + response[:n]).tolist()), x)
+        attitude, rates = np.empty(3), np.empty(3)
+        setpoint_kernel(free, response, x, *self._setpoint_form, self.rate_min, self.rate_max,
+                        attitude, rates)
         return StepInfo(
             qp_time_s=result.solve_time_s, status=status, iterations=result.iterations,
             active_constraints=self._count_active(result) if result.ok else 0,
@@ -215,14 +207,6 @@ class IncrementalMPC(AttitudeController):
         # OSQP's projection leaves the dual of an inactive row exactly 0
         rows = slice(0, self.n_rows - 3) if self.soft else slice(0, self.n_rows)
         return int(np.count_nonzero(result.y[rows]))
-
-    def _free_response(self, current, delta, context):
-        return self.p @ delta + self.i_bar @ current
-
-    def _stacked(self, desired):
-        """Return Z_d = (z_d, ..., z_d) over the horizon, without np.tile's overhead."""
-        self._desired_stack.reshape(self.np_, -1)[:] = desired
-        return self._desired_stack
 
     def shifted_plan(self):
         """Return the previous plan moved on by one step, with a zero last move."""
@@ -247,6 +231,7 @@ class FLMPC(IncrementalMPC):
         self.along_horizon = settings['mn_along_horizon']
         super().__init__(settings, quad)
         self._inertia = quad.inertia  # the property builds a new array at every call
+        self._setpoint_form = (True, self.fl.theta_guard)  # the predicted state is z
         self.u_min = self.torque_min / quad.inertia
         self.u_max = self.torque_max / quad.inertia
         self._bounds = np.array([self.u_min, self.u_max, self.rate_min, self.rate_max])
@@ -306,12 +291,6 @@ class FLMPC(IncrementalMPC):
     def _input_from_torque(self, torque, context):
         return context['n'] + context['m'] @ (torque / self._inertia)
 
-    def _attitude_and_rates(self, z_next):
-        phi, phi_d, theta_raw, theta_d, psi, psi_d = z_next
-        theta, _ = self.fl.guarded_theta(theta_raw, strict=False)
-        rates = body_rates(phi, theta, phi_d, theta_d, psi_d, math.sin, math.cos)
-        return (phi, theta_raw, psi), rates
-
     def _constraints(self, free, context):
         euler_rates = free.reshape(self.np_, 6)[:, 1::2]
         if self.exact:
@@ -328,6 +307,62 @@ class FLMPC(IncrementalMPC):
                           self.lower, self.upper, self.rows_rate_lo.start,
                           self.rows_rate_hi.start)
         return True
+
+
+@kernel
+def free_response_kernel(current, previous, p_free, i_bar, drift, desired, weighted_h, free,
+                         free_error, q):
+    """
+    Write the free response, its error and the QP's linear term, in place.
+
+    free = P_free (z - z_prev) + I_bar z + drift (the prediction with dV = 0, eq. 22),
+    free_error = free - Z_d (Z_d: the desired state at every step), q = H' Q_bar free_error.
+    """
+    n = current.size
+    for row in range(free.size):
+        value = drift[row]
+        for col in range(n):
+            value += (p_free[row, col] * (current[col] - previous[col])
+                      + i_bar[row, col] * current[col])
+        free[row] = value
+        free_error[row] = value - desired[row % n]
+    for row in range(q.size):
+        value = 0.0
+        for col in range(free.size):
+            value += weighted_h[row, col] * free_error[col]
+        q[row] = value
+
+
+@kernel
+def setpoint_kernel(free, response, measured, euler_state, theta_guard, rate_min, rate_max,
+                    attitude, rates):
+    """
+    Write the setpoint of the next step: the attitude and body rates predicted at k+1.
+
+    The predicted state free[:6] + response[:6] is z (FLMPC, ``euler_state``: the rates
+    are W^-1 Omega_dot with theta clipped to the guard) or x (LMPC, AMPC). A
+    non-finite attitude becomes the measured one, non-finite rates zero; the rates
+    are clamped to their bounds.
+    """
+    s = np.empty(6)
+    for k in range(6):
+        s[k] = free[k] + response[k]
+    if euler_state:
+        phi, theta_raw, psi = s[0], s[2], s[4]
+        theta = min(max(theta_raw, -theta_guard), theta_guard)
+        p, q, r = body_rates_from_trig(math.sin(phi), math.cos(phi), math.sin(theta),
+                                       math.cos(theta), s[1], s[3], s[5])
+    else:
+        phi, theta_raw, psi, p, q, r = s[0], s[1], s[2], s[3], s[4], s[5]
+    if math.isfinite(phi) and math.isfinite(theta_raw) and math.isfinite(psi):
+        attitude[0], attitude[1], attitude[2] = phi, theta_raw, psi
+    else:
+        attitude[0], attitude[1], attitude[2] = measured[0], measured[1], measured[2]
+    if not (math.isfinite(p) and math.isfinite(q) and math.isfinite(r)):
+        p, q, r = 0.0, 0.0, 0.0
+    rates[0] = min(max(p, rate_min[0]), rate_max[0])
+    rates[1] = min(max(q, rate_min[1]), rate_max[1])
+    rates[2] = min(max(r, rate_min[2]), rate_max[2])
 
 
 @kernel
@@ -463,6 +498,7 @@ class LMPC(IncrementalMPC):
         super().__init__(settings, quad)
         self._bounds = np.array([self.torque_min, self.torque_max, self.rate_min, self.rate_max])
         self._identity_maps = (np.zeros(3), np.eye(3), np.eye(3), np.ones(3))
+        self._setpoint_form = (False, 0.0)  # the predicted state is x itself
         self._build_model()
 
     def _build_model(self):
@@ -480,9 +516,6 @@ class LMPC(IncrementalMPC):
 
     def _input_from_torque(self, torque, context):
         return torque
-
-    def _attitude_and_rates(self, x_next):
-        return x_next[0:3], x_next[3:6]
 
     def _constraints(self, free, context):
         box_bounds_kernel(self.prev_input, free.reshape(self.np_, 6)[:, 3:6], self._bounds,
@@ -510,7 +543,8 @@ class AMPC(LMPC):
         self._zero_torque = np.zeros(3)
         ad, bd = zoh(*hover_linearization(self.quad.inertia), self.ts)
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
-        self.drift_response = np.zeros(6 * self.np_)
+        # the affine model's prediction is absolute: no velocity-form term, a drift instead
+        self.p_free = np.zeros_like(self.p_free)
         # H and H' Q_bar are updated in place every step (see condense_kernel)
         self.weighted_h = np.ascontiguousarray(self.weighted_h)
         self._fill(self.cumulative, self.h_rates.reshape(3 * self.np_, self.n_dv))
@@ -524,13 +558,10 @@ class AMPC(LMPC):
         torque = self._zero_torque if self.prev_input is None else self.prev_input
         affine_model_kernel(x, torque, self._coefficients, self.augmented[:6])
         phi = expm(self.augmented * self.ts)
-        condense_kernel(phi, self.q_bar, self.r_bar, self.h, self.drift_response,
+        condense_kernel(phi, self.q_bar, self.r_bar, self.h, self.drift,
                         self.weighted_h, self.hessian, self.a_dense, self.rows_rate_lo.start,
                         self.rows_rate_hi.start)
         return x, np.concatenate((ref, np.zeros(3))), {}
-
-    def _free_response(self, current, delta, context):
-        return self.i_bar @ current + self.drift_response
 
     def _hessian_update(self):
         return self.hessian

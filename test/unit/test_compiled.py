@@ -15,12 +15,13 @@ from flmpc_ros.compiled import COMPILED
 from flmpc_ros.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.controllers import make_controller
 from flmpc_ros.controllers.mpc import (
-    box_bounds_kernel, condense_kernel, exact_rows_kernel, FLMPC, paper_boxes_kernel,
-    plan_cost_kernel, qp_data_sane_kernel, torque_command_kernel)
+    box_bounds_kernel, condense_kernel, exact_rows_kernel, FLMPC, free_response_kernel,
+    paper_boxes_kernel, plan_cost_kernel, qp_data_sane_kernel, setpoint_kernel,
+    torque_command_kernel)
 from flmpc_ros.controllers.qp import gather_kernel
 from flmpc_ros.feedback import FeedbackLinearization, fl_maps_kernel
 from flmpc_ros.model import (
-    affine_model_kernel, dynamics_coefficients, state_derivative, state_jacobians)
+    affine_model_kernel, body_rates, dynamics_coefficients, state_derivative, state_jacobians)
 from flmpc_ros.prediction import input_response
 import numpy as np
 import pytest
@@ -28,7 +29,7 @@ from scipy.linalg import expm
 
 KERNELS = (fl_maps_kernel, exact_rows_kernel, paper_boxes_kernel, box_bounds_kernel,
            condense_kernel, affine_model_kernel, qp_data_sane_kernel, plan_cost_kernel,
-           gather_kernel, torque_command_kernel)
+           gather_kernel, torque_command_kernel, free_response_kernel, setpoint_kernel)
 PARAMS = load_quadrotor_params()
 SETTINGS = load_controller_settings()
 REPO = Path(__file__).resolve().parents[2]
@@ -232,6 +233,50 @@ def test_torque_command_is_the_fl_maps_clamped(run):
     assert not run(np.array([np.nan, 0, 0]), np.zeros(30), n, m, m_inv, PARAMS.inertia,
                    low, high, torque, np.empty(3))
     np.testing.assert_array_equal(torque, np.clip(np.zeros(3), low, high))
+
+
+@pytest.mark.parametrize('run', [free_response_kernel, interpreted(free_response_kernel)])
+def test_free_response_and_gradient_match_numpy(run):
+    rng = np.random.default_rng(10)
+    horizon, n, n_dv = 5, 6, 9
+    current, previous, desired = rng.normal(size=n), rng.normal(size=n), rng.normal(size=n)
+    p_free, i_bar = rng.normal(size=(horizon * n, n)), np.tile(np.eye(n), (horizon, 1))
+    drift, weighted_h = rng.normal(size=horizon * n), rng.normal(size=(n_dv, horizon * n))
+    free, free_error, q = np.empty(horizon * n), np.empty(horizon * n), np.empty(n_dv)
+    run(current, previous, p_free, i_bar, drift, desired, weighted_h, free, free_error, q)
+    expected = p_free @ (current - previous) + i_bar @ current + drift
+    np.testing.assert_allclose(free, expected, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(free_error, expected - np.tile(desired, horizon), rtol=1e-13,
+                               atol=1e-13)
+    np.testing.assert_allclose(q, weighted_h @ (expected - np.tile(desired, horizon)),
+                               rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize('run', [setpoint_kernel, interpreted(setpoint_kernel)])
+def test_setpoint_is_the_predicted_attitude_and_rates_made_safe(run):
+    """FLMPC: z at k+1 -> (phi, theta, psi), W^-1 Omega_dot (theta guarded); else x."""
+    rng = np.random.default_rng(11)
+    low, high, guard = -np.full(3, 1.5), np.full(3, 1.5), np.deg2rad(85.0)
+    measured = rng.normal(size=6)
+    for _ in range(20):
+        free, response = rng.normal(size=12), rng.normal(size=12)
+        z = free[:6] + response[:6]
+        attitude, rates = np.empty(3), np.empty(3)
+        run(free, response, measured, True, guard, low, high, attitude, rates)
+        theta = np.clip(z[2], -guard, guard)
+        expected = body_rates(z[0], theta, z[1], z[3], z[5], np.sin, np.cos)
+        np.testing.assert_allclose(attitude, z[0::2], rtol=1e-14)
+        np.testing.assert_allclose(rates, np.clip(expected, low, high), rtol=1e-13, atol=1e-15)
+        run(free, response, measured, False, 0.0, low, high, attitude, rates)
+        np.testing.assert_allclose(attitude, z[0:3], rtol=1e-14)
+        np.testing.assert_allclose(rates, np.clip(z[3:6], low, high), rtol=1e-14)
+    free[1], free[3] = np.nan, np.inf  # attitude finite, rates not (Euler form)
+    run(free, response, measured, True, guard, low, high, attitude, rates)
+    np.testing.assert_array_equal(rates, np.zeros(3))
+    assert np.all(np.isfinite(attitude))
+    free[0] = np.nan  # attitude not finite: the measured one
+    run(free, response, measured, False, 0.0, low, high, attitude, rates)
+    np.testing.assert_array_equal(attitude, measured[0:3])
 
 
 def test_warmed_up_controller_steps_like_a_fresh_one():
