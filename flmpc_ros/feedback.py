@@ -80,7 +80,7 @@ class FeedbackLinearization:
             raise ValueError(f'theta_guard_mode must be one of {GUARD_MODES}, got {guard_mode!r}')
         self.params = params
         self.inertia = params.inertia
-        self._coupling = coupling_coefficients(params.inertia)
+        self.coupling = coupling_coefficients(params.inertia)
         self.gains = gains
         self.theta_guard = float(theta_guard_rad)
         self.guard_mode = guard_mode
@@ -157,7 +157,7 @@ class FeedbackLinearization:
 
     def maps_into(self, states, n, m, m_inv):
         """Write N, M, M^-1 of the states (k, 6) into n (k, 3), m and m_inv (k, 3, 3)."""
-        fl_maps_kernel(states, self.theta_guard, self.gains, self._coupling, n, m, m_inv)
+        fl_maps_kernel(states, self.theta_guard, self.gains, self.coupling, n, m, m_inv)
 
     def n_and_m(self, z):
         """Return N(z) (..., 3) and M(z) (..., 3, 3)."""

@@ -24,7 +24,7 @@ from scipy.linalg import expm
 from .base import AttitudeController, StepInfo
 from .qp import DenseActiveSetQP, INFINITY, osqp_settings, PersistentQP, QPResult
 from ..compiled import kernel
-from ..feedback import FeedbackLinearization
+from ..feedback import FeedbackLinearization, fl_maps_kernel
 from ..model import affine_model_kernel, body_rates_from_trig, dynamics_coefficients
 from ..prediction import hover_linearization, incremental_prediction
 from ..prediction import target_system, zoh
@@ -269,10 +269,10 @@ class FLMPC(IncrementalMPC):
         z = context['z']
         if self.along_horizon:
             guard = bool(abs(z[2]) > self.fl.theta_guard)  # to_z refused what guard_mode refuses
-            states, (n, m, m_inv) = self._horizon_states, self._horizon_maps
-            states[0] = z
-            np.add(free, self._h_shifted @ self.plan, out=states[1:].reshape(-1))
-            self.fl.maps_into(states, n, m, m_inv)
+            n, m, m_inv = self._horizon_maps
+            horizon_maps_kernel(z, free, self._h_shifted, self.plan, self._horizon_states,
+                                self.fl.theta_guard, self.fl.gains, self.fl.coupling, n, m,
+                                m_inv)
             context.update(n=n[0], m=m[0], m_inv=m_inv[0], guard=guard,
                            n_in=n[:self.nc], m_in=m[:self.nc], m_inv_in=m_inv[:self.nc],
                            m_rate=m[1:], m_inv_rate=m_inv[1:])
@@ -422,6 +422,24 @@ def plan_cost_kernel(h, plan, free_error, q_bar, r_bar, response):
     for col in range(plan.size):
         cost += r_bar[col] * plan[col] * plan[col]
     return cost
+
+
+@kernel
+def horizon_maps_kernel(z, free, h_shifted, plan, states, theta_guard, gains, coupling, n, m,
+                        m_inv):
+    """
+    Write N, M, M^-1 along the horizon: at z[k] and at the states the last plan predicts.
+
+    states = (z[k], free + H (plan shifted by one step)); then ``fl_maps_kernel``.
+    """
+    for k in range(6):
+        states[0, k] = z[k]
+    for row in range(free.size):
+        value = free[row]
+        for col in range(plan.size):
+            value += h_shifted[row, col] * plan[col]
+        states[1 + row // 6, row % 6] = value
+    fl_maps_kernel(states, theta_guard, gains, coupling, n, m, m_inv)
 
 
 @kernel

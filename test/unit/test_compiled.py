@@ -16,7 +16,7 @@ from flmpc_ros.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.controllers import make_controller
 from flmpc_ros.controllers.mpc import (
     box_bounds_kernel, condense_kernel, exact_rows_kernel, FLMPC, free_response_kernel,
-    paper_boxes_kernel, plan_cost_kernel, qp_data_sane_kernel, setpoint_kernel,
+    horizon_maps_kernel, paper_boxes_kernel, plan_cost_kernel, qp_data_sane_kernel, setpoint_kernel,
     torque_command_kernel)
 from flmpc_ros.controllers.qp import gather_kernel
 from flmpc_ros.feedback import FeedbackLinearization, fl_maps_kernel
@@ -29,7 +29,8 @@ from scipy.linalg import expm
 
 KERNELS = (fl_maps_kernel, exact_rows_kernel, paper_boxes_kernel, box_bounds_kernel,
            condense_kernel, affine_model_kernel, qp_data_sane_kernel, plan_cost_kernel,
-           gather_kernel, torque_command_kernel, free_response_kernel, setpoint_kernel)
+           gather_kernel, torque_command_kernel, free_response_kernel, setpoint_kernel,
+           horizon_maps_kernel)
 PARAMS = load_quadrotor_params()
 SETTINGS = load_controller_settings()
 REPO = Path(__file__).resolve().parents[2]
@@ -66,6 +67,23 @@ def test_fl_maps_compiled_equals_interpreted():
         outputs.append((n, m, m_inv))
     for compiled, plain in zip(*outputs):
         np.testing.assert_allclose(compiled, plain, rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize('run', [horizon_maps_kernel, interpreted(horizon_maps_kernel)])
+def test_horizon_maps_at_the_states_of_the_shifted_plan(run):
+    fl = FeedbackLinearization(PARAMS, SETTINGS['fl_gains'])
+    rng = np.random.default_rng(12)
+    horizon, n_dv = 4, 6
+    z, free = rng.normal(size=6) * 0.3, rng.normal(size=6 * horizon) * 0.3
+    h_shifted, plan = rng.normal(size=(6 * horizon, n_dv)) * 0.1, rng.normal(size=n_dv)
+    states = np.empty((horizon + 1, 6))
+    n, m, m_inv = np.empty((horizon + 1, 3)), np.empty((horizon + 1, 3, 3)), \
+        np.empty((horizon + 1, 3, 3))
+    run(z, free, h_shifted, plan, states, fl.theta_guard, fl.gains, fl.coupling, n, m, m_inv)
+    expected = np.vstack((z, (free + h_shifted @ plan).reshape(horizon, 6)))
+    np.testing.assert_allclose(states, expected, rtol=1e-13, atol=1e-14)
+    for got, want in zip((n, m, m_inv), fl.maps(expected, strict=False)[:3]):
+        np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
 
 
 def test_affine_model_equals_jacobians_and_eq5():
