@@ -16,6 +16,8 @@ the figures that carry across machines. Floors, measured in the same replay:
   ``solve`` (DAQP, the default; ``qp_floor_osqp`` for OSQP);
 - ``unconstrained``: the unconstrained optimum -H^-1 q, one matrix-vector product.
 
+Each controller's row also gives the median of its own solver time (``StepInfo.qp_time_s``).
+
 Quality: each controller runs the scenario in closed loop; the accumulated cost
 J = sum_k (z_k - z_d)' Q (z_k - z_d) + dU_k' R_U dU_k (FLMPC's Q on z, and its R on
 dv mapped to the torque, R_U = R / I^2, the weights the NMPC peers optimise) is
@@ -131,6 +133,7 @@ def replay_timing(scenario, names, settings, quad):
     states, references = recorded_states(scenario, settings, quad)
     controllers = {name: build(name, settings, quad) for name in names}
     times = {name: [] for name in names}
+    solver = {name: [] for name in names}  # each controller's own solver time per step
     times['qp_floor'], times['qp_floor_osqp'], times['unconstrained'] = [], [], []
     flmpc = controllers['flmpc_exact']
     inverse_hessian = -np.linalg.inv(flmpc.hessian[:flmpc.n_dv, :flmpc.n_dv])
@@ -145,12 +148,16 @@ def replay_timing(scenario, names, settings, quad):
                 start = time.perf_counter()
                 _, info = controller.step(state, reference)
                 times[name].append(time.perf_counter() - start)
+                solver[name].append(info.qp_time_s)
                 if name == 'flmpc_exact':
                     times['qp_floor'].append(info.qp_time_s)
                     times['unconstrained'].append(_time_unconstrained(inverse_hessian, flmpc))
                 elif name == 'flmpc_exact_osqp':
                     times['qp_floor_osqp'].append(info.qp_time_s)
-    return {name: _stats(values) for name, values in times.items()}
+    stats = {name: _stats(values) for name, values in times.items()}
+    for name, values in solver.items():
+        stats[name]['solver_median'] = float(np.median(values)) * 1e3
+    return stats
 
 
 def _time_unconstrained(inverse_hessian, controller):
@@ -237,8 +244,8 @@ def format_report(report) -> str:
     lines = []
     for scenario, entry in report['scenarios'].items():
         lines.append(f'{scenario}: per-step time (ms), replayed states, blocks of 25, round robin')
-        lines.append(f'  {"controller":<15} {"median":>8} {"p99":>8} {"max":>8}   '
-                     f'{"J":>10} {"rms r/p/y (rad)":>22} {"viol":>5} {"fail":>5}')
+        lines.append(f'  {"controller":<15} {"median":>8} {"p99":>8} {"max":>8} {"solver":>8}'
+                     f'   {"J":>10} {"rms r/p/y (rad)":>22} {"viol":>5} {"fail":>5}')
         for name, stats in entry['timing_ms'].items():
             quality = entry['quality'].get(name)
             tail = ''
@@ -247,8 +254,10 @@ def format_report(report) -> str:
                                  for a in ('roll', 'pitch', 'yaw'))
                 tail = (f'   {quality["cost_J"]:>10.2f} {rms:>22} '
                         f'{quality["constraint_violations"]:>5} {quality["solver_failures"]:>5}')
+            solver = stats.get('solver_median')
+            solver = f'{solver:>8.4f}' if solver else f'{"-":>8}'  # 0: no QP (cascaded, peers)
             lines.append(f'  {name:<15} {stats["median"]:>8.4f} {stats["p99"]:>8.4f} '
-                         f'{stats["max"]:>8.3f}{tail}')
+                         f'{stats["max"]:>8.3f} {solver}{tail}')
     lines.append('targets (ratios measured in this run):')
     for key, comparison, bound, meaning in TARGETS:
         value = report['ratios'].get(key)
