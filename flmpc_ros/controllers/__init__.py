@@ -9,6 +9,9 @@ from ..compiled import COMPILED
 from ..config import load_controller_settings, Settings
 
 _REGISTRY = {'flmpc': FLMPC, 'lmpc': LMPC, 'ampc': AMPC, 'cascaded': CascadedController}
+# the settings that choose which kernels a step calls, and with which array layouts
+_CODE_PATH_SETTINGS = ('constraint_mode', 'mn_along_horizon', 'rate_constraint', 'solver')
+_warmed_up = set()
 
 
 def make_controller(name: str, settings, quad) -> AttitudeController:
@@ -20,8 +23,10 @@ def make_controller(name: str, settings, quad) -> AttitudeController:
             from None
     if not isinstance(settings, Settings):
         settings = load_controller_settings(overrides=dict(settings or {}))
-    if COMPILED:
+    code_path = (name,) + tuple(settings[key] for key in _CODE_PATH_SETTINGS)
+    if COMPILED and code_path not in _warmed_up:  # once per process and code path
         _warm_up(cls(settings, quad))
+        _warmed_up.add(code_path)
     return cls(settings, quad)
 
 
