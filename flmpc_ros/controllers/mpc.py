@@ -266,24 +266,19 @@ class FLMPC(IncrementalMPC):
         Held at the current state, or evaluated along the trajectory predicted from
         the previous plan shifted by one step (the paper's M[k+i-1], N[k+i-1]).
         """
-        z = context['z']
+        z, states = context['z'], self._horizon_states
+        n, m, m_inv = self._horizon_maps
         if self.along_horizon:
-            guard = bool(abs(z[2]) > self.fl.theta_guard)  # to_z refused what guard_mode refuses
-            n, m, m_inv = self._horizon_maps
-            horizon_maps_kernel(z, free, self._h_shifted, self.plan, self._horizon_states,
+            horizon_maps_kernel(z, free, self._h_shifted, self.plan, states,
                                 self.fl.theta_guard, self.fl.gains, self.fl.coupling, n, m,
                                 m_inv)
-            context.update(n=n[0], m=m[0], m_inv=m_inv[0], guard=guard,
-                           n_in=n[:self.nc], m_in=m[:self.nc], m_inv_in=m_inv[:self.nc],
-                           m_rate=m[1:], m_inv_rate=m_inv[1:])
-            return
-        n, m, m_inv, guard = self.fl.maps(z)
-        context.update(n=n, m=m, m_inv=m_inv, guard=guard,
-                       n_in=np.broadcast_to(n, (self.nc, 3)),
-                       m_in=np.broadcast_to(m, (self.nc, 3, 3)),
-                       m_inv_in=np.broadcast_to(m_inv, (self.nc, 3, 3)),
-                       m_rate=np.broadcast_to(m, (self.np_, 3, 3)),
-                       m_inv_rate=np.broadcast_to(m_inv, (self.np_, 3, 3)))
+        else:  # held at z[k]: the same maps at every step of the horizon
+            states[:] = z
+            self.fl.maps_into(states, n, m, m_inv)
+        context.update(n=n[0], m=m[0], m_inv=m_inv[0],
+                       guard=bool(abs(z[2]) > self.fl.theta_guard),  # to_z refused the rest
+                       n_in=n[:self.nc], m_in=m[:self.nc], m_inv_in=m_inv[:self.nc],
+                       m_rate=m[1:], m_inv_rate=m_inv[1:])
 
     def _input_maps(self, context):
         return context['n'], context['m'], context['m_inv'], self._inertia
