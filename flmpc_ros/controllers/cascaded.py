@@ -15,11 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .base import AttitudeController, StepInfo
-
-
-def euler_to_rotation(euler) -> Rotation:
-    """Z-Y-X Euler (phi, theta, psi) -> body-to-world rotation."""
-    return Rotation.from_euler('ZYX', [euler[2], euler[1], euler[0]])
+from ..frames import euler_to_rotation  # Z-Y-X (phi, theta, psi): body-to-world
 
 
 def attitude_rate_setpoint(attitude: Rotation, setpoint: Rotation, gains) -> np.ndarray:
