@@ -8,6 +8,9 @@ are compiled by numba where it is installed (cached on disk after the first
 run). Without numba, or with ``FLMPC_NO_JIT=1``, the very same functions run as
 plain Python: slower, never different.
 
+numba keys its on-disk cache on each kernel's own source file: after changing the
+options below, clear it (``find flmpc_ros -name '*.nb[ic]' -delete``).
+
 ``shared`` marks a model formula (pure arithmetic on scalars) that kernels call:
 it stays an ordinary Python function for every other caller (floats, numpy
 arrays, CasADi symbols), so each equation is still written once.
@@ -27,10 +30,15 @@ COMPILED = numba is not None
 
 
 def kernel(function):
-    """Compile ``function`` in nopython mode (cached), or return it unchanged."""
+    """
+    Compile ``function`` in nopython mode (cached), or return it unchanged.
+
+    ``error_model='numpy'``: a division by zero gives inf or NaN, as in numpy, for the
+    callers' finiteness checks to catch; a controller step never raises from arithmetic.
+    """
     if numba is None:
         return function
-    return numba.njit(cache=True, nogil=True)(function)
+    return numba.njit(cache=True, nogil=True, error_model='numpy')(function)
 
 
 def shared(function):

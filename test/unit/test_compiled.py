@@ -50,6 +50,15 @@ def test_kernels_are_compiled_in_the_pinned_environment():
         assert hasattr(kernel, 'py_func'), kernel
 
 
+@pytest.mark.skipif(not COMPILED, reason='numba is not in use')
+def test_compiled_arithmetic_never_raises():
+    """error_model='numpy': 0/0 inside a kernel is NaN (caught by the finiteness checks)."""
+    torque, next_input = np.empty(3), np.empty(3)
+    torque_command_kernel(np.zeros(3), np.zeros(30), np.zeros(3), np.eye(3), np.eye(3),
+                          np.zeros(3), -np.ones(3), np.ones(3), torque, next_input)
+    assert np.isnan(next_input).all()
+
+
 def random_states(rng, count):
     states = rng.uniform(-1.0, 1.0, (count, 6))
     states[:, 2] = rng.uniform(-1.4, 1.4, count)  # theta, some beyond the 85 deg guard
