@@ -1,7 +1,7 @@
 """
 Constrained incremental MPC: FLMPC (paper), LMPC at hover, and AMPC (re-linearized).
 
-All three share one QP layout, solved by one persistent OSQP problem:
+All three share one QP layout, solved by one persistent solver (DAQP or OSQP):
 
     y = (dV, s),  dV = (d[k], ..., d[k+Nc-1]) input increments (3 each),
                   s  = 3 rate slacks, one per axis (soft rate bounds only)
@@ -13,24 +13,27 @@ All three share one QP layout, solved by one persistent OSQP problem:
 where the prediction is Z = free + H dV (free = P dz + I_bar z for the velocity
 form). The linear penalty on s makes it an exact penalty: the rate bounds hold
 exactly whenever they can, and the QP never becomes infeasible through them.
+The classes here hold the law; the per-step loops are compiled kernels (``kernels``).
 """
 
-import math
 import time
 
 import numpy as np
 from scipy.linalg import expm
 
 from .base import AttitudeController, StepInfo
+from .kernels import (
+    box_bounds_kernel, condense_kernel, exact_rows_kernel, free_response_kernel,
+    horizon_maps_kernel, paper_boxes_kernel, plan_cost_kernel, qp_data_sane_kernel,
+    setpoint_kernel, torque_command_kernel)
 from .qp import DenseActiveSetQP, INFINITY, osqp_settings, PersistentQP, QPResult
-from ..compiled import kernel
-from ..feedback import FeedbackLinearization, fl_maps_kernel
-from ..model import affine_model_kernel, body_rates_from_trig, dynamics_coefficients
+from ..feedback import FeedbackLinearization
+from ..model import affine_model_kernel, dynamics_coefficients
 from ..prediction import hover_linearization, incremental_prediction
 from ..prediction import target_system, zoh
 
-# Structural non-zeros of W^-1(phi, theta) = [[1, 0, -s_t], [0, c_p, s_p c_t], [0, -s_p, c_p c_t]].
 MAX_QP_DATA = 1e20  # |q| beyond this means the state is far outside the model's range
+# Structural non-zeros of W^-1(phi, theta) = [[1, 0, -s_t], [0, c_p, s_p c_t], [0, -s_p, c_p c_t]].
 W_INV_PATTERN = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 1.0, 1.0]])
 
 
@@ -304,203 +307,6 @@ class FLMPC(IncrementalMPC):
         return True
 
 
-@kernel
-def free_response_kernel(current, previous, p_free, i_bar, drift, desired, weighted_h, free,
-                         free_error, q):
-    """
-    Write the free response, its error and the QP's linear term, in place.
-
-    free = P_free (z - z_prev) + I_bar z + drift (the prediction with dV = 0, eq. 22),
-    free_error = free - Z_d (Z_d: the desired state at every step), q = H' Q_bar free_error.
-    """
-    n = current.size
-    for row in range(free.size):
-        value = drift[row]
-        for col in range(n):
-            value += (p_free[row, col] * (current[col] - previous[col])
-                      + i_bar[row, col] * current[col])
-        free[row] = value
-        free_error[row] = value - desired[row % n]
-    for row in range(q.size):
-        value = 0.0
-        for col in range(free.size):
-            value += weighted_h[row, col] * free_error[col]
-        q[row] = value
-
-
-@kernel
-def setpoint_kernel(free, response, measured, euler_state, theta_guard, rate_min, rate_max,
-                    attitude, rates):
-    """
-    Write the setpoint of the next step: the attitude and body rates predicted at k+1.
-
-    The predicted state free[:6] + response[:6] is z (FLMPC, ``euler_state``: the rates
-    are W^-1 Omega_dot with theta clipped to the guard) or x (LMPC, AMPC). A
-    non-finite attitude becomes the measured one, non-finite rates zero; the rates
-    are clamped to their bounds.
-    """
-    s = np.empty(6)
-    for k in range(6):
-        s[k] = free[k] + response[k]
-    if euler_state:
-        phi, theta_raw, psi = s[0], s[2], s[4]
-        theta = min(max(theta_raw, -theta_guard), theta_guard)
-        p, q, r = body_rates_from_trig(math.sin(phi), math.cos(phi), math.sin(theta),
-                                       math.cos(theta), s[1], s[3], s[5])
-    else:
-        phi, theta_raw, psi, p, q, r = s[0], s[1], s[2], s[3], s[4], s[5]
-    if math.isfinite(phi) and math.isfinite(theta_raw) and math.isfinite(psi):
-        attitude[0], attitude[1], attitude[2] = phi, theta_raw, psi
-    else:
-        attitude[0], attitude[1], attitude[2] = measured[0], measured[1], measured[2]
-    if not (math.isfinite(p) and math.isfinite(q) and math.isfinite(r)):
-        p, q, r = 0.0, 0.0, 0.0
-    rates[0] = min(max(p, rate_min[0]), rate_max[0])
-    rates[1] = min(max(q, rate_min[1]), rate_max[1])
-    rates[2] = min(max(r, rate_min[2]), rate_max[2])
-
-
-@kernel
-def torque_command_kernel(prev_input, plan, n, m, m_inv, inertia, torque_min, torque_max,
-                          torque, next_input):
-    """
-    Write U = I M^-1 (v[k-1] + dv[k] - N), clamped, and v[k] = N + M U / I of that U.
-
-    (For LMPC and AMPC, N = 0, M = I and the inertia ones: v is the torque.) A
-    non-finite U becomes the zero torque, clamped; the return value says if U was finite.
-    """
-    finite = True
-    for row in range(3):
-        value = 0.0
-        for col in range(3):
-            value += m_inv[row, col] * (prev_input[col] + plan[col] - n[col])
-        torque[row] = inertia[row] * value
-        finite = finite and math.isfinite(torque[row])
-    for row in range(3):
-        value = torque[row] if finite else 0.0
-        torque[row] = min(max(value, torque_min[row]), torque_max[row])
-    for row in range(3):
-        value = n[row]
-        for col in range(3):
-            value += m[row, col] * torque[col] / inertia[col]
-        next_input[row] = value
-    return finite
-
-
-@kernel
-def qp_data_sane_kernel(q, lower, upper, infinity, max_q):
-    """Return whether q is finite and below max_q, every bound ordered and inside +-infinity."""
-    for value in q:
-        if not abs(value) < max_q:  # NaN fails this too
-            return False
-    for row in range(lower.size):
-        if not -infinity <= lower[row] <= upper[row] <= infinity:
-            return False
-    return True
-
-
-@kernel
-def plan_cost_kernel(h, plan, free_error, q_bar, r_bar, response):
-    """
-    Write H dV into response; return J = e' Q_bar e + dV' R_bar dV, e = free - Z_d + H dV.
-
-    The MPC objective at the plan, as StepInfo reports it.
-    """
-    cost = 0.0
-    for row in range(h.shape[0]):
-        value = 0.0
-        for col in range(plan.size):
-            value += h[row, col] * plan[col]
-        response[row] = value
-        error = free_error[row] + value
-        cost += q_bar[row] * error * error
-    for col in range(plan.size):
-        cost += r_bar[col] * plan[col] * plan[col]
-    return cost
-
-
-@kernel
-def horizon_maps_kernel(z, free, h_shifted, plan, states, theta_guard, gains, coupling, n, m,
-                        m_inv):
-    """
-    Write N, M, M^-1 along the horizon: at z[k] and at the states the last plan predicts.
-
-    states = (z[k], free + H (plan shifted by one step)); then ``fl_maps_kernel``.
-    """
-    for k in range(6):
-        states[0, k] = z[k]
-    for row in range(free.size):
-        value = free[row]
-        for col in range(plan.size):
-            value += h_shifted[row, col] * plan[col]
-        states[1 + row // 6, row % 6] = value
-    fl_maps_kernel(states, theta_guard, gains, coupling, n, m, m_inv)
-
-
-@kernel
-def paper_boxes_kernel(m_in, n_in, m_rate, prev_input, euler_rates, bounds, lower, upper,
-                       rate_lo_row, rate_hi_row):
-    """
-    Write the paper's boxes (eq. 30-31) on the moves: v_lim = N + M u_lim, Omega_lim = M omega_lim.
-
-    The bounds of the input rows of step j are v_lim[k+j] - v[k-1], those of the
-    rate rows of step i Omega_lim[k+i] - the free Euler-angle rates; min/max of the
-    two mapped limits keeps each box non-empty where M has negative entries.
-    """
-    for j in range(n_in.shape[0]):
-        for row in range(3):
-            v_a, v_b = n_in[j, row], n_in[j, row]
-            for col in range(3):
-                v_a += m_in[j, row, col] * bounds[0, col]
-                v_b += m_in[j, row, col] * bounds[1, col]
-            lower[3 * j + row] = min(v_a, v_b) - prev_input[row]
-            upper[3 * j + row] = max(v_a, v_b) - prev_input[row]
-    for i in range(m_rate.shape[0]):
-        for row in range(3):
-            r_a, r_b = 0.0, 0.0
-            for col in range(3):
-                r_a += m_rate[i, row, col] * bounds[2, col]
-                r_b += m_rate[i, row, col] * bounds[3, col]
-            lower[rate_lo_row + 3 * i + row] = min(r_a, r_b) - euler_rates[i, row]
-            upper[rate_hi_row + 3 * i + row] = max(r_a, r_b) - euler_rates[i, row]
-
-
-@kernel
-def exact_rows_kernel(m_inv_in, n_in, m_inv_rate, prev_input, euler_rates, h_rates, bounds,
-                      a, lower, upper, rate_lo_row, rate_hi_row):
-    """
-    Write FLMPC's exact constraint rows and bounds into A, lower and upper, in place.
-
-    Input rows of step j: block (j, l) of A is M^-1[k+j] for l <= j (v[k+j] is
-    v[k-1] plus the moves up to j), bounds u_lim - M^-1[k+j] (v[k-1] - N[k+j]).
-    Rate rows of step i: M^-1[k+i] H_rates[i], bounds omega_lim - M^-1[k+i] times
-    the free Euler-angle rates. ``bounds`` = (u_min, u_max, omega_min, omega_max), (4, 3).
-    """
-    nc = n_in.shape[0]
-    for j in range(nc):
-        for row in range(3):
-            offset = 0.0
-            for col in range(3):
-                offset += m_inv_in[j, row, col] * (prev_input[col] - n_in[j, col])
-                for block in range(j + 1):
-                    a[3 * j + row, 3 * block + col] = m_inv_in[j, row, col]
-            lower[3 * j + row] = bounds[0, row] - offset
-            upper[3 * j + row] = bounds[1, row] - offset
-    for i in range(h_rates.shape[0]):
-        for row in range(3):
-            offset = 0.0
-            for col in range(3):
-                offset += m_inv_rate[i, row, col] * euler_rates[i, col]
-            for var in range(h_rates.shape[2]):
-                value = 0.0
-                for col in range(3):
-                    value += m_inv_rate[i, row, col] * h_rates[i, col, var]
-                a[rate_lo_row + 3 * i + row, var] = value
-                a[rate_hi_row + 3 * i + row, var] = value  # the same row unless soft
-            lower[rate_lo_row + 3 * i + row] = bounds[2, row] - offset
-            upper[rate_hi_row + 3 * i + row] = bounds[3, row] - offset
-
-
 class LMPC(IncrementalMPC):
     """Linear MPC on the plant linearized at hover; bounds on U and omega applied directly."""
 
@@ -582,57 +388,3 @@ class AMPC(LMPC):
     def _constraints(self, free, context):
         super()._constraints(free, context)
         return True
-
-
-@kernel
-def condense_kernel(phi, q_bar, r_bar, h, drift_response, weighted_h, hessian, a,
-                    rate_lo_row, rate_hi_row):
-    """
-    Write AMPC's prediction from phi = expm([[A, B, f0], [0, 0, 0]] Ts), written in place.
-
-    With S_l = sum_{t<=l} Ad^t: block (i, j) of H is S_{i-j} Bd (j <= i), the drift
-    response of step i is S_i d; then H' Q_bar, the Hessian H' Q_bar H + R_bar, and
-    the rate rows of A (the body-rate rows 3:6 of each block row of H).
-    """
-    n, m = 6, 3
-    horizon, nc = drift_response.size // n, h.shape[1] // m
-    ad, bd, drift = phi[:n, :n].copy(), phi[:n, n:n + m].copy(), phi[:n, n + m].copy()
-    power, partial = np.eye(n), np.zeros((n, n))
-    step_responses = np.empty((horizon, n, m))
-    for lag in range(horizon):
-        partial += power
-        step_responses[lag] = partial @ bd
-        drift_response[lag * n:(lag + 1) * n] = partial @ drift
-        power = power @ ad
-    for i in range(horizon):
-        for j in range(min(i + 1, nc)):
-            h[i * n:(i + 1) * n, j * m:(j + 1) * m] = step_responses[i - j]
-    for row in range(h.shape[0]):
-        weighted_h[:, row] = h[row, :] * q_bar[row]
-    n_dv = h.shape[1]
-    hessian[:n_dv, :n_dv] = weighted_h @ h
-    for k in range(n_dv):
-        hessian[k, k] += r_bar[k]
-    for i in range(horizon):
-        for rate in range(3):
-            a[rate_lo_row + 3 * i + rate, :n_dv] = h[i * n + 3 + rate, :]
-            a[rate_hi_row + 3 * i + rate, :n_dv] = h[i * n + 3 + rate, :]
-
-
-@kernel
-def box_bounds_kernel(prev_input, free_rates, bounds, nc, lower, upper, rate_lo_row,
-                      rate_hi_row):
-    """
-    Write LMPC's and AMPC's bounds: U_lim - U[k-1] on the input rows of each step j.
-
-    (U[k+j] = U[k-1] plus the moves up to j) and omega_lim - the free body rates on
-    the rate rows. ``bounds`` = (U_min, U_max, omega_min, omega_max), (4, 3).
-    """
-    for j in range(nc):
-        for axis in range(3):
-            lower[3 * j + axis] = bounds[0, axis] - prev_input[axis]
-            upper[3 * j + axis] = bounds[1, axis] - prev_input[axis]
-    for i in range(free_rates.shape[0]):
-        for axis in range(3):
-            lower[rate_lo_row + 3 * i + axis] = bounds[2, axis] - free_rates[i, axis]
-            upper[rate_hi_row + 3 * i + axis] = bounds[3, axis] - free_rates[i, axis]

@@ -14,10 +14,11 @@ import sys
 from flmpc_ros.compiled import COMPILED
 from flmpc_ros.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.controllers import make_controller
-from flmpc_ros.controllers.mpc import (
-    box_bounds_kernel, condense_kernel, exact_rows_kernel, FLMPC, free_response_kernel,
+from flmpc_ros.controllers.kernels import (
+    box_bounds_kernel, condense_kernel, exact_rows_kernel, free_response_kernel,
     horizon_maps_kernel, paper_boxes_kernel, plan_cost_kernel, qp_data_sane_kernel,
     setpoint_kernel, torque_command_kernel)
+from flmpc_ros.controllers.mpc import FLMPC
 from flmpc_ros.controllers.qp import gather_kernel
 from flmpc_ros.feedback import FeedbackLinearization, fl_maps_kernel
 from flmpc_ros.model import (
