@@ -3,6 +3,8 @@
 import numpy as np
 from scipy.linalg import block_diag, expm
 
+from .compiled import shared
+
 
 def target_system(gains):
     """Continuous target system z' = A z + B v for z = (phi, phi', theta, theta', psi, psi')."""
@@ -61,6 +63,15 @@ def input_response(step_responses, nc: int):
     S_{i-j} B_d for j <= i, else 0: the effect of dv[k+j] on z[k+i+1].
     """
     np_, n, m = step_responses.shape
-    lag = np.arange(np_)[:, None] - np.arange(nc)[None, :]
-    blocks = step_responses[np.clip(lag, 0, None)] * (lag >= 0)[:, :, None, None]
-    return blocks.transpose(0, 2, 1, 3).reshape(np_ * n, nc * m)
+    h = np.zeros((np_ * n, nc * m))
+    write_input_response(step_responses, h)
+    return h
+
+
+@shared
+def write_input_response(step_responses, h):
+    """Write the blocks j <= i of H (``input_response``) into h; the others stay as they are."""
+    np_, n, m = step_responses.shape
+    for i in range(np_):
+        for j in range(min(i + 1, h.shape[1] // m)):
+            h[i * n:(i + 1) * n, j * m:(j + 1) * m] = step_responses[i - j]

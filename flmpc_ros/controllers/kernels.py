@@ -13,6 +13,7 @@ import numpy as np
 from ..compiled import kernel
 from ..feedback import fl_maps_kernel
 from ..model import body_rates_from_trig
+from ..prediction import write_input_response
 
 
 @kernel
@@ -216,14 +217,14 @@ def exact_rows_kernel(m_inv_in, n_in, m_inv_rate, prev_input, euler_rates, h_rat
 def condense_kernel(phi, q_bar, r_bar, h, drift_response, weighted_h, hessian, a,
                     rate_lo_row, rate_hi_row):
     """
-    Write AMPC's prediction from phi = expm([[A, B, f0], [0, 0, 0]] Ts), written in place.
+    Write AMPC's prediction from phi = expm([[A, B, f0], [0, 0, 0]] Ts), in place.
 
     With S_l = sum_{t<=l} Ad^t: block (i, j) of H is S_{i-j} Bd (j <= i), the drift
     response of step i is S_i d; then H' Q_bar, the Hessian H' Q_bar H + R_bar, and
     the rate rows of A (the body-rate rows 3:6 of each block row of H).
     """
     n, m = 6, 3
-    horizon, nc = drift_response.size // n, h.shape[1] // m
+    horizon = drift_response.size // n
     ad, bd, drift = phi[:n, :n].copy(), phi[:n, n:n + m].copy(), phi[:n, n + m].copy()
     power, partial = np.eye(n), np.zeros((n, n))
     step_responses = np.empty((horizon, n, m))
@@ -232,9 +233,7 @@ def condense_kernel(phi, q_bar, r_bar, h, drift_response, weighted_h, hessian, a
         step_responses[lag] = partial @ bd
         drift_response[lag * n:(lag + 1) * n] = partial @ drift
         power = power @ ad
-    for i in range(horizon):
-        for j in range(min(i + 1, nc)):
-            h[i * n:(i + 1) * n, j * m:(j + 1) * m] = step_responses[i - j]
+    write_input_response(step_responses, h)
     for row in range(h.shape[0]):
         weighted_h[:, row] = h[row, :] * q_bar[row]
     n_dv = h.shape[1]

@@ -105,14 +105,6 @@ class IncrementalMPC(AttitudeController):
             if self.soft:
                 self.a_dense[self.rows_rate_hi, :self.n_dv] = c_rate
 
-    def _set_bounds(self, input_lo, input_hi, rate_lo, rate_hi):
-        self.lower[self.rows_input], self.upper[self.rows_input] = input_lo, input_hi
-        if self.soft:
-            self.lower[self.rows_rate_lo] = rate_lo
-            self.upper[self.rows_rate_hi] = rate_hi
-        else:
-            self.lower[self.rows_rate_lo], self.upper[self.rows_rate_lo] = rate_lo, rate_hi
-
     def _setup_solver(self, input_mask, rate_mask, hessian_mask=None, matrices_change=True):
         """Set the solver up once (OSQP: with the structural patterns of A and P)."""
         a_mask = self.a_dense != 0.0

@@ -23,7 +23,6 @@ from flmpc_ros.controllers.qp import gather_kernel
 from flmpc_ros.feedback import FeedbackLinearization, fl_maps_kernel
 from flmpc_ros.model import (
     affine_model_kernel, body_rates, dynamics_coefficients, state_derivative, state_jacobians)
-from flmpc_ros.prediction import input_response
 import numpy as np
 import pytest
 from scipy.linalg import expm
@@ -115,7 +114,7 @@ def test_affine_model_equals_jacobians_and_eq5():
 
 
 def test_condense_kernel_matches_numpy_prediction_matrices():
-    """H from lagged step responses (prediction.input_response), drift sums, H'QH + R."""
+    """H from lagged step responses (explicit blocks), drift sums, H'QH + R."""
     horizon, nc = 10, 4
     rng = np.random.default_rng(5)
     out = np.zeros((6, 10))
@@ -126,7 +125,9 @@ def test_condense_kernel_matches_numpy_prediction_matrices():
     phi = expm(augmented * 0.01)
     ad, bd, drift = phi[:6, :6], phi[:6, 6:9], phi[:6, 9]
     partial = np.cumsum([np.linalg.matrix_power(ad, t) for t in range(horizon)], axis=0)
-    h_ref = input_response(partial @ bd, nc)
+    step_responses = partial @ bd
+    h_ref = np.block([[step_responses[i - j] if j <= i else np.zeros((6, 3))
+                       for j in range(nc)] for i in range(horizon)])
     q_bar, r_bar = rng.uniform(0.5, 2.0, 6 * horizon), rng.uniform(0.1, 1.0, 3 * nc)
     rows_lo, rows_hi = 3 * nc, 3 * nc + 3 * horizon
     h, drift_response = np.zeros_like(h_ref), np.zeros(6 * horizon)
