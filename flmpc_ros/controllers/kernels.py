@@ -263,3 +263,99 @@ def box_bounds_kernel(prev_input, free_rates, bounds, nc, lower, upper, rate_lo_
         for axis in range(3):
             lower[rate_lo_row + 3 * i + axis] = bounds[2, axis] - free_rates[i, axis]
             upper[rate_hi_row + 3 * i + axis] = bounds[3, axis] - free_rates[i, axis]
+
+
+# ----- one kernel before the solve and one after it ------------------------------------------
+# A step of the MPC controllers is these two calls around the solver: each dispatch from
+# Python costs about a microsecond, more than most of the arithmetic it starts.
+
+@kernel
+def flmpc_qp_kernel(z, prev_state, desired, prediction, response, horizon, fl, maps,
+                    first_step, prev_input, constraints, qp):
+    """
+    Write FLMPC's QP of this step in place; return whether its data are sane.
+
+    The free response and the gradient (``free_response_kernel``), N, M, M^-1 held
+    at z[k] or along the horizon (``horizon_maps_kernel``), v[k-1] on the first step
+    (v = N + M U / I at zero torque: N), then the exact rows or the paper's boxes,
+    and the check of q and the bounds (``qp_data_sane_kernel``).
+    """
+    p_free, i_bar, drift, weighted_h = prediction
+    free, free_error, q = response
+    along_horizon, h_shifted, plan, states = horizon
+    theta_guard, gains, coupling = fl
+    n, m, m_inv = maps
+    exact, h_rates, bounds, rate_lo_row, rate_hi_row = constraints
+    a, lower, upper, infinity, max_q = qp
+    nc = plan.size // 3
+    free_response_kernel(z, prev_state, p_free, i_bar, drift, desired, weighted_h, free,
+                         free_error, q[:plan.size])
+    if along_horizon:
+        horizon_maps_kernel(z, free, h_shifted, plan, states, theta_guard, gains, coupling, n,
+                            m, m_inv)
+    else:  # held at z[k]: the same maps at every step of the horizon
+        for k in range(states.shape[0]):
+            states[k, :] = z
+        fl_maps_kernel(states, theta_guard, gains, coupling, n, m, m_inv)
+    if first_step:  # as if zero torque had been applied
+        prev_input[:] = n[0]
+    euler_rates = free.reshape(h_rates.shape[0], 6)[:, 1::2]
+    if exact:
+        exact_rows_kernel(m_inv[:nc], n[:nc], m_inv[1:], prev_input, euler_rates, h_rates,
+                          bounds, a, lower, upper, rate_lo_row, rate_hi_row)
+    else:
+        paper_boxes_kernel(m[:nc], n[:nc], m[1:], prev_input, euler_rates, bounds, lower,
+                           upper, rate_lo_row, rate_hi_row)
+    return qp_data_sane_kernel(q, lower, upper, infinity, max_q)
+
+
+@kernel
+def box_qp_kernel(x, prev_state, desired, prediction, response, first_step, prev_input,
+                  constraints, qp):
+    """
+    Write LMPC's and AMPC's QP of this step in place; return whether its data are sane.
+
+    The free response and the gradient, U[k-1] = 0 on the first step, the box bounds
+    (``box_bounds_kernel``) and the data check; ``constraints`` = (bounds, nc,
+    rate_lo_row, rate_hi_row), ``qp`` = (lower, upper, infinity, max_q) and q in ``response``.
+    """
+    p_free, i_bar, drift, weighted_h = prediction
+    free, free_error, q = response
+    bounds, nc, rate_lo_row, rate_hi_row = constraints
+    lower, upper, infinity, max_q = qp
+    free_response_kernel(x, prev_state, p_free, i_bar, drift, desired, weighted_h, free,
+                         free_error, q[:3 * nc])
+    if first_step:
+        prev_input[:] = 0.0
+    box_bounds_kernel(prev_input, free.reshape(-1, 6)[:, 3:6], bounds, nc, lower, upper,
+                      rate_lo_row, rate_hi_row)
+    return qp_data_sane_kernel(q, lower, upper, infinity, max_q)
+
+
+@kernel
+def step_outputs_kernel(prev_input, plan, input_maps, torque_limits, outputs, cost_terms,
+                        setpoint_form, duals, counted_rows):
+    """
+    Write the torque, v[k], H dV and the next setpoint of this plan; return (finite, J, active).
+
+    ``torque_command_kernel`` with the maps at k (``input_maps`` = (N, M, M^-1, inertia),
+    the maps' first rows), then ``plan_cost_kernel`` and ``setpoint_kernel``;
+    ``outputs`` = (torque, next_input, response, attitude, rates). ``active`` counts
+    the non-zero duals of the first ``counted_rows`` rows: the solvers (OSQP's
+    projection, DAQP's active set) leave an inactive row's dual exactly 0.
+    """
+    n, m, m_inv, inertia = input_maps
+    torque_min, torque_max = torque_limits
+    torque, next_input, response, attitude, rates = outputs
+    h, free, free_error, q_bar, r_bar = cost_terms
+    measured, euler_state, theta_guard, rate_min, rate_max = setpoint_form
+    finite = torque_command_kernel(prev_input, plan, n[0], m[0], m_inv[0], inertia, torque_min,
+                                   torque_max, torque, next_input)
+    cost = plan_cost_kernel(h, plan, free_error, q_bar, r_bar, response)
+    setpoint_kernel(free, response, measured, euler_state, theta_guard, rate_min, rate_max,
+                    attitude, rates)
+    active = 0
+    for row in range(counted_rows):
+        if duals[row] != 0.0:
+            active += 1
+    return finite, cost, active

@@ -22,10 +22,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .base import AttitudeController, StepInfo
-from .kernels import (
-    box_bounds_kernel, condense_kernel, exact_rows_kernel, free_response_kernel,
-    horizon_maps_kernel, paper_boxes_kernel, plan_cost_kernel, qp_data_sane_kernel,
-    setpoint_kernel, torque_command_kernel)
+from .kernels import box_qp_kernel, condense_kernel, flmpc_qp_kernel, step_outputs_kernel
 from .qp import DenseActiveSetQP, INFINITY, osqp_settings, PersistentQP, QPResult
 from ..feedback import FeedbackLinearization
 from ..model import affine_model_kernel, dynamics_coefficients
@@ -124,6 +121,18 @@ class IncrementalMPC(AttitudeController):
             self.qp = PersistentQP(self.hessian, hessian_mask, self.a_dense, a_mask,
                                    self.q_vector, self.lower, self.upper,
                                    osqp_settings(self.settings))
+        self._bind_kernel_terms()
+
+    def _bind_kernel_terms(self):
+        """Group the arrays the step's two kernels read and write; all are updated in place."""
+        self._guard_active = False
+        self._prediction = (self.p_free, self.i_bar, self.drift, self.weighted_h)
+        self._buffers = (self._free, self._free_error, self.q_vector)
+        self._torque_limits = (self.torque_min, self.torque_max)
+        self._cost_terms = (self.h, self._free, self._free_error, self.q_bar, self.r_bar)
+        # active constraints: the rows at a bound, not the slacks' s >= 0
+        self._counted_rows = self.n_rows - 3 if self.soft else self.n_rows
+        self._no_duals = np.zeros(self.n_rows)  # a failed solve: none counted
 
     # ----- the step -----------------------------------------------------------------------
 
@@ -136,22 +145,15 @@ class IncrementalMPC(AttitudeController):
     def step(self, state, reference):
         start = time.perf_counter()
         x, ref = self._prepare(state, reference)
-        current, desired, context = self._linearize(x, ref)
-        if self.prev_state is None:
-            self.prev_state = current.copy()
-        free, free_error = self._free, self._free_error
-        free_response_kernel(current, self.prev_state, self.p_free, self.i_bar, self.drift,
-                             desired, self.weighted_h, free, free_error,
-                             self.q_vector[:self.n_dv])
-        self._evaluate_maps(free, context)
-        if self.prev_input is None:  # first step: as if zero torque had been applied
-            self.prev_input = self._input_from_torque(np.zeros(3), context)
-        a_changed = self._constraints(free, context)
-        data_sane = self._qp_data_sane()
+        current, desired = self._linearize(x, ref)
+        first_step = self.prev_state is None
+        if first_step:  # the kernel sets v[k-1] as if zero torque had been applied
+            self.prev_state, self.prev_input = current.copy(), np.empty(3)
+        data_sane = self._write_qp(current, desired, first_step)
         if data_sane:
             self.qp.update(q=self.q_vector, lower=self.lower, upper=self.upper,
                            p_dense=self._hessian_update(),
-                           a_dense=self.a_dense if a_changed else None)
+                           a_dense=self.a_dense if self.a_changes else None)
             result = self.qp.solve()
         else:  # a state far outside the model's range: never hand the solver garbage
             result = QPResult(None, None, 'QP data out of range', False, 0, 0.0)
@@ -161,14 +163,20 @@ class IncrementalMPC(AttitudeController):
             self.failures += 1
             plan = self.shifted_plan()
             status = f'fallback ({result.status})'
-        torque, next_input = np.empty(3), np.empty(3)
-        finite = torque_command_kernel(self.prev_input, plan, *self._input_maps(context),
-                                       self.torque_min, self.torque_max, torque, next_input)
-        healthy = data_sane and finite
+        torque, next_input, attitude, rates = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+        duals = result.y if result.ok else self._no_duals
+        finite, cost, active = step_outputs_kernel(
+            self.prev_input, plan, self._input_maps, self._torque_limits,
+            (torque, next_input, self._response, attitude, rates), self._cost_terms,
+            (x, *self._setpoint_form, self.rate_min, self.rate_max), duals, self._counted_rows)
         if not finite:  # never return NaN: the kernel gave the zero torque, clamped
             status = f'non-finite torque replaced by zero ({status})'
-        info = self._info(result, plan, free, free_error, x, context, status)
-        if healthy:
+        info = StepInfo(
+            qp_time_s=result.solve_time_s, status=status, iterations=result.iterations,
+            active_constraints=active,
+            fallback_used=not result.ok, guard_active=self._guard_active,
+            predicted_attitude=attitude, predicted_rates=rates, cost=cost)
+        if data_sane and finite:
             self.prev_input = next_input
             self.prev_state, self.plan = current, plan
         else:
@@ -176,32 +184,8 @@ class IncrementalMPC(AttitudeController):
         info.solve_time_s = time.perf_counter() - start
         return torque, info
 
-    def _qp_data_sane(self) -> bool:
-        """Check that q is finite and every bound finite, ordered and inside +-INFINITY."""
-        return qp_data_sane_kernel(self.q_vector, self.lower, self.upper, INFINITY, MAX_QP_DATA)
-
     def _hessian_update(self):
         return None  # constant unless the model is re-linearized
-
-    def _evaluate_maps(self, free, context):
-        """Evaluate state-dependent maps once the free response is known (FLMPC)."""
-
-    def _info(self, result, plan, free, free_error, x, context, status):
-        response = self._response
-        cost = plan_cost_kernel(self.h, plan, free_error, self.q_bar, self.r_bar, response)
-        attitude, rates = np.empty(3), np.empty(3)
-        setpoint_kernel(free, response, x, *self._setpoint_form, self.rate_min, self.rate_max,
-                        attitude, rates)
-        return StepInfo(
-            qp_time_s=result.solve_time_s, status=status, iterations=result.iterations,
-            active_constraints=self._count_active(result) if result.ok else 0,
-            fallback_used=not result.ok, guard_active=context.get('guard', False),
-            predicted_attitude=attitude, predicted_rates=rates, cost=cost)
-
-    def _count_active(self, result):
-        # OSQP's projection leaves the dual of an inactive row exactly 0
-        rows = slice(0, self.n_rows - 3) if self.soft else slice(0, self.n_rows)
-        return int(np.count_nonzero(result.y[rows]))
 
     def shifted_plan(self):
         """Return the previous plan moved on by one step, with a zero last move."""
@@ -250,53 +234,32 @@ class FLMPC(IncrementalMPC):
         self._setup_solver(input_mask, rate_mask, matrices_change=self.exact)
 
     def _linearize(self, x, ref):
-        z = self.fl.to_z(x)
-        desired = np.array([ref[0], 0.0, ref[1], 0.0, ref[2], 0.0])
-        return z, desired, {'z': z}
+        z = self.fl.to_z(x)  # refuses what the guard mode refuses, with a ValueError
+        self._guard_active = bool(abs(z[2]) > self.fl.theta_guard)
+        return z, np.array([ref[0], 0.0, ref[1], 0.0, ref[2], 0.0])
 
-    def _evaluate_maps(self, free, context):
+    def _bind_kernel_terms(self):
+        super()._bind_kernel_terms()
+        self.a_changes = self.exact
+        self._input_maps = self._horizon_maps + (self._inertia,)  # the maps at k: row 0
+        self._fl_terms = (self.fl.theta_guard, self.fl.gains, self.fl.coupling)
+        self._constraint_terms = (self.exact, self.h_rates, self._bounds,
+                                  self.rows_rate_lo.start, self.rows_rate_hi.start)
+        self._qp_terms = (self.a_dense, self.lower, self.upper, INFINITY, MAX_QP_DATA)
+
+    def _write_qp(self, z, desired, first_step):
         """
-        Evaluate N, M, M^-1 for the inputs at k+j and the rates at k+i, in one pass.
+        Write this step's QP: N, M, M^-1 for the inputs at k+j and the rates at k+i.
 
         Held at the current state, or evaluated along the trajectory predicted from
-        the previous plan shifted by one step (the paper's M[k+i-1], N[k+i-1]).
+        the previous plan shifted by one step (the paper's M[k+i-1], N[k+i-1]); then
+        the exact rows (u_min <= M^-1 (v - N) <= u_max, omega_min <= M^-1 Omega_dot <=
+        omega_max) or the paper's boxes (eq. 30-31). One kernel: ``flmpc_qp_kernel``.
         """
-        z, states = context['z'], self._horizon_states
-        n, m, m_inv = self._horizon_maps
-        if self.along_horizon:
-            horizon_maps_kernel(z, free, self._h_shifted, self.plan, states,
-                                self.fl.theta_guard, self.fl.gains, self.fl.coupling, n, m,
-                                m_inv)
-        else:  # held at z[k]: the same maps at every step of the horizon
-            states[:] = z
-            self.fl.maps_into(states, n, m, m_inv)
-        context.update(n=n[0], m=m[0], m_inv=m_inv[0],
-                       guard=bool(abs(z[2]) > self.fl.theta_guard),  # to_z refused the rest
-                       n_in=n[:self.nc], m_in=m[:self.nc], m_inv_in=m_inv[:self.nc],
-                       m_rate=m[1:], m_inv_rate=m_inv[1:])
-
-    def _input_maps(self, context):
-        return context['n'], context['m'], context['m_inv'], self._inertia
-
-    def _input_from_torque(self, torque, context):
-        return context['n'] + context['m'] @ (torque / self._inertia)
-
-    def _constraints(self, free, context):
-        euler_rates = free.reshape(self.np_, 6)[:, 1::2]
-        if self.exact:
-            return self._exact_constraints(context, euler_rates)
-        paper_boxes_kernel(context['m_in'], context['n_in'], context['m_rate'], self.prev_input,
-                           euler_rates, self._bounds, self.lower, self.upper,
-                           self.rows_rate_lo.start, self.rows_rate_hi.start)
-        return False
-
-    def _exact_constraints(self, context, euler_rates):
-        """Map u_min <= M^-1 (v - N) <= u_max and omega_min <= M^-1 Omega_dot <= omega_max."""
-        exact_rows_kernel(context['m_inv_in'], context['n_in'], context['m_inv_rate'],
-                          self.prev_input, euler_rates, self.h_rates, self._bounds, self.a_dense,
-                          self.lower, self.upper, self.rows_rate_lo.start,
-                          self.rows_rate_hi.start)
-        return True
+        horizon = (self.along_horizon, self._h_shifted, self.plan, self._horizon_states)
+        return flmpc_qp_kernel(z, self.prev_state, desired, self._prediction, self._buffers,
+                               horizon, self._fl_terms, self._horizon_maps, first_step,
+                               self.prev_input, self._constraint_terms, self._qp_terms)
 
 
 class LMPC(IncrementalMPC):
@@ -308,7 +271,7 @@ class LMPC(IncrementalMPC):
     def __init__(self, settings, quad):
         super().__init__(settings, quad)
         self._bounds = np.array([self.torque_min, self.torque_max, self.rate_min, self.rate_max])
-        self._identity_maps = (np.zeros(3), np.eye(3), np.eye(3), np.ones(3))
+        self._identity_maps = (np.zeros((1, 3)), np.eye(3)[None], np.eye(3)[None], np.ones(3))
         self._setpoint_form = (False, 0.0)  # the predicted state is x itself
         self._build_model()
 
@@ -320,19 +283,21 @@ class LMPC(IncrementalMPC):
         self._setup_solver(self.cumulative != 0, c_rate != 0, matrices_change=False)
 
     def _linearize(self, x, ref):
-        return x, np.concatenate((ref, np.zeros(3))), {}
+        return x, np.concatenate((ref, np.zeros(3)))
 
-    def _input_maps(self, context):
-        return self._identity_maps  # the input is the torque itself
+    def _bind_kernel_terms(self):
+        super()._bind_kernel_terms()
+        self.a_changes = False
+        self._input_maps = self._identity_maps  # the input is the torque itself
+        self._constraint_terms = (self._bounds, self.nc, self.rows_rate_lo.start,
+                                  self.rows_rate_hi.start)
+        self._qp_terms = (self.lower, self.upper, INFINITY, MAX_QP_DATA)
 
-    def _input_from_torque(self, torque, context):
-        return torque
-
-    def _constraints(self, free, context):
-        box_bounds_kernel(self.prev_input, free.reshape(self.np_, 6)[:, 3:6], self._bounds,
-                          self.nc, self.lower, self.upper, self.rows_rate_lo.start,
-                          self.rows_rate_hi.start)
-        return False
+    def _write_qp(self, x, desired, first_step):
+        """Write this step's QP: U_lim - U[k-1] on the inputs, omega_lim - free rates."""
+        return box_qp_kernel(x, self.prev_state, desired, self._prediction, self._buffers,
+                             first_step, self.prev_input, self._constraint_terms,
+                             self._qp_terms)
 
 
 class AMPC(LMPC):
@@ -372,11 +337,11 @@ class AMPC(LMPC):
         condense_kernel(phi, self.q_bar, self.r_bar, self.h, self.drift,
                         self.weighted_h, self.hessian, self.a_dense, self.rows_rate_lo.start,
                         self.rows_rate_hi.start)
-        return x, np.concatenate((ref, np.zeros(3))), {}
+        return x, np.concatenate((ref, np.zeros(3)))
+
+    def _bind_kernel_terms(self):
+        super()._bind_kernel_terms()
+        self.a_changes = True  # the rate rows follow the re-linearized model
 
     def _hessian_update(self):
         return self.hessian
-
-    def _constraints(self, free, context):
-        super()._constraints(free, context)
-        return True

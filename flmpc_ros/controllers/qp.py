@@ -189,15 +189,27 @@ class DenseActiveSetQP:
             x, _, flag, info = self.model.solve()
         elapsed = time.perf_counter() - start + self._update_s
         self._update_s = 0.0
-        x, y = np.asarray(x), np.asarray(info['lam'])
-        ok = flag in DAQP_OPTIMAL and math.isfinite(x @ x)  # overflow is no solution either
-        self._warm_start(ok, y)
+        y = info['lam']
+        # the next one-shot solve starts from this active set (the workspace keeps its own)
+        ok = flag in DAQP_OPTIMAL and solution_kernel(x, y, self.sense)
+        if not ok:  # start the next solve from no active set
+            self.sense[:] = 0
+            if self.model is not None:
+                self.model.update(sense=self.sense)
         return QPResult(x, y, f'daqp exit {flag}' if not ok else 'solved', ok,
                         int(info['iterations']), elapsed)
 
-    def _warm_start(self, ok: bool, y: np.ndarray):
-        """Start the next solve from this active set, or from none after a failure."""
-        if self.model is None:
-            self.sense = (y != 0.0).astype(np.int32) if ok else np.zeros_like(self.sense)
-        elif not ok:  # the workspace keeps its working set by itself; clear a failed one
-            self.model.update(sense=np.zeros_like(self.sense))
+
+@kernel
+def solution_kernel(x, y, sense):
+    """
+    Return whether x is a solution in numbers: x'x finite (an overflow is none either).
+
+    Writes sense = 1 where the dual y is non-zero: DAQP's warm start, the active set.
+    """
+    total = 0.0
+    for value in x:
+        total += value * value
+    for row in range(y.size):
+        sense[row] = 1 if y[row] != 0.0 else 0
+    return math.isfinite(total)
