@@ -24,20 +24,23 @@ def free_response_kernel(current, previous, p_free, i_bar, drift, desired, weigh
 
     free = P_free (z - z_prev) + I_bar z + drift (the prediction with dV = 0, eq. 22),
     free_error = free - Z_d (Z_d: the desired state at every step), q = H' Q_bar free_error.
+    The loops run down columns (the matrices are stored column-major): independent
+    sums over contiguous memory, each still added up in the order of its terms.
     """
     n = current.size
     for row in range(free.size):
-        value = drift[row]
-        for col in range(n):
-            value += (p_free[row, col] * (current[col] - previous[col])
-                      + i_bar[row, col] * current[col])
-        free[row] = value
-        free_error[row] = value - desired[row % n]
-    for row in range(q.size):
-        value = 0.0
-        for col in range(free.size):
-            value += weighted_h[row, col] * free_error[col]
-        q[row] = value
+        free[row] = drift[row]
+    for col in range(n):
+        change, level = current[col] - previous[col], current[col]
+        for row in range(free.size):
+            free[row] += p_free[row, col] * change + i_bar[row, col] * level
+    for row in range(free.size):
+        free_error[row] = free[row] - desired[row % n]
+    q[:] = 0.0
+    for col in range(free.size):
+        error = free_error[col]
+        for row in range(q.size):
+            q[row] += weighted_h[row, col] * error
 
 
 @kernel
@@ -138,14 +141,17 @@ def horizon_maps_kernel(z, free, h_shifted, plan, states, theta_guard, gains, co
     Write N, M, M^-1 along the horizon: at z[k] and at the states the last plan predicts.
 
     states = (z[k], free + H (plan shifted by one step)); then ``fl_maps_kernel``.
+    (h_shifted column-major, the sums run down its columns as in ``free_response_kernel``.)
     """
+    flat = states.reshape(states.size)  # row k + 1 holds free[6 k: 6 k + 6] + ...
     for k in range(6):
-        states[0, k] = z[k]
+        flat[k] = z[k]
     for row in range(free.size):
-        value = free[row]
-        for col in range(plan.size):
-            value += h_shifted[row, col] * plan[col]
-        states[1 + row // 6, row % 6] = value
+        flat[6 + row] = free[row]
+    for col in range(plan.size):
+        move = plan[col]
+        for row in range(free.size):
+            flat[6 + row] += h_shifted[row, col] * move
     fl_maps_kernel(states, theta_guard, gains, coupling, n, m, m_inv)
 
 
@@ -191,26 +197,27 @@ def exact_rows_kernel(m_inv_in, n_in, m_inv_rate, prev_input, euler_rates, h_rat
     nc = n_in.shape[0]
     for j in range(nc):
         for row in range(3):
+            r = 3 * j + row
             offset = 0.0
             for col in range(3):
                 offset += m_inv_in[j, row, col] * (prev_input[col] - n_in[j, col])
-                for block in range(j + 1):
-                    a[3 * j + row, 3 * block + col] = m_inv_in[j, row, col]
-            lower[3 * j + row] = bounds[0, row] - offset
-            upper[3 * j + row] = bounds[1, row] - offset
-    for i in range(h_rates.shape[0]):
-        for row in range(3):
-            offset = 0.0
-            for col in range(3):
-                offset += m_inv_rate[i, row, col] * euler_rates[i, col]
-            for var in range(h_rates.shape[2]):
-                value = 0.0
+            for block in range(j + 1):
                 for col in range(3):
-                    value += m_inv_rate[i, row, col] * h_rates[i, col, var]
-                a[rate_lo_row + 3 * i + row, var] = value
-                a[rate_hi_row + 3 * i + row, var] = value  # the same row unless soft
-            lower[rate_lo_row + 3 * i + row] = bounds[2, row] - offset
-            upper[rate_hi_row + 3 * i + row] = bounds[3, row] - offset
+                    a[r, 3 * block + col] = m_inv_in[j, row, col]
+            lower[r] = bounds[0, row] - offset
+            upper[r] = bounds[1, row] - offset
+    for i in range(h_rates.shape[0]):
+        h_0, h_1, h_2 = h_rates[i, 0], h_rates[i, 1], h_rates[i, 2]
+        for row in range(3):
+            lo, hi = rate_lo_row + 3 * i + row, rate_hi_row + 3 * i + row
+            w_0, w_1, w_2 = m_inv_rate[i, row, 0], m_inv_rate[i, row, 1], m_inv_rate[i, row, 2]
+            for var in range(h_rates.shape[2]):  # one pass along contiguous rows
+                value = w_0 * h_0[var] + w_1 * h_1[var] + w_2 * h_2[var]
+                a[lo, var] = value
+                a[hi, var] = value  # the same row unless soft
+            offset = w_0 * euler_rates[i, 0] + w_1 * euler_rates[i, 1] + w_2 * euler_rates[i, 2]
+            lower[lo] = bounds[2, row] - offset
+            upper[hi] = bounds[3, row] - offset
 
 
 @kernel

@@ -78,10 +78,11 @@ class IncrementalMPC(AttitudeController):
 
     def _set_prediction_model(self, p, i_bar, h):
         """Store Z = P dz + I_bar z + H dV and the cost terms that follow from it."""
-        self.p, self.i_bar, self.h = p, i_bar, h
+        # column-major: the kernels' sums run down the columns (see free_response_kernel)
+        self.p, self.i_bar, self.h = np.asfortranarray(p), np.asfortranarray(i_bar), h
         n = p.shape[1]
         # the free response Z_free = P_free (z - z_prev) + I_bar z + drift and Z_free - Z_d
-        self.p_free, self.drift = p, np.zeros(self.np_ * n)
+        self.p_free, self.drift = self.p, np.zeros(self.np_ * n)
         self._free, self._free_error = np.empty(self.np_ * n), np.empty(self.np_ * n)
         self._response = np.empty(self.np_ * n)
         self.n_state = n
@@ -91,7 +92,7 @@ class IncrementalMPC(AttitudeController):
         self.hessian[:self.n_dv, :self.n_dv] = weighted @ h + np.diag(self.r_bar)
         if self.soft:
             self.hessian[self.n_dv:, self.n_dv:] = self.rho * np.eye(3)
-        self.weighted_h = weighted
+        self.weighted_h = np.asfortranarray(weighted)
 
     def _fill(self, c_input, c_rate):
         """Write the constraint coefficients of dV into the dense A."""
@@ -219,7 +220,8 @@ class FLMPC(IncrementalMPC):
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
         self.tril = np.tril(np.ones((self.nc, self.nc)))
         # along the horizon: the states predicted by the last plan shifted by one step
-        self._h_shifted = self.h @ np.eye(self.n_dv, k=3)  # H @ shifted_plan() = this @ plan
+        # H @ shifted_plan() = this @ plan; column-major, as the kernel reads it
+        self._h_shifted = np.asfortranarray(self.h @ np.eye(self.n_dv, k=3))
         self._horizon_states = np.empty((self.np_ + 1, 6))
         self._horizon_maps = (np.empty((self.np_ + 1, 3)), np.empty((self.np_ + 1, 3, 3)),
                               np.empty((self.np_ + 1, 3, 3)))
@@ -322,7 +324,6 @@ class AMPC(LMPC):
         # the affine model's prediction is absolute: no velocity-form term, a drift instead
         self.p_free = np.zeros_like(self.p_free)
         # H and H' Q_bar are updated in place every step (see condense_kernel)
-        self.weighted_h = np.ascontiguousarray(self.weighted_h)
         self._fill(self.cumulative, self.h_rates.reshape(3 * self.np_, self.n_dv))
         dense = np.ones((self.n_var, self.n_var), dtype=bool)
         if self.soft:
