@@ -341,15 +341,16 @@ def box_qp_kernel(x, prev_state, desired, prediction, response, first_step, prev
 
 @kernel
 def step_outputs_kernel(prev_input, plan, input_maps, torque_limits, outputs, cost_terms,
-                        setpoint_form, duals, counted_rows):
+                        setpoint_form, duals, counted_rows, dual_zero):
     """
     Write the torque, v[k], H dV and the next setpoint of this plan; return (finite, J, active).
 
     ``torque_command_kernel`` with the maps at k (``input_maps`` = (N, M, M^-1, inertia),
     the maps' first rows), then ``plan_cost_kernel`` and ``setpoint_kernel``;
     ``outputs`` = (torque, next_input, response, attitude, rates). ``active`` counts
-    the non-zero duals of the first ``counted_rows`` rows: the solvers (OSQP's
-    projection, DAQP's active set) leave an inactive row's dual exactly 0.
+    the first ``counted_rows`` rows whose dual exceeds ``dual_zero`` in magnitude (the
+    rows at a bound: DAQP's active set, dual_zero = 0; OSQP leaves round-off of ~1e-17
+    in an inactive row's dual, so there it is the solver's tolerance).
     """
     n, m, m_inv, inertia = input_maps
     torque_min, torque_max = torque_limits
@@ -363,6 +364,6 @@ def step_outputs_kernel(prev_input, plan, input_maps, torque_limits, outputs, co
                     attitude, rates)
     active = 0
     for row in range(counted_rows):
-        if duals[row] != 0.0:
+        if abs(duals[row]) > dual_zero:
             active += 1
     return finite, cost, active

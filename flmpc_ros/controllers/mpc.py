@@ -169,7 +169,8 @@ class IncrementalMPC(AttitudeController):
         finite, cost, active = step_outputs_kernel(
             self.prev_input, plan, self._input_maps, self._torque_limits,
             (torque, next_input, self._response, attitude, rates), self._cost_terms,
-            (x, *self._setpoint_form, self.rate_min, self.rate_max), duals, self._counted_rows)
+            (x, *self._setpoint_form, self.rate_min, self.rate_max), duals, self._counted_rows,
+            self.qp.dual_zero)
         if not finite:  # never return NaN: the kernel gave the zero torque, clamped
             status = f'non-finite torque replaced by zero ({status})'
         info = StepInfo(

@@ -64,6 +64,8 @@ class PersistentQP:
     def __init__(self, p_dense, p_mask, a_dense, a_mask, q, lower, upper, solver_settings):
         self.p_pattern = FixedPattern(np.triu(p_mask))
         self.a_pattern = FixedPattern(a_mask)
+        # a dual below the absolute tolerance is zero to this solver's accuracy
+        self.dual_zero = solver_settings['eps_abs']
         self.solver = osqp.OSQP()
         self.solver.setup(
             P=self.p_pattern.csc(np.triu(p_dense)), q=q, A=self.a_pattern.csc(a_dense),
@@ -137,6 +139,7 @@ class DenseActiveSetQP:
         self.a_dense = np.ascontiguousarray(a_dense, dtype=float)
         self.q, self.lower, self.upper = q, lower, upper
         self.sense = np.zeros(len(lower), dtype=np.int32)
+        self.dual_zero = 0.0  # an active set: the dual of an inactive row is exactly 0
         self._solve_once = daqp.solve
         self.model = None
         if not matrices_change:
@@ -209,7 +212,8 @@ def solution_kernel(x, y, sense):
     """
     total = 0.0
     for value in x:
-        total += value * value
+        entry = float(value)  # a Python float overflows to inf without a numpy warning
+        total += entry * entry
     for row in range(y.size):
         sense[row] = 1 if y[row] != 0.0 else 0
     return math.isfinite(total)

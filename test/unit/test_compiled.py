@@ -15,11 +15,11 @@ from flmpc_ros.compiled import COMPILED
 from flmpc_ros.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.controllers import make_controller
 from flmpc_ros.controllers.kernels import (
-    box_bounds_kernel, condense_kernel, exact_rows_kernel, free_response_kernel,
-    horizon_maps_kernel, paper_boxes_kernel, plan_cost_kernel, qp_data_sane_kernel,
-    setpoint_kernel, torque_command_kernel)
+    box_bounds_kernel, box_qp_kernel, condense_kernel, exact_rows_kernel, flmpc_qp_kernel,
+    free_response_kernel, horizon_maps_kernel, paper_boxes_kernel, plan_cost_kernel,
+    qp_data_sane_kernel, setpoint_kernel, step_outputs_kernel, torque_command_kernel)
 from flmpc_ros.controllers.mpc import FLMPC
-from flmpc_ros.controllers.qp import gather_kernel
+from flmpc_ros.controllers.qp import gather_kernel, solution_kernel
 from flmpc_ros.feedback import FeedbackLinearization, fl_maps_kernel
 from flmpc_ros.model import (
     affine_model_kernel, body_rates, dynamics_coefficients, state_derivative, state_jacobians)
@@ -30,7 +30,8 @@ from scipy.linalg import expm
 KERNELS = (fl_maps_kernel, exact_rows_kernel, paper_boxes_kernel, box_bounds_kernel,
            condense_kernel, affine_model_kernel, qp_data_sane_kernel, plan_cost_kernel,
            gather_kernel, torque_command_kernel, free_response_kernel, setpoint_kernel,
-           horizon_maps_kernel)
+           horizon_maps_kernel, flmpc_qp_kernel, box_qp_kernel, step_outputs_kernel,
+           solution_kernel)
 PARAMS = load_quadrotor_params()
 SETTINGS = load_controller_settings()
 REPO = Path(__file__).resolve().parents[2]
@@ -239,6 +240,17 @@ def test_plan_cost_and_gather_match_numpy():
         out = np.empty(rows.size)
         run(dense, rows, cols, out)
         np.testing.assert_array_equal(out, dense[rows, cols])
+
+
+@pytest.mark.parametrize('run', [solution_kernel, interpreted(solution_kernel)])
+def test_solution_check_and_warm_start(run):
+    """The check is x'x finite (an overflow is no solution either); sense = 1 where y != 0."""
+    y = np.array([0.0, 2.5, -1e-300, 0.0, -0.0, 7.0])
+    sense = np.full(6, 9, dtype=np.int32)
+    assert run(np.array([1.0, -2.0, 1e150]), y, sense)
+    np.testing.assert_array_equal(sense, (y != 0.0).astype(np.int32))
+    for bad in (1e155, np.nan, -np.inf):  # 1e155**2 overflows
+        assert not run(np.array([1.0, bad, 0.0]), y, sense)
 
 
 @pytest.mark.parametrize('run', [torque_command_kernel, interpreted(torque_command_kernel)])

@@ -41,8 +41,12 @@ def run(controller, steps, reference=CASE2, x0=None):
     return plant
 
 
-def solve_with_clarabel(controller):
-    """Solve the controller's current QP (P, q, A, l, u) with Clarabel, an interior-point code."""
+def solve_with_clarabel(controller, duals=False):
+    """
+    Solve the controller's current QP (P, q, A, l, u) with Clarabel, an interior-point code.
+
+    ``duals``: also return, per row of A, the larger of the multipliers of its two sides.
+    """
     p = sparse.csc_matrix(np.triu(controller.hessian))
     a = controller.a_dense
     lo, hi = controller.lower, controller.upper
@@ -57,7 +61,12 @@ def solve_with_clarabel(controller):
                                     [clarabel.NonnegativeConeT(len(b))], settings)
     solution = solver.solve()
     assert str(solution.status) == 'Solved'
-    return np.array(solution.x)
+    if not duals:
+        return np.array(solution.x)
+    z, rows = np.array(solution.z), np.zeros(len(hi))
+    rows[finite_hi] = z[:finite_hi.sum()]
+    rows[finite_lo] = np.maximum(rows[finite_lo], z[finite_hi.sum():])
+    return np.array(solution.x), rows
 
 
 @pytest.mark.parametrize('name,overrides', VARIANTS)
@@ -77,6 +86,27 @@ def test_qp_solution_matches_second_solver(name, overrides):
             checked += 1
         plant.step(torque, controller.settings['ts'])
     assert checked == 6
+
+
+@pytest.mark.parametrize('name,overrides', [
+    ('flmpc', {'solver': 'daqp'}), ('flmpc', {'solver': 'osqp'}),
+    ('flmpc', {'solver': 'daqp', 'constraint_mode': 'paper'}),
+    ('flmpc', {'solver': 'osqp', 'rate_constraint': 'soft', 'rate_slack_weight': 100.0}),
+    ('lmpc', {'solver': 'daqp'}), ('lmpc', {'solver': 'osqp'}), ('ampc', {'solver': 'daqp'})])
+def test_active_constraints_are_the_rows_with_a_multiplier(name, overrides):
+    """The count is the rows Clarabel gives a multiplier (the slacks' s >= 0 not counted)."""
+    controller = build(name, **{'osqp.eps_abs': 1e-9, 'osqp.eps_rel': 1e-9,
+                                'osqp.max_iter': 100000, **overrides})
+    counted = controller.n_rows - (3 if controller.soft else 0)
+    plant, seen = QuadrotorPlant(QUAD), []
+    for _ in range(40):
+        torque, info = controller.step(plant.state, CASE2)
+        _, multipliers = solve_with_clarabel(controller, duals=True)
+        seen.append((info.active_constraints, int(np.sum(multipliers[:counted] > 1e-6))))
+        plant.step(torque, controller.settings['ts'])
+    ours, clarabel_count = np.array(seen).T
+    assert clarabel_count.max() > 0  # the run does reach its bounds
+    np.testing.assert_array_equal(ours, clarabel_count)
 
 
 def incremental_rollout(ad, bd, z, z_prev, d_v, np_, nc):
