@@ -2,7 +2,8 @@
 flmpc-bench: per-step speed and closed-loop quality of every controller, in one run.
 
 Usage: ``flmpc-bench [core] [--quick] [--no-peers] [--out DIR]``. The ``ros`` and
-``soak`` modes belong to the nodes and the fault-injection work.
+``soak`` modes belong to the nodes and the fault-injection work; ``parts`` splits one
+MPC step into its pieces (``bench_parts``).
 
 Speed is measured side by side: the states of a closed-loop FLMPC run of each
 scenario are replayed in blocks of 25; each controller takes a block in turn (round
@@ -85,6 +86,9 @@ def main(argv=None) -> int:
     if argv[:1] == ['soak']:
         from . import bench_soak
         return bench_soak.main(argv[1:])
+    if argv[:1] == ['parts']:
+        from . import bench_parts
+        return bench_parts.main(argv[1:])
     args = build_parser().parse_args(argv)
     settings = load_controller_settings()
     quad = load_quadrotor_params()
