@@ -228,29 +228,48 @@ def condense_kernel(phi, q_bar, r_bar, h, drift_response, weighted_h, hessian, a
 
     With S_l = sum_{t<=l} Ad^t: block (i, j) of H is S_{i-j} Bd (j <= i), the drift
     response of step i is S_i d; then H' Q_bar, the Hessian H' Q_bar H + R_bar, and
-    the rate rows of A (the body-rate rows 3:6 of each block row of H).
+    the rate rows of A (the body-rate rows 3:6 of each block row of H). The 6 x 6
+    products are plain loops: a BLAS call and a new array for each costs more than
+    its arithmetic.
     """
     n, m = 6, 3
     horizon = drift_response.size // n
-    ad, bd, drift = phi[:n, :n].copy(), phi[:n, n:n + m].copy(), phi[:n, n + m].copy()
-    power, partial = np.eye(n), np.zeros((n, n))
+    power, partial, product = np.eye(n), np.zeros((n, n)), np.empty((n, n))
     step_responses = np.empty((horizon, n, m))
     for lag in range(horizon):
-        partial += power
-        step_responses[lag] = partial @ bd
-        drift_response[lag * n:(lag + 1) * n] = partial @ drift
-        power = power @ ad
+        for row in range(n):
+            for col in range(n):
+                partial[row, col] += power[row, col]
+        for row in range(n):
+            for col in range(m + 1):  # the columns of Bd, then the drift d
+                value = 0.0
+                for k in range(n):
+                    value += partial[row, k] * phi[k, n + col]
+                if col < m:
+                    step_responses[lag, row, col] = value
+                else:
+                    drift_response[lag * n + row] = value
+        for row in range(n):  # power <- power Ad
+            for col in range(n):
+                value = 0.0
+                for k in range(n):
+                    value += power[row, k] * phi[k, col]
+                product[row, col] = value
+        power, product = product, power
     write_input_response(step_responses, h)
-    for row in range(h.shape[0]):
-        weighted_h[:, row] = h[row, :] * q_bar[row]
     n_dv = h.shape[1]
+    for row in range(h.shape[0]):
+        for var in range(n_dv):
+            weighted_h[var, row] = h[row, var] * q_bar[row]
     hessian[:n_dv, :n_dv] = weighted_h @ h
     for k in range(n_dv):
         hessian[k, k] += r_bar[k]
     for i in range(horizon):
         for rate in range(3):
-            a[rate_lo_row + 3 * i + rate, :n_dv] = h[i * n + 3 + rate, :]
-            a[rate_hi_row + 3 * i + rate, :n_dv] = h[i * n + 3 + rate, :]
+            for var in range(n_dv):
+                value = h[i * n + 3 + rate, var]
+                a[rate_lo_row + 3 * i + rate, var] = value
+                a[rate_hi_row + 3 * i + rate, var] = value
 
 
 @kernel
