@@ -77,8 +77,9 @@ def time_pieces(controller, states, references):
             _, info = controller.step(state, reference)
             times['step'].append(time.perf_counter() - start)
             times['solver own'].append(info.qp_time_s)
+    # every piece runs once per step (the solver too: the replayed QPs are all sane)
+    times['rest'] = np.array(times['step']) - sum(np.array(times[piece]) for piece in PIECES)
     medians = {piece: float(np.median(values)) * 1e6 for piece, values in times.items()}
-    medians['rest'] = medians['step'] - sum(medians[piece] for piece in PIECES)
     for piece, sampled in calls.items():
         medians[f'{piece}: alone'], medians[f'{piece}: call cost'] = _kernel_and_call(sampled)
     return medians
