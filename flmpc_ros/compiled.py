@@ -14,15 +14,21 @@ options below, clear it (``find flmpc_ros -name '*.nb[ic]' -delete``).
 ``shared`` marks a model formula (pure arithmetic on scalars) that kernels call:
 it stays an ordinary Python function for every other caller (floats, numpy
 arrays, CasADi symbols), so each equation is still written once.
+
+``compiled_as(loops)`` gives a numpy function a second body, plain loops, that
+kernels run instead: for a small matrix product numpy is the fast way from Python
+and loops are the fast way compiled (no BLAS call, no new array), and each way is
+slow in the other mode.
 """
 
+import functools
 import os
 
 try:
     if os.environ.get('FLMPC_NO_JIT', '') not in ('', '0'):
         raise ImportError('disabled by FLMPC_NO_JIT')
     import numba
-    from numba.extending import register_jitable
+    from numba.extending import overload, register_jitable
 except ImportError:
     numba = None
 
@@ -46,3 +52,15 @@ def shared(function):
     if numba is None:
         return function
     return register_jitable(function)
+
+
+def compiled_as(loops):
+    """Let kernels run ``loops`` (same signature, same result) where they call the function."""
+    def decorate(function):
+        if numba is not None:
+            @functools.wraps(loops)  # numba matches the typing function's signature to loops'
+            def typing(*arguments):
+                return loops
+            overload(function)(typing)
+        return function
+    return decorate

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from ..compiled import kernel
+from ..compiled import compiled_as, kernel
 from ..feedback import fl_maps_kernel
 from ..model import body_rates_from_trig
 from ..prediction import write_input_response
@@ -220,6 +220,21 @@ def exact_rows_kernel(m_inv_in, n_in, m_inv_rate, prev_input, euler_rates, h_rat
             upper[hi] = bounds[3, row] - offset
 
 
+def _product_loops(a, b, out):
+    for row in range(a.shape[0]):
+        for col in range(b.shape[1]):
+            value = 0.0
+            for k in range(a.shape[1]):
+                value += a[row, k] * b[k, col]
+            out[row, col] = value
+
+
+@compiled_as(_product_loops)
+def product_into(a, b, out):
+    """Write the matrix product a b into out (small matrices: loops inside kernels)."""
+    np.matmul(a, b, out=out)
+
+
 @kernel
 def condense_kernel(phi, q_bar, r_bar, h, drift_response, weighted_h, hessian, a,
                     rate_lo_row, rate_hi_row):
@@ -228,48 +243,31 @@ def condense_kernel(phi, q_bar, r_bar, h, drift_response, weighted_h, hessian, a
 
     With S_l = sum_{t<=l} Ad^t: block (i, j) of H is S_{i-j} Bd (j <= i), the drift
     response of step i is S_i d; then H' Q_bar, the Hessian H' Q_bar H + R_bar, and
-    the rate rows of A (the body-rate rows 3:6 of each block row of H). The 6 x 6
-    products are plain loops: a BLAS call and a new array for each costs more than
-    its arithmetic.
+    the rate rows of A (the body-rate rows 3:6 of each block row of H).
     """
     n, m = 6, 3
     horizon = drift_response.size // n
+    # contiguous copies: Ad, and the inputs' columns Bd and the drift d side by side
+    ad, inputs = phi[:n, :n].copy(), phi[:n, n:n + m + 1].copy()
     power, partial, product = np.eye(n), np.zeros((n, n)), np.empty((n, n))
-    step_responses = np.empty((horizon, n, m))
+    responses, step_responses = np.empty((n, m + 1)), np.empty((horizon, n, m))
     for lag in range(horizon):
-        for row in range(n):
-            for col in range(n):
-                partial[row, col] += power[row, col]
-        for row in range(n):
-            for col in range(m + 1):  # the columns of Bd, then the drift d
-                value = 0.0
-                for k in range(n):
-                    value += partial[row, k] * phi[k, n + col]
-                if col < m:
-                    step_responses[lag, row, col] = value
-                else:
-                    drift_response[lag * n + row] = value
-        for row in range(n):  # power <- power Ad
-            for col in range(n):
-                value = 0.0
-                for k in range(n):
-                    value += power[row, k] * phi[k, col]
-                product[row, col] = value
+        partial += power
+        product_into(partial, inputs, responses)
+        step_responses[lag] = responses[:, :m]
+        drift_response[lag * n:(lag + 1) * n] = responses[:, m]
+        product_into(power, ad, product)
         power, product = product, power
     write_input_response(step_responses, h)
     n_dv = h.shape[1]
-    for row in range(h.shape[0]):
-        for var in range(n_dv):
-            weighted_h[var, row] = h[row, var] * q_bar[row]
+    weighted_h[:, :] = h.T * q_bar
     hessian[:n_dv, :n_dv] = weighted_h @ h
     for k in range(n_dv):
         hessian[k, k] += r_bar[k]
-    for i in range(horizon):
-        for rate in range(3):
-            for var in range(n_dv):
-                value = h[i * n + 3 + rate, var]
-                a[rate_lo_row + 3 * i + rate, var] = value
-                a[rate_hi_row + 3 * i + rate, var] = value
+    for i in range(horizon):  # whole blocks: few copies, each cheap in either mode
+        rates = h[i * n + 3:i * n + 6, :]
+        a[rate_lo_row + 3 * i:rate_lo_row + 3 * i + 3, :n_dv] = rates
+        a[rate_hi_row + 3 * i:rate_hi_row + 3 * i + 3, :n_dv] = rates
 
 
 @kernel
