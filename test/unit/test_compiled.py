@@ -15,9 +15,10 @@ from flmpc_ros.compiled import COMPILED
 from flmpc_ros.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.controllers import make_controller
 from flmpc_ros.controllers.kernels import (
-    box_bounds_kernel, box_qp_kernel, condense_kernel, exact_rows_kernel, flmpc_qp_kernel,
-    free_response_kernel, horizon_maps_kernel, paper_boxes_kernel, plan_cost_kernel,
-    qp_data_sane_kernel, setpoint_kernel, step_outputs_kernel, torque_command_kernel)
+    _product_loops, box_bounds_kernel, box_qp_kernel, condense_kernel, exact_rows_kernel,
+    flmpc_qp_kernel, free_response_kernel, horizon_maps_kernel, paper_boxes_kernel,
+    plan_cost_kernel, product_into, qp_data_sane_kernel, setpoint_kernel, step_outputs_kernel,
+    torque_command_kernel)
 from flmpc_ros.controllers.mpc import FLMPC
 from flmpc_ros.controllers.qp import gather_kernel, solution_kernel
 from flmpc_ros.feedback import FeedbackLinearization, fl_maps_kernel
@@ -146,6 +147,16 @@ def test_condense_kernel_matches_numpy_prediction_matrices():
     np.testing.assert_allclose(a[rows_hi:rows_hi + 3 * horizon, :3 * nc], rate_rows,
                                rtol=1e-12, atol=1e-15)
     assert not hessian[3 * nc:].any() and not a[:rows_lo].any()  # nothing else touched
+
+
+def test_small_products_both_ways_equal_matmul():
+    """product_into: numpy from Python, its loops inside kernels (condense_kernel's)."""
+    rng = np.random.default_rng(11)
+    a, b = rng.normal(size=(6, 6)), rng.normal(size=(6, 10))[:, 3:7]  # b not contiguous
+    for run in (product_into, _product_loops):
+        out = np.empty((6, 4))
+        run(a, b, out)
+        np.testing.assert_allclose(out, a @ b, rtol=1e-14, atol=1e-15)
 
 
 def test_exact_rows_match_block_formula():
