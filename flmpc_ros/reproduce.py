@@ -85,7 +85,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results, failed = run_plan(plan, settings, quad, out, plots=not args.no_plots)
-    write_outputs(results, out)
+    write_outputs(results, out, settings['solver'])
     print(summary_table(results))
     return 1 if failed else 0
 
@@ -178,17 +178,18 @@ def write_csv(trace, path: Path):
                fmt='%.9g')
 
 
-def write_outputs(results, out: Path):
-    """Write metrics.json, and table2.md when case 2 was run."""
+def write_outputs(results, out: Path, solver: str):
+    """Write metrics.json, and table2.md when case 2 was run (``solver``: the MPCs' QP solver)."""
     metrics = {scenario: {name: run['metrics'] for name, run in runs.items()}
                for scenario, runs in results.items()}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     if results.get(TABLE2_SCENARIO):
-        (out / 'table2.md').write_text(table2_markdown(metrics[TABLE2_SCENARIO]))
+        (out / 'table2.md').write_text(table2_markdown(metrics[TABLE2_SCENARIO], solver))
 
 
-def table2_markdown(case2_metrics) -> str:
-    """Render case 2 of this project beside the paper's Table 2, as Markdown."""
+def table2_markdown(case2_metrics, solver: str) -> str:
+    """Render case 2 of this project beside the paper's Table 2 (MPC QPs by ``solver``)."""
+    ours = f'Python/{solver.upper()}'
     lines = [
         '# Table 2 (case 2): this project beside the paper',
         '',
@@ -196,7 +197,8 @@ def table2_markdown(case2_metrics) -> str:
         '(definitions: `flmpc_ros/metrics.py`); overshoot is in % of the step. '
         'Computation times are not comparable across rows: the paper reports MATLAB '
         '`quadprog` on an Intel i5-9400F; this project reports the wall time of one '
-        f'Python/OSQP `controller.step` call on this machine ({machine_description()}).',
+        f'{ours} `controller.step` call on this machine ({machine_description()}; the '
+        'cascaded baseline solves no QP).',
         '',
         '| source | controller | response time roll/pitch/yaw (s) '
         '| overshoot roll/pitch/yaw (%) | mean computation time (ms) |',
@@ -209,7 +211,7 @@ def table2_markdown(case2_metrics) -> str:
     for name, metrics in case2_metrics.items():
         settle = [metrics['settling_time_s'][axis] for axis in ('roll', 'pitch', 'yaw')]
         overshoot = [metrics['overshoot_pct'][axis] for axis in ('roll', 'pitch', 'yaw')]
-        lines.append(f'| this project (Python/OSQP, this machine) | {name.upper()} '
+        lines.append(f'| this project ({ours}, this machine) | {name.upper()} '
                      f'| {_slashed(settle, "{:.2f}")} | {_slashed(overshoot, "{:.2f}")} '
                      f'| {_number(metrics["step_time_ms"]["mean"], "{:.3f}")} |')
     return '\n'.join(lines) + '\n'

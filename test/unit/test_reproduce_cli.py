@@ -63,6 +63,7 @@ def test_table2_quotes_paper_and_this_run(case2_run):
     assert '0.83 / 0.95 / 2.07' in text and '47.59' in text       # the paper's rows
     assert 'i5-9400F' in text
     assert 'this project' in text and '| FLMPC |' in text
+    assert 'this project (Python/DAQP' in text and 'OSQP' not in text  # the shipped solver
 
 
 def test_malformed_scenario_exits_2(tmp_path, capsys):
