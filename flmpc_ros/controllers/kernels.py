@@ -3,7 +3,9 @@ The compiled per-step loops of the MPC controllers (see ``flmpc_ros.compiled``).
 
 Each kernel writes into arrays its controller preallocated, so that a step
 allocates almost nothing; each is tested against its own source run interpreted
-and against an independent numpy formula (``test/unit/test_compiled.py``).
+and against an independent numpy formula, and the two a step calls
+(``flmpc_qp_kernel``/``box_qp_kernel`` and ``step_outputs_kernel``) against the
+kernels they are made of, run one by one (``test/unit/test_compiled.py``).
 """
 
 import math

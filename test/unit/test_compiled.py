@@ -342,6 +342,88 @@ def test_warmed_up_controller_steps_like_a_fresh_one():
         np.testing.assert_array_equal(torque_warmed, torque_fresh)
 
 
+def _controller_mid_run(name, overrides, steps=15):
+    """Return a controller after ``steps`` case-2 steps on the plant, and the next state."""
+    from flmpc_ros.model import QuadrotorPlant
+    settings = load_controller_settings(overrides={'controller_type': name, **overrides})
+    controller, plant = make_controller(name, settings, PARAMS), QuadrotorPlant(PARAMS)
+    reference = np.array([0.2, 0.8, 1.3])
+    for _ in range(steps):
+        torque, _ = controller.step(plant.state, reference)
+        plant.step(torque, settings['ts'])
+    return controller, plant.state.copy(), reference
+
+
+@pytest.mark.parametrize('name, overrides', [
+    ('flmpc', {'constraint_mode': 'exact', 'mn_along_horizon': True}),
+    ('flmpc', {'constraint_mode': 'paper', 'mn_along_horizon': False}),
+    ('flmpc', {'rate_constraint': 'soft', 'rate_slack_weight': 100.0}),
+    ('lmpc', {}), ('ampc', {})])
+def test_step_kernels_are_their_parts_in_sequence(name, overrides):
+    """The two kernels of a step equal the kernels they call, run one by one (interpreted)."""
+    c, state, reference = _controller_mid_run(name, overrides)
+    x, ref = c._prepare(state, reference)
+    current, desired = c._linearize(x, ref)
+    copies = {key: np.copy(getattr(c, key)) for key in ('a_dense', 'lower', 'upper', 'q_vector')}
+    free, error, q = np.empty_like(c._free), np.empty_like(c._free), copies['q_vector']
+    run = {kernel: interpreted(kernel) for kernel in KERNELS}
+    run[free_response_kernel](current, c.prev_state, c.p_free, c.i_bar, c.drift, desired,
+                              c.weighted_h, free, error, q[:c.n_dv])
+    prev_input = c.prev_input.copy()
+    if name == 'flmpc':
+        states = np.empty_like(c._horizon_states)
+        n, m, m_inv = (np.empty_like(array) for array in c._horizon_maps)
+        if c.along_horizon:
+            run[horizon_maps_kernel](current, free, c._h_shifted, c.plan, states,
+                                     c.fl.theta_guard, c.fl.gains, c.fl.coupling, n, m, m_inv)
+        else:
+            states[:] = current
+            run[fl_maps_kernel](states, c.fl.theta_guard, c.fl.gains, c.fl.coupling, n, m, m_inv)
+        rates, rows = free.reshape(c.np_, 6)[:, 1::2], (c.rows_rate_lo.start, c.rows_rate_hi.start)
+        if c.exact:
+            run[exact_rows_kernel](m_inv[:c.nc], n[:c.nc], m_inv[1:], prev_input, rates,
+                                   c.h_rates, c._bounds, copies['a_dense'], copies['lower'],
+                                   copies['upper'], *rows)
+        else:
+            run[paper_boxes_kernel](m[:c.nc], n[:c.nc], m[1:], prev_input, rates, c._bounds,
+                                    copies['lower'], copies['upper'], *rows)
+    else:
+        run[box_bounds_kernel](prev_input, free.reshape(c.np_, 6)[:, 3:6], c._bounds, c.nc,
+                               copies['lower'], copies['upper'], c.rows_rate_lo.start,
+                               c.rows_rate_hi.start)
+    sane = run[qp_data_sane_kernel](q, copies['lower'], copies['upper'], 1e30, 1e20)
+    assert c._write_qp(current, desired, False) == sane
+    for key, expected in copies.items():
+        np.testing.assert_allclose(getattr(c, key), expected, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(c._free, free, rtol=1e-12, atol=1e-14)
+    if name == 'flmpc':
+        for ours, expected in zip(c._horizon_maps, (n, m, m_inv)):
+            np.testing.assert_allclose(ours, expected, rtol=1e-12, atol=1e-14)
+    # after the solve: torque, cost, setpoint and the active count, one by one
+    c.qp.update(q=c.q_vector, lower=c.lower, upper=c.upper, p_dense=c._hessian_update(),
+                a_dense=c.a_dense if c.a_changes else None)
+    result = c.qp.solve()
+    plan = result.x[:c.n_dv]
+    maps = tuple(array[0] for array in c._input_maps[:3]) + (c._input_maps[3],)
+    torque, next_input, response = np.empty(3), np.empty(3), np.empty_like(c._response)
+    finite = run[torque_command_kernel](prev_input, plan, *maps, c.torque_min, c.torque_max,
+                                        torque, next_input)
+    cost = run[plan_cost_kernel](c.h, plan, c._free_error, c.q_bar, c.r_bar, response)
+    attitude, rates_next = np.empty(3), np.empty(3)
+    run[setpoint_kernel](c._free, response, x, *c._setpoint_form, c.rate_min, c.rate_max,
+                         attitude, rates_next)
+    active = int(np.sum(np.abs(result.y[:c._counted_rows]) > c.qp.dual_zero))
+    outputs = [np.empty(3), np.empty(3), np.empty_like(c._response), np.empty(3), np.empty(3)]
+    ours = step_outputs_kernel(c.prev_input, plan, c._input_maps, c._torque_limits,
+                               tuple(outputs), c._cost_terms,
+                               (x, *c._setpoint_form, c.rate_min, c.rate_max), result.y,
+                               c._counted_rows, c.qp.dual_zero)
+    assert ours[0] == finite and ours[2] == active
+    assert ours[1] == pytest.approx(cost, rel=1e-12)
+    for array, expected in zip(outputs, (torque, next_input, response, attitude, rates_next)):
+        np.testing.assert_allclose(array, expected, rtol=1e-12, atol=1e-14)
+
+
 CLOSED_LOOP = """
 import json, sys
 import numpy as np
