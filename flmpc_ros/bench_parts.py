@@ -131,9 +131,9 @@ def _snapshot(arguments):
 
 def _kernel_and_call(sampled):
     """
-    Return two medians (us): the kernel called again and again on a sampled step's arguments.
+    Return the medians (us) of the kernel and of the nothing-doing call.
 
-    And the nothing-doing call with the same arguments.
+    Each is called again and again on the arguments of every sampled step.
     """
     kernel_times, call_times = [], []
     for function, arguments in sampled:

@@ -126,7 +126,6 @@ class IncrementalMPC(AttitudeController):
 
     def _bind_kernel_terms(self):
         """Group the arrays the step's two kernels read and write; all are updated in place."""
-        self._guard_active = False
         self._prediction = (self.p_free, self.i_bar, self.drift, self.weighted_h)
         self._buffers = (self._free, self._free_error, self.q_vector)
         self._torque_limits = (self.torque_min, self.torque_max)
@@ -142,6 +141,7 @@ class IncrementalMPC(AttitudeController):
         self.prev_input = None   # v[k-1] or U[k-1]
         self.plan = np.zeros(self.n_dv)
         self._yaw_unwrapped = None
+        self._guard_active = False  # FLMPC's theta guard, set by each step's _linearize
 
     def step(self, state, reference):
         start = time.perf_counter()

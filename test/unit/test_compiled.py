@@ -23,7 +23,8 @@ from flmpc_ros.controllers.mpc import FLMPC
 from flmpc_ros.controllers.qp import gather_kernel, solution_kernel
 from flmpc_ros.feedback import FeedbackLinearization, fl_maps_kernel
 from flmpc_ros.model import (
-    affine_model_kernel, body_rates, dynamics_coefficients, state_derivative, state_jacobians)
+    affine_model_kernel, body_rates, dynamics_coefficients, QuadrotorPlant, state_derivative,
+    state_jacobians)
 import numpy as np
 import pytest
 from scipy.linalg import expm
@@ -344,7 +345,6 @@ def test_warmed_up_controller_steps_like_a_fresh_one():
 
 def _controller_mid_run(name, overrides, steps=15):
     """Return a controller after ``steps`` case-2 steps on the plant, and the next state."""
-    from flmpc_ros.model import QuadrotorPlant
     settings = load_controller_settings(overrides={'controller_type': name, **overrides})
     controller, plant = make_controller(name, settings, PARAMS), QuadrotorPlant(PARAMS)
     reference = np.array([0.2, 0.8, 1.3])
