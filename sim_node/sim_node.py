@@ -10,6 +10,10 @@ Real-time mode (``lockstep`` false): a steady-clock timer at ``state_rate_hz`` i
 the plant in fixed steps of 1/``rate_hz`` up to the wall time elapsed since the start,
 holding the latest torque command, and publishes the state. When it falls behind by more
 than ``MAX_CATCH_UP_S`` it drops the excess (counted, logged) instead of spiralling.
+With ``realtime_wait_subscribers`` > 0 the run is held (nothing published, time not
+advancing) until that many state readers and a torque publisher are matched, then
+``START_SETTLE_S`` more: the other nodes' start-up and discovery would otherwise
+delay the loop's first periods.
 
 Lockstep mode (``lockstep`` true; the node owns /clock, as crazyswarm2's crazyflie_sim
 does): for t = k * ``control_period_s`` it publishes /clock = t; with
@@ -81,7 +85,7 @@ WORLD_FRAME_ID = 'map'
 MAX_CATCH_UP_S = 0.05      # real time: at most this much plant time per tick
 POLL_PERIOD_S = 0.02       # lockstep: how often the start gate and timeouts are checked
 SETPOINT_RESEND_S = 0.1    # lockstep: /clock is repeated this often while no setpoint came
-START_SETTLE_S = 0.5       # lockstep: wait this long after the start gate opened
+START_SETTLE_S = 0.5       # wait this long after the start gate opened (both modes)
 ACK_TIMEOUT_S = 1.0        # how long the last messages may take to be acknowledged
 LOG_THROTTLE_S = 5.0
 NS_PER_S = 1_000_000_000
@@ -130,7 +134,8 @@ SIM_SCHEMA = (
               0, 100),
     ParamSpec('realtime_wait_subscribers', 'int', '-',
               'real time: hold the run (nothing published, time not advancing) until '
-              'state/imu has this many matched subscribers and command/torque a publisher',
+              'state/imu has this many matched subscribers and command/torque a publisher '
+              '(then 0.5 s more)',
               0, 100),
     ParamSpec('max_sim_time_s', 'float', 's',
               'stop (exit code 0) at this plant time; 0 = run forever', 0.0, 1e7),
@@ -307,6 +312,7 @@ class SimNode(Node):
         self._restart_wall_time()
         self._held = not self.settings['lockstep'] and \
             self.settings['realtime_wait_subscribers'] > 0
+        self._settle_until = None  # real time: when the held start ends, once matched
 
     def _restart_wall_time(self):
         self._wall_start = time.monotonic()
@@ -379,12 +385,17 @@ class SimNode(Node):
         """Real time: True once the controller and the recorders are matched (or not asked)."""
         if self._held:
             wanted = self.settings['realtime_wait_subscribers']
-            if self._pubs[topics.STATE_IMU].get_subscription_count() < wanted or \
-                    self._command_sub.get_publisher_count() < 1:
+            if self._settle_until is None:
+                if self._pubs[topics.STATE_IMU].get_subscription_count() < wanted or \
+                        self._command_sub.get_publisher_count() < 1:
+                    return False
+                # as in lockstep: the others' discovery and start-up are still under way
+                self._settle_until = time.monotonic() + START_SETTLE_S
+            if time.monotonic() < self._settle_until:
                 return False
             self._held = False
             self.get_logger().info(f'{wanted} state subscriber(s) and a torque publisher '
-                                   'matched: t = 0 starts now')
+                                   f'matched {START_SETTLE_S:g} s ago: t = 0 starts now')
         return True
 
     def _on_tick(self):

@@ -40,6 +40,9 @@ def _warm_up(controller: AttitudeController):
     hover, tilted = np.zeros(6), np.array([0.1, -0.1, 0.2, 0.3, -0.2, 0.1])
     controller.step(hover, np.zeros(3))
     controller.step(tilted, np.array([0.2, 0.1, -0.3]))
+    relaxed = getattr(controller, 'relaxed', None)  # the infeasible-QP fallback's twin
+    if relaxed is not None:
+        _warm_up(relaxed)
 
 
 __all__ = ['AttitudeController', 'StepInfo', 'make_controller']

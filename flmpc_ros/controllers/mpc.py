@@ -24,6 +24,7 @@ from scipy.linalg import expm
 from .base import AttitudeController, StepInfo
 from .kernels import box_qp_kernel, condense_kernel, flmpc_qp_kernel, step_outputs_kernel
 from .qp import DenseActiveSetQP, INFINITY, osqp_settings, PersistentQP, QPResult
+from ..config import Settings
 from ..feedback import FeedbackLinearization
 from ..model import affine_model_kernel, dynamics_coefficients
 from ..prediction import hover_linearization, incremental_prediction
@@ -133,6 +134,22 @@ class IncrementalMPC(AttitudeController):
         # active constraints: the rows at a bound, not the slacks' s >= 0
         self._counted_rows = self.n_rows - 3 if self.soft else self.n_rows
         self._no_duals = np.zeros(self.n_rows)  # a failed solve: none counted
+        self.relaxed = self._relaxed_twin()
+
+    def _relaxed_twin(self):
+        """
+        Build the same controller with soft rate bounds, the fallback's first resort.
+
+        Built now, not at the first failure, so that a failing step does not also pay
+        for a construction. None when the bounds are soft already.
+        """
+        if self.soft:
+            return None
+        if isinstance(self.settings, Settings):
+            settings = self.settings.replace(rate_constraint='soft')
+        else:
+            settings = {**self.settings, 'rate_constraint': 'soft'}
+        return type(self)(settings, self.quad)
 
     # ----- the step -----------------------------------------------------------------------
 
@@ -160,6 +177,9 @@ class IncrementalMPC(AttitudeController):
             result = QPResult(None, None, 'QP data out of range', False, 0, 0.0)
         if result.ok:
             plan, status = result.x[:self.n_dv], result.status
+        elif data_sane and self.relaxed is not None:
+            self.failures += 1
+            return self._solve_relaxed(x, ref, result, start)
         else:
             self.failures += 1
             plan = self.shifted_plan()
@@ -183,6 +203,32 @@ class IncrementalMPC(AttitudeController):
             self.prev_state, self.plan = current, plan
         else:
             self.reset()  # the memory is unusable: start afresh from the next state
+        info.solve_time_s = time.perf_counter() - start
+        return torque, info
+
+    def _solve_relaxed(self, x, ref, failed: QPResult, start: float):
+        """
+        Answer a failed hard-bound QP with the soft-bound twin, from this step's memory.
+
+        A state already outside the rate bounds (a gust, a delayed loop overshooting)
+        makes the hard QP infeasible at every step until the rates are back, and the
+        shifted previous plan alone would keep pushing the way it pushed. The exact
+        penalty brings the rates back within the bounds as fast as the torque allows,
+        and equals the hard solution wherever that exists. Only if the twin fails as
+        well does the shifted plan apply (the twin's own fallback).
+        """
+        twin = self.relaxed
+        # x and ref are prepared (yaw unwrapped): the twin's _prepare leaves them as they are
+        twin._yaw_unwrapped = self._yaw_unwrapped
+        twin.prev_state, twin.prev_input, twin.plan = self.prev_state, self.prev_input, self.plan
+        torque, info = twin.step(x, ref)
+        self.prev_state, self.prev_input, self.plan = twin.prev_state, twin.prev_input, twin.plan
+        if self.prev_state is None:  # the twin reset its memory
+            self.reset()
+        info.status = f'fallback: soft rate bounds, {info.status} ({failed.status})'
+        info.fallback_used = True
+        info.qp_time_s += failed.solve_time_s
+        info.iterations += failed.iterations
         info.solve_time_s = time.perf_counter() - start
         return torque, info
 

@@ -242,12 +242,55 @@ def test_solver_failure_falls_back_and_recovers(name):
     assert not info.fallback_used and controller.failures == 20
 
 
-def test_hard_rate_bounds_infeasible_state_falls_back():
-    """A state far outside hard rate bounds makes the QP infeasible; the fallback holds."""
-    controller = build('flmpc', rate_constraint='hard')
-    torque, info = controller.step([0, 0, 0, 8.0, -8.0, 8.0], CASE2)
-    assert info.fallback_used and 'fallback' in info.status
-    assert np.all(np.isfinite(torque)) and controller.failures == 1
+@pytest.mark.parametrize('solver, infeasible, tolerance', [
+    ('daqp', 'daqp exit -1', 1e-9), ('osqp', 'primal infeasible', 1e-5)])
+@pytest.mark.parametrize('name', ['flmpc', 'lmpc', 'ampc'])
+def test_hard_rate_bounds_infeasible_state_is_answered_by_soft_bounds(
+        name, solver, infeasible, tolerance):
+    """
+    Rates of 8 rad/s against hard bounds of 1.5: the QP is infeasible, the fallback is soft.
+
+    The reference is a controller built with soft rate bounds: its first torque, which
+    brakes every axis at the torque bound.
+    """
+    state = [0, 0, 0, 8.0, -8.0, 8.0]
+    hard = build(name, solver=solver, rate_constraint='hard')
+    torque, info = hard.step(state, CASE2)
+    assert info.fallback_used and 'soft rate bounds' in info.status
+    assert infeasible in info.status and hard.failures == 1
+    soft_torque, soft_info = build(name, solver=solver, rate_constraint='soft').step(
+        state, CASE2)
+    assert not soft_info.fallback_used
+    np.testing.assert_allclose(torque, soft_torque, atol=tolerance)
+    np.testing.assert_allclose(torque, [-1.0, 1.0, -1.0], atol=tolerance)
+
+
+@pytest.mark.parametrize('name', ['flmpc', 'lmpc', 'ampc'])
+def test_a_rate_kick_beyond_hard_bounds_is_recovered_like_soft_bounds(name):
+    """
+    A pitch-rate kick of 4 rad/s: hard bounds recover through the soft fallback.
+
+    Before, the shifted previous plan kept pushing and the vehicle was lost (every step
+    failed). The reference is a controller with soft rate bounds run beside it on its
+    own plant: where the hard QP is feasible the exact penalty gives its solution, where
+    it is not the fallback is the soft QP, so the two closed loops agree.
+    """
+    kick = [0.0, 0.0, 0.0, 0.0, 4.0, 0.0]
+    hard, soft = build(name), build(name, rate_constraint='soft')
+    plants = QuadrotorPlant(QUAD, kick), QuadrotorPlant(QUAD, kick)
+    fallbacks = []
+    for _ in range(300):
+        torques = []
+        for controller, plant in zip((hard, soft), plants):
+            torque, info = controller.step(plant.state, CASE2)
+            plant.step(torque, 0.01)
+            torques.append(torque)
+        fallbacks.append(info.fallback_used)  # the soft one's: never
+        np.testing.assert_allclose(torques[0], torques[1], atol=1e-6)
+    assert 0 < hard.failures < 10 and not any(fallbacks)
+    np.testing.assert_allclose(plants[0].state, plants[1].state, atol=1e-6)
+    assert np.all(np.abs(plants[0].state[3:]) <= 1.5)
+    assert abs(plants[0].state[1] - CASE2[1]) < 0.01  # pitch settled (roll/yaw: LMPC slower)
 
 
 def test_yaw_is_tracked_the_short_way_across_pi():

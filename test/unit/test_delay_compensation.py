@@ -36,10 +36,14 @@ def test_predict_state_over_zero_is_a_copy():
 
 
 def delayed_loop(compensate: bool, delay_steps: int = 10, sub_dt: float = 0.001):
-    """Case 2 where each torque acts ``delay_steps`` ms after its state was measured."""
+    """
+    Case 2 where each torque acts ``delay_steps`` ms after its state was measured.
+
+    Return the final state, the controller's failed QPs and the largest body rate seen.
+    """
     controller = make_controller('flmpc', load_controller_settings(), QUAD)
     plant = QuadrotorPlant(QUAD)
-    acting = np.zeros(3)
+    acting, fastest = np.zeros(3), 0.0
     for _ in range(500):
         x = plant.state
         if compensate:
@@ -49,17 +53,24 @@ def delayed_loop(compensate: bool, delay_steps: int = 10, sub_dt: float = 0.001)
             if j == delay_steps:
                 acting = torque
             plant.step(acting, sub_dt)
+            fastest = max(fastest, np.max(np.abs(plant.state[3:])))
         if delay_steps >= 10:
             acting = torque
-    return plant.state
+    return plant.state, controller.failures, fastest
 
 
 @pytest.mark.parametrize('compensate', [False, True])
 def test_one_period_delay_needs_compensation(compensate):
-    """With a full-period delay FLMPC diverges unless the state is predicted over it."""
-    final = delayed_loop(compensate)
-    error = np.max(np.abs(final[:3] - CASE2))
+    """
+    With a full-period delay FLMPC overshoots its rate bounds unless the state is predicted.
+
+    Uncompensated, the rates pass the 1.5 rad/s bound by more than half and the hard QP
+    is infeasible on many steps; the soft-bound fallback brings the loop back (before it
+    existed, this loop diverged). Predicted over the delay, the bounds hold.
+    """
+    final, failures, fastest = delayed_loop(compensate)
+    assert np.max(np.abs(final[:3] - CASE2)) < 0.01
     if compensate:
-        assert error < 0.01
+        assert failures == 0 and fastest < 1.5 * 1.01
     else:
-        assert error > 1.0
+        assert failures > 10 and fastest > 1.5 * 1.5
