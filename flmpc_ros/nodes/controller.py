@@ -24,7 +24,9 @@ Behaviour in brief:
 - The torque is published first, then the attitude and rate targets. The latency
   in the diagnostics runs from the middleware's receipt of the state message to the
   return of the torque publish, on the system clock (in timer mode it includes the
-  wait for the tick).
+  wait for the tick). It is taken once per state: a timer step on a state already
+  answered (the state stream slower than the loop, or stopped) counts in
+  ``states_reused`` instead, or its age would pass for latency.
 - Malformed inputs are dropped and counted per reason; nothing non-finite is
   ever published.
 - Parameter changes are validated as a whole set and applied without restart
@@ -104,6 +106,7 @@ class Latest:
     stamp: TimeMsg
     received: Time
     receipt_ns: int = 0  # middleware receipt, system clock (latency statistics)
+    answered: bool = False  # a torque for it went out (timer mode may answer it again)
 
 
 class StepStats:
@@ -123,6 +126,7 @@ class StepStats:
         self.compensation_skipped = 0
         self.publish_stalls = 0          # publish calls that blocked the loop longer than Ts
         self.publish_stall_max_s = 0.0
+        self.states_reused = 0           # timer mode: steps on a state answered before
 
     def record_step(self, info):
         """Count one controller step and its solve time."""
@@ -475,7 +479,11 @@ class ControllerNode(Node):
             self._publish_safe('non-finite output', stamp)
             return
         self._publish_torque(torque_flu, stamp)
-        self._stats.record_latency((time.time_ns() - state.receipt_ns) * 1e-9)
+        if state.answered:  # its latency was taken at the first answer; this is its age
+            self._stats.states_reused += 1
+        else:
+            state.answered = True
+            self._stats.record_latency((time.time_ns() - state.receipt_ns) * 1e-9)
         attitude = frames.core_euler_to_ros_quaternion(info.predicted_attitude)
         rates_flu = frames.body_frd_to_flu(info.predicted_rates)
         if not (np.all(np.isfinite(attitude)) and np.all(np.isfinite(rates_flu))):
@@ -623,6 +631,7 @@ class ControllerNode(Node):
             **{f'latency_ms_{key}': f'{value:.4f}'
                for key, value in stats.latency_summary().items()},
             'statistics_samples': len(stats.latency_ms),
+            'states_reused': stats.states_reused,
             'last_status': stats.last_status,
             'solver_failures': self._failures_before + self._controller.failures,
             'rejected_inputs': sum(stats.rejected.values()),

@@ -41,7 +41,8 @@ DIAGNOSTIC_KEYS = (
     'controller_type', 'steps', 'solve_ms_mean', 'solve_ms_p50', 'solve_ms_p99',
     'solve_ms_max', 'last_status', 'solver_failures', 'rejected_inputs', 'state_age_s',
     'safe_output_count', 'latency_ms_p50', 'latency_ms_p99', 'latency_ms_max',
-    'statistics_samples', 'delay_compensation_skipped', 'publish_stalls', 'publish_stall_max_s')
+    'statistics_samples', 'states_reused', 'delay_compensation_skipped', 'publish_stalls',
+    'publish_stall_max_s')
 AT_REST = (0.0, 0.0, 0.0)
 
 
@@ -251,6 +252,41 @@ def test_latency_statistics_are_bounded_by_the_round_trip(ros_processes, ros_cli
         <= float(values['latency_ms_max'])
     refused = s.ros.set_parameters('/controller', {'statistics_window': 5})
     assert not refused[0].successful and 'statistics_window' in refused[0].reason
+
+
+def test_timer_steps_on_one_state_take_its_latency_once(ros_processes, ros_client_factory):
+    """
+    A state, then none: every tick answers it again, but its latency is taken once.
+
+    The reference is this test's own count of the commands that carry the stamps of the
+    states it sent: one latency sample per state answered, every further answer counted
+    in states_reused (the later answers' ages, up to 0.5 s, would pass for latency).
+    """
+    s = Session(ros_processes, ros_client_factory, 134, loop_mode='timer',
+                state_timeout_s=1.0)
+    state_pub = s.publisher(topics.STATE_IMU, Imu)
+    sent = set()
+
+    def answers():
+        return [c for c in s.commands if stamp_ns(c.header.stamp) in sent]
+
+    for _ in range(50):  # until the node hears one (discovery)
+        msg = imu_msg(s.ros)
+        sent.add(stamp_ns(msg.header.stamp))
+        state_pub.publish(msg)
+        if s.ros.spin_until(answers, 0.2):
+            break
+    s.ros.spin_for(0.5)
+    before = len(answers())
+    assert before >= 10, before
+    values = status_values(wait_for_status(
+        s.ros, s.reports, lambda st: int(status_values(st)['statistics_samples'])
+        + int(status_values(st)['states_reused']) >= before))
+    after = answers()
+    answered = len({stamp_ns(c.header.stamp) for c in after})
+    assert int(values['statistics_samples']) == answered, (values, answered)
+    assert before <= answered + int(values['states_reused']) <= len(after), values
+    assert float(values['latency_ms_max']) < 200.0, values
 
 
 def test_parameters_update_refuse_and_file_equals_defaults(ros_processes, ros_client_factory):
