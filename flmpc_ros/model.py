@@ -310,6 +310,49 @@ def predict_state(params: QuadrotorParams, x, torque, horizon_s: float) -> np.nd
     return QuadrotorPlant(params, x, max_substep=PREDICTION_MAX_SUBSTEP_S).step(torque, horizon_s)
 
 
+def predict_state_through(params: QuadrotorParams, x, schedule, horizon_s: float) -> np.ndarray:
+    """
+    Return the state ``horizon_s`` ahead of ``x``, each torque of ``schedule`` held in turn.
+
+    ``schedule``: (offset_s, torque) pairs in time order, offsets from the time of ``x``;
+    each torque acts from its offset until the next one's, the first from the start
+    whatever its offset. This is delay compensation with the inputs that were really
+    in effect: a state older than one period was followed by more than one command.
+    """
+    if len(schedule) == 0:
+        raise ValueError('schedule needs at least one (offset_s, torque) pair')
+    offsets = [float(offset) for offset, _ in schedule]
+    if any(later < earlier for earlier, later in zip(offsets, offsets[1:])):
+        raise ValueError(f'schedule offsets must not decrease, got {offsets}')
+    state, elapsed = np.asarray(x, dtype=float).copy(), 0.0
+    for index, (_, torque) in enumerate(schedule):
+        until = offsets[index + 1] if index + 1 < len(offsets) else horizon_s
+        until = min(until, horizon_s)
+        if until > elapsed:
+            state = predict_state(params, state, torque, until - elapsed)
+            elapsed = until
+    return state
+
+
+def torques_in_effect(sent, since_ns: int, delay_ns: int = 0) -> list:
+    """
+    Return the schedule for ``predict_state_through`` from torques sent at known times.
+
+    ``sent``: (time_ns, torque) pairs in time order; each torque acts ``delay_ns`` after
+    it was sent. The first pair is the torque in effect at ``since_ns`` (zero if none
+    was sent before), then every later one with its offset in seconds. A state older
+    than a control period was followed by more than one command: holding only the last
+    one over the state's whole age lost the vehicle at ages of 5-25 ms (README).
+    """
+    later = []
+    for sent_ns, torque in reversed(sent):
+        offset_s = (sent_ns + delay_ns - since_ns) * 1e-9
+        if offset_s <= 0.0:
+            return [(0.0, torque)] + later[::-1]
+        later.append((offset_s, torque))
+    return [(0.0, np.zeros(INPUT_SIZE))] + later[::-1]
+
+
 def state_jacobians(x: np.ndarray, params: QuadrotorParams):
     """Analytic A = df/dx and B = df/dU of eq. 5 at state x (B does not depend on U)."""
     augmented = np.zeros((STATE_SIZE, STATE_SIZE + INPUT_SIZE + 1))

@@ -59,9 +59,10 @@ from ..config import (
     CONTROLLER_SCHEMA, load_controller_settings, load_node_defaults, load_quadrotor_params,
     ParamSpec, Settings)
 from ..controllers import make_controller
-from ..model import predict_state
+from ..model import predict_state_through, torques_in_effect
 
 NODE_NAME = 'controller'
+COMMAND_HISTORY = 256  # torques kept for delay compensation (a 0.1 s window at 1 kHz fits)
 NS_PER_S = 1_000_000_000
 BODY_FRAME = 'base_link'
 WORLD_FRAME = 'map'
@@ -87,7 +88,8 @@ NODE_SCHEMA = (
     ParamSpec('diagnostics_period_s', 'float', 's', 'period of the /diagnostics report',
               0.0, 60.0, low_open=True),
     ParamSpec('delay_compensation', 'bool', '-',
-              'predict the state from its stamp to when the torque acts (model, last torque)'),
+              'predict the state from its stamp to when the torque acts (model, with the '
+              'torques sent since)'),
     ParamSpec('actuation_delay_s', 'float', 's',
               'extra delay after publishing until the torque acts (autopilot, ESCs)',
               0.0, 0.1),
@@ -214,7 +216,7 @@ class ControllerNode(Node):
         self._settings = load_controller_settings(overrides=controller_values)
         self._node_settings = Settings(NODE_SCHEMA, node_values)
         self._quad = load_quadrotor_params()
-        self._last_torque = np.zeros(3)
+        self._commands = deque(maxlen=COMMAND_HISTORY)  # (node clock ns, torque FRD) sent
         self._controller = self._build(self._settings)
         self._failures_before = 0  # solver failures of controllers replaced at runtime
         self._stats = StepStats(self._option('statistics_window'))
@@ -451,13 +453,16 @@ class ControllerNode(Node):
         measured = Time.from_msg(state.stamp, clock_type=self.get_clock().clock_type)
         if measured.nanoseconds == 0:  # unstamped: the receive time is the best we know
             measured = state.received
-        horizon = (self.get_clock().now() - measured).nanoseconds * 1e-9 \
-            + self._option('actuation_delay_s')
-        horizon = min(horizon, self._option('state_timeout_s') + self._option('actuation_delay_s'))
+        delay = self._option('actuation_delay_s')
+        horizon = (self.get_clock().now() - measured).nanoseconds * 1e-9 + delay
+        horizon = min(horizon, self._option('state_timeout_s') + delay)
         self._stats.last_compensation_s = horizon
+        # the torques sent since the state was measured, each from when it acts
+        schedule = torques_in_effect(self._commands, measured.nanoseconds,
+                                     int(round(delay * NS_PER_S)))
         try:
             with np.errstate(all='ignore'):
-                predicted = predict_state(self._quad, state.value, self._last_torque, horizon)
+                predicted = predict_state_through(self._quad, state.value, schedule, horizon)
         except (ValueError, OverflowError):  # math.sin(inf) and the like
             predicted = None
         if predicted is None or not np.all(np.isfinite(predicted)):
@@ -500,7 +505,8 @@ class ControllerNode(Node):
         self._publish(self._rate_pub, rate)
 
     def _publish_torque(self, torque_flu, stamp: TimeMsg):
-        self._last_torque = frames.body_flu_to_frd(torque_flu)  # what acts over the next delay
+        self._commands.append(  # what acts over the next delay (safe zeros too)
+            (self.get_clock().now().nanoseconds, frames.body_flu_to_frd(torque_flu)))
         msg = WrenchStamped()
         msg.header.stamp, msg.header.frame_id = stamp, BODY_FRAME
         msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (
@@ -550,7 +556,6 @@ class ControllerNode(Node):
         # An incremental MPC would take the state change over the whole gap for one
         # period's, and build on an input that was not applied: zero torque was.
         self._controller.reset()
-        self._last_torque = np.zeros(3)
         held = (self.get_clock().now() - self._safe_since).nanoseconds / NS_PER_S
         self._safe_since = None
         self.get_logger().info(f'state fresh again: control resumed after {held:.3f} s safe')

@@ -122,25 +122,40 @@ def test_case2_over_dds_converges_like_in_process(case2_run, tmp_path):
     assert case2_run['info']['mode'] == 'lockstep'
 
 
+REALTIME_ATTEMPTS = 3
+
+
 def test_realtime_run_records_the_whole_scenario_and_converges(tmp_path):
     """
     Against wall time, sim_node starts t = 0 only once controller and recorder are matched.
 
-    Before that gate, DDS discovery (seconds) ate the start of the scenario. Settling must
-    stay within 20 % of the in-process run; real-time delays may cost a few samples above
-    the rate bound, so violations are not asserted here.
+    Before that gate, DDS discovery (seconds) ate the start of the scenario. Every run
+    must record the whole scenario and converge. Settling must stay within 20 % of the
+    in-process run in a run that kept real time: one where sim_node dropped plant steps
+    (it fell behind the wall clock, a starved machine, counted in dropped_steps) is not
+    a real-time run, and another is made, up to REALTIME_ATTEMPTS. Real-time delays may
+    cost a few samples above the rate bound, so violations are not asserted here.
     """
-    run = run_closed_loop(tmp_path / 'rt', 154, '--realtime')
-    assert run['info']['mode'] == 'realtime'
-    t = run['trace']['t']
-    assert t[-1] - t[0] >= 0.95 * 5.0, (t[0], t[-1])
     reference = in_process(tmp_path / 'in_process', '--case', '2')
+    dropped = []
+    for attempt in range(REALTIME_ATTEMPTS):
+        run = run_closed_loop(tmp_path / f'rt{attempt}', 154, '--realtime')
+        assert run['info']['mode'] == 'realtime'
+        t = run['trace']['t']
+        assert t[-1] - t[0] >= 0.95 * 5.0, (t[0], t[-1])
+        final = run['trace']['state'][-1]
+        np.testing.assert_allclose(final[0:3], [0.2, 0.8, 1.3], atol=0.02)
+        dropped.append(run['info']['sim_node_counters']['dropped_steps'])
+        if dropped[-1] == 0:
+            break
+    else:
+        pytest.fail(f'sim_node could not keep real time in {REALTIME_ATTEMPTS} runs '
+                    f'(plant steps dropped: {dropped})')
     for axis in AXES:
         ours = run['metrics']['settling_time_s'][axis]
         theirs = reference['metrics']['settling_time_s'][axis]
-        assert ours is not None and ours == pytest.approx(theirs, rel=0.2), (axis, ours, theirs)
-    final = run['trace']['state'][-1]
-    np.testing.assert_allclose(final[0:3], [0.2, 0.8, 1.3], atol=0.02)
+        assert ours is not None and ours == pytest.approx(theirs, rel=0.2), \
+            (axis, ours, theirs, run['info']['controller_diagnostics'])
 
 
 def test_lockstep_repeats_bit_for_bit(case2_run, tmp_path):
