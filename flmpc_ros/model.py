@@ -324,14 +324,15 @@ def predict_state_through(params: QuadrotorParams, x, schedule, horizon_s: float
     offsets = [float(offset) for offset, _ in schedule]
     if any(later < earlier for earlier, later in zip(offsets, offsets[1:])):
         raise ValueError(f'schedule offsets must not decrease, got {offsets}')
-    state, elapsed = np.asarray(x, dtype=float).copy(), 0.0
+    if horizon_s <= 0.0:
+        return np.asarray(x, dtype=float).copy()
+    plant, elapsed = QuadrotorPlant(params, x, max_substep=PREDICTION_MAX_SUBSTEP_S), 0.0
     for index, (_, torque) in enumerate(schedule):
-        until = offsets[index + 1] if index + 1 < len(offsets) else horizon_s
-        until = min(until, horizon_s)
+        until = min(offsets[index + 1] if index + 1 < len(offsets) else horizon_s, horizon_s)
         if until > elapsed:
-            state = predict_state(params, state, torque, until - elapsed)
+            plant.step(torque, until - elapsed)
             elapsed = until
-    return state
+    return plant.state
 
 
 def torques_in_effect(sent, since_ns: int, delay_ns: int = 0) -> list:
