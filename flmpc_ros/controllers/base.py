@@ -18,7 +18,7 @@ class StepInfo:
     status: str = 'solved'             # solver status text ('solved', 'fallback: ...', 'n/a')
     iterations: int = 0                # solver iterations
     active_constraints: int = 0        # constraint rows at a bound
-    fallback_used: bool = False        # the step applied the defined fallback, not a QP solution
+    fallback_used: bool = False        # the QP failed: a fallback (soft-bound QP, shifted plan)
     guard_active: bool = False         # the theta guard changed M/N this step
     # (phi, theta, psi) at k+1
     predicted_attitude: np.ndarray = field(default_factory=lambda: np.zeros(3))
