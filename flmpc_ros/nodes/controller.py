@@ -505,8 +505,11 @@ class ControllerNode(Node):
         self._publish(self._rate_pub, rate)
 
     def _publish_torque(self, torque_flu, stamp: TimeMsg):
+        now_ns = self.get_clock().now().nanoseconds
+        if self._commands and now_ns < self._commands[-1][0]:
+            self._commands.clear()  # the clock jumped back (a sim reset): the times are void
         self._commands.append(  # what acts over the next delay (safe zeros too)
-            (self.get_clock().now().nanoseconds, frames.body_flu_to_frd(torque_flu)))
+            (now_ns, frames.body_flu_to_frd(torque_flu)))
         msg = WrenchStamped()
         msg.header.stamp, msg.header.frame_id = stamp, BODY_FRAME
         msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (

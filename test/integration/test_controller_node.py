@@ -24,6 +24,7 @@ from rclpy.time import Time
 from ros_helpers import executable, imu_msg, LEVEL_QUAT, read_log, ros_environment, stop
 from ros_helpers import ros_client_factory_fixture, ros_processes_fixture  # noqa: F401
 from ros_helpers import vector_msg
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 
 pytestmark = pytest.mark.integration
@@ -287,6 +288,50 @@ def test_timer_steps_on_one_state_take_its_latency_once(ros_processes, ros_clien
     assert int(values['statistics_samples']) == answered, (values, answered)
     assert before <= answered + int(values['states_reused']) <= len(after), values
     assert float(values['latency_ms_max']) < 200.0, values
+
+
+def test_sim_clock_jumping_back_does_not_upset_delay_compensation(
+        ros_processes, ros_client_factory):
+    """
+    On sim time, /clock jumping back (sim_node's reset) voids the torques' send times.
+
+    At t = 10 s one state is answered; /clock jumps to 0.5 s, a state there is answered;
+    then a state stamped 0.45 s is older than every command sent since the jump. Had the
+    send times before the jump been kept, its schedule would run 9.5 s, then 0.05 s, and
+    the prediction would be refused (counted in delay_compensation_skipped). The state
+    must instead be predicted, with every answer finite.
+    """
+    s = Session(ros_processes, ros_client_factory, 135, loop_mode='per_state',
+                use_sim_time=True, state_timeout_s=1.0)
+    clock_pub = s.ros.publisher(topics.CLOCK, Clock, topics.qos(topics.CLOCK))
+    state_pub = s.publisher(topics.STATE_IMU, Imu)
+
+    def at(seconds):
+        msg = Clock()
+        msg.clock = Time(nanoseconds=int(seconds * 1e9)).to_msg()
+        clock_pub.publish(msg)
+        s.ros.spin_for(0.2)  # the node's clock follows /clock
+
+    def answered(seconds):
+        stamp = int(seconds * 1e9)
+        for _ in range(20):  # DDS discovery: repeat until the node hears one
+            state_pub.publish(imu_msg(s.ros, rates_flu=(0.3, -0.2, 0.1), stamp_ns_value=stamp))
+            if s.ros.spin_until(lambda: any(stamp_ns(c.header.stamp) == stamp
+                                            for c in s.commands), 0.5):
+                return
+        pytest.fail(f'no command answered the state stamped {seconds} s\n{s.log()}')
+
+    at(10.0)
+    answered(10.0)
+    at(0.5)
+    answered(0.5)
+    answered(0.45)
+    for seconds in (0.7, 0.9, 1.1):  # the diagnostics timer runs on sim time too
+        at(seconds)
+    values = status_values(wait_for_status(
+        s.ros, s.reports, lambda st: int(status_values(st)['steps']) >= 3))
+    assert values['delay_compensation_skipped'] == '0', (values, s.log())
+    assert_all_finite_and_bounded(s.commands)
 
 
 def test_parameters_update_refuse_and_file_equals_defaults(ros_processes, ros_client_factory):
