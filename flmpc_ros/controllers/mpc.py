@@ -165,8 +165,8 @@ class IncrementalMPC(AttitudeController):
         x, ref = self._prepare(state, reference)
         current, desired = self._linearize(x, ref)
         first_step = self.prev_state is None
-        if first_step:  # the kernel sets v[k-1] as if zero torque had been applied
-            self.prev_state, self.prev_input = current.copy(), np.empty(3)
+        if first_step:  # as if one period of zero torque had led here; the kernel sets v[k-1]
+            self.prev_state, self.prev_input = self._state_before(current), np.empty(3)
         data_sane = self._write_qp(current, desired, first_step)
         if data_sane:
             self.qp.update(q=self.q_vector, lower=self.lower, upper=self.upper,
@@ -235,6 +235,26 @@ class IncrementalMPC(AttitudeController):
     def _hessian_update(self):
         return None  # constant unless the model is re-linearized
 
+    def _set_backward_step(self, ad, bd):
+        """Keep A_d^-1 and B_d: the state one period back under a known input."""
+        self._ad_inverse, self._bd = np.linalg.inv(ad), bd
+
+    def _state_before(self, current):
+        """
+        Return z[k-1] with z[k] = A_d z[k-1] + B_d v[k-1], v[k-1] that of zero torque.
+
+        The velocity form reads z[k] - z[k-1] - A_d (z[k-1] - z[k-2]) as the effect of a
+        disturbance. Taking z[k-1] = z[k] on a first step (the start, or a restart after
+        a state gap) claims one wherever the rates are not zero: against a plant that
+        follows the predictions (an autopilot tracking the attitude and rate targets)
+        that claim never went away, a lasting offset of up to 0.2 rad after a restart.
+        """
+        held = self._zero_torque_input(current)
+        return self._ad_inverse @ (current - self._bd @ held)
+
+    def _zero_torque_input(self, current):
+        return np.zeros(3)  # the input is the torque itself
+
     def shifted_plan(self):
         """Return the previous plan moved on by one step, with a zero last move."""
         shifted = np.empty(self.n_dv)
@@ -265,6 +285,7 @@ class FLMPC(IncrementalMPC):
         a, b = target_system(settings['fl_gains'])
         ad, bd = zoh(a, b, self.ts)
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
+        self._set_backward_step(ad, bd)
         self.tril = np.tril(np.ones((self.nc, self.nc)))
         # along the horizon: the states predicted by the last plan shifted by one step
         # H @ shifted_plan() = this @ plan; column-major, as the kernel reads it
@@ -281,6 +302,9 @@ class FLMPC(IncrementalMPC):
             input_mask = self.cumulative != 0
             rate_mask = self.h_rates.reshape(3 * self.np_, self.n_dv) != 0
         self._setup_solver(input_mask, rate_mask, matrices_change=self.exact)
+
+    def _zero_torque_input(self, current):
+        return self.fl.maps(current)[0]  # v = N + M U / I at U = 0 (as the kernel writes it)
 
     def _linearize(self, x, ref):
         z = self.fl.to_z(x)  # refuses what the guard mode refuses, with a ValueError
@@ -327,6 +351,7 @@ class LMPC(IncrementalMPC):
     def _build_model(self):
         ad, bd = zoh(*hover_linearization(self.quad.inertia), self.ts)
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
+        self._set_backward_step(ad, bd)
         c_rate = self.h_rates.reshape(3 * self.np_, self.n_dv)
         self._fill(self.cumulative, c_rate)
         self._setup_solver(self.cumulative != 0, c_rate != 0, matrices_change=False)
@@ -368,6 +393,7 @@ class AMPC(LMPC):
         self._zero_torque = np.zeros(3)
         ad, bd = zoh(*hover_linearization(self.quad.inertia), self.ts)
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
+        self._set_backward_step(ad, bd)  # unused: no velocity-form term (next line)
         # the affine model's prediction is absolute: no velocity-form term, a drift instead
         self.p_free = np.zeros_like(self.p_free)
         # H and H' Q_bar are updated in place every step (see condense_kernel)

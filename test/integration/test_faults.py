@@ -193,8 +193,11 @@ def fuzz_message(ros, rng, kind, now_ns):
 def test_state_fuzzing_10000_messages_counted_and_torque_bounded(
         ros_processes, ros_client_factory):
     rng = np.random.default_rng(180)
+    # state_timeout_s 0.5: a valid state stamped now that reaches the node 0.1 s later (a
+    # stall of a loaded machine) would be refused as stale and miscounted; the stale kind
+    # here is 1 s old or more, so the counts asserted do not depend on the timeout
     c = Controller(ros_processes, ros_client_factory, 180, loop_mode='per_state',
-                   reliable_state=True)
+                   reliable_state=True, state_timeout_s=0.5)
     pub = c.state_publisher(KEEP_ALL)
     c.setpoint((0.2, -0.1, 0.3))
     kinds = MALFORMED + VALID

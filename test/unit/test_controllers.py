@@ -293,6 +293,49 @@ def test_a_rate_kick_beyond_hard_bounds_is_recovered_like_soft_bounds(name):
     assert abs(plants[0].state[1] - CASE2[1]) < 0.01  # pitch settled (roll/yaw: LMPC slower)
 
 
+def follow_predictions(controller, reset_at=(), steps=300, reference=(0.3, 0.2, 0.0)):
+    """
+    Run a plant that takes the predicted attitude and rates; return the final error.
+
+    An autopilot tracking the attitude and rate targets does that (the bridge's
+    end-to-end peer). ``reset_at``: steps before which the controller is restarted.
+    """
+    x = np.zeros(6)
+    for k in range(steps):
+        if k in reset_at:
+            controller.reset()  # what the node does when the state returns after a gap
+        _, info = controller.step(x, reference)
+        x = np.concatenate((info.predicted_attitude, info.predicted_rates))
+    return np.max(np.abs(x[:3] - np.asarray(reference)))
+
+
+@pytest.mark.parametrize('name', ['flmpc', 'lmpc'])
+@pytest.mark.parametrize('reset_at', [(5,), (10,), (20,), (10, 20, 30)])
+def test_a_restart_mid_manoeuvre_leaves_no_offset(name, reset_at):
+    """
+    A restart while the rates are not zero: the loop still converges, as without one.
+
+    Before, a first step took z[k-1] = z[k], which the velocity form reads as a
+    disturbance wherever the rates are not zero; a plant that follows the predictions
+    kept it for good (FLMPC: offsets of 0.20, 0.16, 0.08 and 0.17 rad for these resets).
+    The reference is the same loop without a restart.
+    """
+    assert follow_predictions(build(name)) < 1e-3
+    assert follow_predictions(build(name), reset_at) < 1e-3
+
+
+@pytest.mark.parametrize('name', ['flmpc', 'lmpc'])
+def test_first_step_takes_the_state_one_zero_torque_period_back(name):
+    """z[k-1] on a first step satisfies the model: A_d z[k-1] + B_d v_zero-torque = z[k]."""
+    controller = build(name)
+    state = np.array([0.2, -0.3, 0.4, 1.1, -0.7, 0.5])
+    current, _ = controller._linearize(*controller._prepare(state, CASE2))
+    before = controller._state_before(current)
+    held = controller._zero_torque_input(current)
+    np.testing.assert_allclose(np.linalg.inv(controller._ad_inverse) @ before
+                               + controller._bd @ held, current, atol=1e-12)
+
+
 def test_yaw_is_tracked_the_short_way_across_pi():
     """
     A yaw reference of -3.0 from yaw +3.0 is reached by turning +0.28 rad, not -6 rad.
