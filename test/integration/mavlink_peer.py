@@ -43,7 +43,12 @@ AUTOPILOT_IDS = {'px4': mavlink.MAV_AUTOPILOT_PX4,
 # heartbeat custom_mode of the mode an offboard controller needs
 OFFBOARD_CUSTOM_MODE = {'px4': 6 << 16, 'ardupilot': 4}  # PX4 OFFBOARD, Copter GUIDED
 SIGNING_EPOCH = 1420070400  # MAVLink 2 signing timestamps count from 2015-01-01
-LOCKSTEP_KEEPALIVE_S = 0.05
+# Lockstep: the state is repeated this long after the last one. A repeat looks like a new
+# state to the controller, which steps again as if a period had passed with the plant at
+# rest; this plant takes the predictions, so that error stays (0.05 s: 1 run in ~16 on a
+# loaded machine ended 0.06-0.17 rad off). Longer than the controller's 0.1 s state
+# timeout, a repeat comes only after its watchdog has restarted it.
+LOCKSTEP_KEEPALIVE_S = 0.3
 
 
 def signing_timestamp() -> int:
