@@ -249,8 +249,9 @@ class IncrementalMPC(AttitudeController):
         follows the predictions (an autopilot tracking the attitude and rate targets)
         that claim never went away, a lasting offset of up to 0.2 rad after a restart.
         """
-        held = self._zero_torque_input(current)
-        return self._ad_inverse @ (current - self._bd @ held)
+        with np.errstate(all='ignore'):  # an absurd state: the kernel's data check refuses it
+            held = self._zero_torque_input(current)
+            return self._ad_inverse @ (current - self._bd @ held)
 
     def _zero_torque_input(self, current):
         return np.zeros(3)  # the input is the torque itself
