@@ -305,9 +305,7 @@ def predict_state(params: QuadrotorParams, x, torque, horizon_s: float) -> np.nd
     acts later still; predicting the state over that delay with the plant model is
     what keeps a controller tuned at Ts stable when the delay nears Ts.
     """
-    if horizon_s <= 0.0:
-        return np.asarray(x, dtype=float).copy()
-    return QuadrotorPlant(params, x, max_substep=PREDICTION_MAX_SUBSTEP_S).step(torque, horizon_s)
+    return predict_state_through(params, x, [(0.0, torque)], horizon_s)
 
 
 def predict_state_through(params: QuadrotorParams, x, schedule, horizon_s: float) -> np.ndarray:

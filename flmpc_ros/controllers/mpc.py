@@ -24,7 +24,6 @@ from scipy.linalg import expm
 from .base import AttitudeController, StepInfo
 from .kernels import box_qp_kernel, condense_kernel, flmpc_qp_kernel, step_outputs_kernel
 from .qp import DenseActiveSetQP, INFINITY, osqp_settings, PersistentQP, QPResult
-from ..config import Settings
 from ..feedback import FeedbackLinearization
 from ..model import affine_model_kernel, dynamics_coefficients
 from ..prediction import hover_linearization, incremental_prediction
@@ -145,11 +144,7 @@ class IncrementalMPC(AttitudeController):
         """
         if self.soft:
             return None
-        if isinstance(self.settings, Settings):
-            settings = self.settings.replace(rate_constraint='soft')
-        else:
-            settings = {**self.settings, 'rate_constraint': 'soft'}
-        return type(self)(settings, self.quad)
+        return type(self)(self.settings.replace(rate_constraint='soft'), self.quad)
 
     # ----- the step -----------------------------------------------------------------------
 
