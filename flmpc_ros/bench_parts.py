@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 
+from . import bench_bounds
 from .bench import build, recorded_states
 from .compiled import kernel
 from .config import load_controller_settings, load_quadrotor_params
@@ -60,11 +61,49 @@ def main(argv=None) -> int:
         states, references = states[:20], references[:20]
     report = {name: time_pieces(build(name, settings, quad), states, references)
               for name in CONTROLLERS}
+    report['bounds'] = measure_bounds(settings, quad, states, references, report)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / 'parts.json').write_text(json.dumps(report, indent=2))
     print(format_parts(report))
+    print(format_bounds(report['bounds']))
     return 0
+
+
+def measure_bounds(settings, quad, states, references, parts):
+    """
+    Measure the best step of FLMPC exact and AMPC (DAQP): see ``bench_bounds``.
+
+    Each best step is the least Python step + today's compiled arithmetic (``parts``;
+    AMPC's re-linearisation too) + the solve by DAQP's C entry; AMPC's is given once
+    with scipy's expm (as today) and once with an expm that costs nothing.
+    """
+    limit = settings['daqp.iter_limit']
+    bounds = {'least python step': bench_bounds.least_step_time(states, references)}
+    for name in ('flmpc_exact', 'ampc'):
+        recorded = bench_bounds.recorded_qps(build(name, settings, quad), states, references)
+        bounds[name] = bench_bounds.solve_floors(recorded, limit)
+        bounds[name]['arithmetic'] = compiled_arithmetic(parts[name])
+    linearisation = bench_bounds.ampc_linearisation(build('ampc', settings, quad), states,
+                                                    references, _kernel_and_call)
+    bounds['ampc'].update(linearisation)
+    bounds['ampc']['arithmetic'] += sum(linearisation[name]
+                                        for name in bench_bounds.AMPC_KERNELS)
+    if 'c entry' not in bounds['flmpc_exact']:
+        return bounds
+    least = bounds['least python step']
+    flmpc = bench_bounds.best_case(least, bounds['flmpc_exact']['arithmetic'],
+                                   bounds['flmpc_exact']['c entry'])
+    ampc = bench_bounds.best_case(least, bounds['ampc']['arithmetic'], bounds['ampc']['c entry'])
+    bounds['best step'] = {'flmpc_exact': flmpc, 'ampc, no expm': ampc,
+                           'ampc, scipy expm': ampc + linearisation['expm']}
+    return bounds
+
+
+def compiled_arithmetic(parts) -> float:
+    """Return the compiled arithmetic of a step's kernels (us): each alone, less its call."""
+    return sum(max(parts[f'{piece}: alone'] - parts[f'{piece}: call cost'], 0.0)
+               for piece in KERNELS)
 
 
 def time_pieces(controller, states, references):
@@ -151,6 +190,8 @@ def format_parts(report) -> str:
     lines = ['median per case-2 step (us); the kernels split into the cost of the call and '
              'the compiled arithmetic']
     for name, parts in report.items():
+        if name not in CONTROLLERS:
+            continue
         lines.append(f'  {name}: step {parts["step"]:.1f} (solver\'s own time '
                      f'{parts["solver own"]:.1f})')
         arithmetic = 0.0
@@ -168,3 +209,37 @@ def format_parts(report) -> str:
         lines.append(f'    step / solver {parts["step"] / solver:.2f}; with no Python, '
                      f'(solver + arithmetic) / solver = {(solver + arithmetic) / solver:.2f}')
     return '\n'.join(lines)
+
+
+def format_bounds(bounds) -> str:
+    """Format the best steps and their ratios, the two speed targets' bounds."""
+    lines = ['the best step (us; bench_bounds): the least Python step '
+             f"{bounds['least python step']:.1f} + today's compiled arithmetic + the solve "
+             "by DAQP's C entry"]
+    for name in ('flmpc_exact', 'ampc'):
+        floors = bounds[name]
+        text = (f'  {name}: DAQP solve, its Python wrapper {floors["wrapper"]:.1f}, '
+                f'arithmetic {floors["arithmetic"]:.1f}')
+        if 'c entry' in floors:
+            text += (f", C entry {floors['c entry']:.1f} (x as the wrapper's to "
+                     f"{floors['c entry vs wrapper, largest |dx|']:.0e})")
+        else:
+            text += f'; C entry not measured: {floors["c entry unavailable"]}'
+        lines.append(text)
+    ampc = bounds['ampc']
+    lines.append(f'  ampc re-linearisation: affine model {ampc["affine_model_kernel"]:.1f} + '
+                 f'condensing {ampc["condense_kernel"]:.1f} (in its arithmetic), '
+                 f'scipy expm {ampc["expm"]:.1f}')
+    if 'best step' in bounds:
+        lines += _format_best(bounds)
+    return '\n'.join(lines)
+
+
+def _format_best(bounds):
+    best = bounds['best step']
+    flmpc, c_floor = best['flmpc_exact'], bounds['flmpc_exact']['c entry']
+    with_expm, without = best['ampc, scipy expm'], best['ampc, no expm']
+    return [f'  FLMPC best step {flmpc:.1f} = {flmpc / c_floor:.2f}x its C solve '
+            f"({flmpc / bounds['flmpc_exact']['wrapper']:.2f}x the wrapper's)",
+            f"  FLMPC / AMPC at their best: {flmpc / with_expm:.2f} (AMPC with scipy's expm, "
+            f'{with_expm:.1f}) to {flmpc / without:.2f} (an expm for free, {without:.1f})']
