@@ -239,7 +239,9 @@ def _format_best(bounds):
     best = bounds['best step']
     flmpc, c_floor = best['flmpc_exact'], bounds['flmpc_exact']['c entry']
     with_expm, without = best['ampc, scipy expm'], best['ampc, no expm']
+    bare = bounds['least python step'] + c_floor  # as if the arithmetic cost nothing
     return [f'  FLMPC best step {flmpc:.1f} = {flmpc / c_floor:.2f}x its C solve '
-            f"({flmpc / bounds['flmpc_exact']['wrapper']:.2f}x the wrapper's)",
+            f"({flmpc / bounds['flmpc_exact']['wrapper']:.2f}x the wrapper's); with no "
+            f'arithmetic at all {bare:.1f} = {bare / c_floor:.2f}x',
             f"  FLMPC / AMPC at their best: {flmpc / with_expm:.2f} (AMPC with scipy's expm, "
             f'{with_expm:.1f}) to {flmpc / without:.2f} (an expm for free, {without:.1f})']
