@@ -17,6 +17,10 @@ the compiled arithmetic, the work itself. Its ratio to the solver's own time (wh
 the bench's QP floor counts) says what the step would cost against its solve with no
 Python around it at all; a lower bound, since that solver time is itself measured
 around the solver's Python call.
+
+After the pieces, the bounds (``bench_bounds``): DAQP's C entry on the recorded QPs,
+the least a Python step costs, AMPC's re-linearisation in its pieces, and from them
+the best step this design could reach and its ratios (the speed targets' bounds).
 """
 
 import argparse
