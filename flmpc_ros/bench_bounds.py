@@ -14,9 +14,9 @@ were left in it, and what would its QP floor be then? This module measures:
 - **The least a Python step costs**: the method call, its inputs copied as arrays,
   one compiled call that checks them and writes a torque, one ``StepInfo``: what any
   ``step(state, reference)`` does, whatever its work.
-- For AMPC, the pieces of its re-linearisation: the affine model and the condensing
-  (compiled; their arithmetic apart from the call, as in ``bench_parts``) and the
-  matrix exponential (scipy's ``expm``).
+- For AMPC, the pieces of its re-linearisation (``bench_parts.ampc_linearisation``,
+  with the pieces' own sampling): the affine model and the condensing (compiled;
+  their arithmetic apart from the call) and the matrix exponential (scipy's ``expm``).
 
 From these, the best step this design could reach (``best_case``): everything in one
 compiled call that enters DAQP in C = the least Python step + today's compiled
@@ -25,7 +25,6 @@ arithmetic + the C solve. The structures below are DAQP 0.11.0's
 without numba, the C floor is not measured (the report says why).
 """
 
-from contextlib import contextmanager
 import ctypes
 import math
 import time
@@ -33,13 +32,11 @@ import time
 import numpy as np
 
 from .compiled import COMPILED, kernel
-from .controllers import mpc
 from .controllers.base import StepInfo
 
 DAQP_VERSION = '0.11.0'  # the version whose struct layouts are written out below
 BATCHES, BATCH = 3, 20   # per QP: the fastest of 3 batches of 20 solves, per solve
-AMPC_KERNELS = ('affine_model_kernel', 'condense_kernel')
-SAMPLE_EVERY = 10        # steps between snapshots of AMPC's linearisation arguments
+AMPC_KERNELS = ('affine_model_kernel', 'condense_kernel')  # its re-linearisation
 
 
 class DAQPProblem(ctypes.Structure):
@@ -243,64 +240,6 @@ def least_step_time(states, references):
         start = time.perf_counter()
         stepper.step(state, reference)
         times.append(time.perf_counter() - start)
-    return float(np.median(times)) * 1e6
-
-
-def ampc_linearisation(controller, states, references, kernel_and_call):
-    """
-    Replay AMPC and time the pieces of its re-linearisation.
-
-    Returns the medians (us) of the compiled arithmetic of the affine model and of the
-    condensing (the cost of their calls taken off) and of scipy's ``expm`` on its
-    augmented matrix.
-    """
-    sampled = {name: [] for name in AMPC_KERNELS + ('expm',)}
-    with _sampled_calls(sampled):
-        for state, reference in zip(states, references):
-            controller.step(state, reference)
-    report = {}
-    for name in AMPC_KERNELS:
-        alone, call = kernel_and_call(sampled[name])
-        report[name] = max(alone - call, 0.0)
-    report['expm'] = _median_call(sampled['expm'])
-    return report
-
-
-@contextmanager
-def _sampled_calls(sampled):
-    """Keep the arguments of every SAMPLE_EVERY-th call of each function named in sampled."""
-    originals = {name: getattr(mpc, name) for name in sampled}
-    counts = dict.fromkeys(sampled, 0)
-
-    def sampling(name):
-        def wrapper(*arguments):
-            if counts[name] % SAMPLE_EVERY == 0:
-                sampled[name].append((originals[name], _copies(arguments)))
-            counts[name] += 1
-            return originals[name](*arguments)
-        return wrapper
-
-    for name in sampled:
-        setattr(mpc, name, sampling(name))
-    try:
-        yield
-    finally:
-        for name, function in originals.items():
-            setattr(mpc, name, function)
-
-
-def _copies(arguments):
-    return tuple(item.copy() if isinstance(item, np.ndarray) else item for item in arguments)
-
-
-def _median_call(sampled, repeats=20):
-    times = []
-    for function, arguments in sampled:
-        function(*arguments)
-        for _ in range(repeats):
-            start = time.perf_counter()
-            function(*arguments)
-            times.append(time.perf_counter() - start)
     return float(np.median(times)) * 1e6
 
 

@@ -88,8 +88,7 @@ def measure_bounds(settings, quad, states, references, parts):
         recorded = bench_bounds.recorded_qps(build(name, settings, quad), states, references)
         bounds[name] = bench_bounds.solve_floors(recorded, limit)
         bounds[name]['arithmetic'] = compiled_arithmetic(parts[name])
-    linearisation = bench_bounds.ampc_linearisation(build('ampc', settings, quad), states,
-                                                    references, _kernel_and_call)
+    linearisation = ampc_linearisation(build('ampc', settings, quad), states, references)
     bounds['ampc'].update(linearisation)
     bounds['ampc']['arithmetic'] += sum(linearisation[name]
                                         for name in bench_bounds.AMPC_KERNELS)
@@ -108,6 +107,34 @@ def compiled_arithmetic(parts) -> float:
     """Return the compiled arithmetic of a step's kernels (us): each alone, less its call."""
     return sum(max(parts[f'{piece}: alone'] - parts[f'{piece}: call cost'], 0.0)
                for piece in KERNELS)
+
+
+def ampc_linearisation(controller, states, references, kernel_and_call=None):
+    """
+    Replay AMPC and time the pieces of its re-linearisation.
+
+    Returns the medians (us) of the compiled arithmetic of the affine model and of the
+    condensing (the cost of their calls taken off) and of scipy's ``expm`` on its
+    augmented matrix, each on the arguments of every tenth step.
+    """
+    kernel_and_call = kernel_and_call or _kernel_and_call
+    names = bench_bounds.AMPC_KERNELS + ('expm',)
+    originals = {name: getattr(mpc, name) for name in names}
+    sampled = {name: [] for name in names}
+    for name in names:
+        setattr(mpc, name, _timed(originals[name], [], sampled[name]))
+    try:
+        for state, reference in zip(states, references):
+            controller.step(state, reference)
+    finally:
+        for name, function in originals.items():
+            setattr(mpc, name, function)
+    report = {}
+    for name in bench_bounds.AMPC_KERNELS:
+        alone, call = kernel_and_call(sampled[name])
+        report[name] = max(alone - call, 0.0)
+    report['expm'] = kernel_and_call(sampled['expm'])[0]  # scipy's: no call to take off
+    return report
 
 
 def time_pieces(controller, states, references):

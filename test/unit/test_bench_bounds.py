@@ -1,6 +1,6 @@
 """flmpc-bench parts' bounds: DAQP's C entry solves as daqp.solve does; the replays are true."""
 
-from flmpc_ros import bench_bounds
+from flmpc_ros import bench_bounds, bench_parts
 from flmpc_ros.bench import build
 from flmpc_ros.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.controllers import mpc
@@ -121,7 +121,7 @@ def test_ampc_linearisation_samples_calls_and_puts_the_functions_back():
         assert len(sampled) == 2  # steps 0 and 10 of 12
         return 2.0, 0.5
 
-    report = bench_bounds.ampc_linearisation(timed, states, references, kernel_and_call)
+    report = bench_parts.ampc_linearisation(timed, states, references, kernel_and_call)
     assert (mpc.affine_model_kernel, mpc.condense_kernel, mpc.expm) == originals
     assert report['affine_model_kernel'] == report['condense_kernel'] == 1.5
     assert report['expm'] > 0
