@@ -52,7 +52,7 @@ from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import Imu
 
-from .lifecycle import run_node
+from .lifecycle import run_node, settle_garbage_collector
 from .params import constraint_text, declare_schema, schema_changes
 from .. import frames, topics
 from ..config import (
@@ -231,6 +231,10 @@ class ControllerNode(Node):
         self._make_publishers()
         self._state_subs, self._setpoint_sub = [], None
         self._loop_timer = self._diagnostics_timer = None
+        # Collect before subscribing (run_node's collection then finds next to nothing): a
+        # full pass over start-up's ~10^5 objects takes 70-90 ms here, and states queued
+        # meanwhile would reach the callbacks older than state_timeout_s, counted as rejected.
+        settle_garbage_collector()
         self._wire(state=True, setpoint=True, loop=True, diagnostics=True)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)

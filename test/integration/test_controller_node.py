@@ -212,7 +212,7 @@ def test_diagnostics_report_has_every_key(ros_processes, ros_client_factory):
     assert values['controller_type'] == 'flmpc'
     assert values['last_status'] == 'solved'
     assert int(values['solver_failures']) == 0
-    assert int(values['rejected_inputs']) == 0
+    assert int(values['rejected_inputs']) == 0, (values, s.log())
     for key in ('solve_ms_mean', 'solve_ms_p50', 'solve_ms_p99', 'solve_ms_max'):
         assert 0.0 < float(values[key]) < 1e3, key
     assert float(values['solve_ms_p50']) <= float(values['solve_ms_max'])
