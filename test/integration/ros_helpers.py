@@ -29,6 +29,8 @@ API (import from a test module in test/integration)::
 - ``RosClient(domain_id)`` is a context manager with its own rclpy context,
   a node (``.node``) and an executor: ``spin_until(predicate, timeout)``,
   ``spin_for(seconds)``, ``collect(topic, msg_type, qos)``,
+  ``collect_publish_times(topic, msg_type, qos)`` (pairs with DDS source
+  timestamps, for ``publish_rate(published, since, until)``),
   ``wait_for_message(...)``, ``publisher(...)``, ``wait_for_subscribers(...)``,
   ``set_parameters(node, values)`` (one parameter at a time, as ROS does),
   ``set_parameters_atomically(node, values)``, ``get_parameters(node, names)``.
@@ -40,8 +42,10 @@ API (import from a test module in test/integration)::
 """
 
 import array
+import math
 import os
 from pathlib import Path
+import statistics
 import subprocess
 import time
 from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence
@@ -181,6 +185,20 @@ class RosClient:
         self.node.create_subscription(msg_type, topic, store, qos)
         return received
 
+    def collect_publish_times(self, topic: str, msg_type, qos) -> list:
+        """
+        Subscribe and return the list of ``(DDS source timestamp in s, msg)`` received.
+
+        The source timestamp is when the publisher wrote the sample (system clock), so
+        rates measured from it do not depend on this process's delivery delays: a backlog
+        drained in one burst after the test spun late keeps its real times.
+        """
+        received = []
+        self.node.create_subscription(
+            msg_type, topic,
+            lambda msg, info: received.append((info['source_timestamp'] * 1e-9, msg)), qos)
+        return received
+
     def wait_for_message(self, topic: str, msg_type, qos, timeout: float,
                          predicate: Optional[Callable[[Any], bool]] = None):
         """Return the first message on ``topic`` (matching ``predicate``), or None on timeout."""
@@ -256,6 +274,21 @@ class RosClient:
             # array parameters arrive as array.array
             values[name] = list(value) if isinstance(value, (array.array, list, tuple)) else value
         return values
+
+
+def publish_rate(published: Sequence, since: float, until: float) -> float:
+    """
+    Return the publisher's rate (Hz) over [since, until] (system time, s).
+
+    ``published`` holds ``(source timestamp in s, msg)`` pairs (``collect_publish_times``).
+    The rate is 1 / the median interval, so one stall of either process does not move it;
+    with fewer than three samples in the window it is 0.
+    """
+    times = sorted(t for t, _ in published if since <= t <= until)
+    if len(times) < 3:
+        return 0.0
+    interval = statistics.median(b - a for a, b in zip(times, times[1:]))
+    return 1.0 / interval if interval > 0.0 else math.inf
 
 
 def _parameters(values: Mapping[str, Any]) -> List[Parameter]:

@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
-from ros_helpers import executable, imu_msg, LEVEL_QUAT, read_log, ros_environment, stop
+from ros_helpers import executable, imu_msg, LEVEL_QUAT, publish_rate, read_log
 from ros_helpers import ros_client_factory_fixture, ros_processes_fixture  # noqa: F401
-from ros_helpers import vector_msg
+from ros_helpers import ros_environment, stop, vector_msg
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 
@@ -112,6 +112,8 @@ class Session:
                                   params={**FAST_DIAGNOSTICS, **params})
         self.ros = ros = ros_client_factory(domain_id)
         self.commands = ros.collect(topics.TORQUE_COMMAND, WrenchStamped, KEEP_ALL)
+        self.published = ros.collect_publish_times(topics.TORQUE_COMMAND, WrenchStamped,
+                                                   KEEP_ALL)
         self.reports = ros.collect(topics.DIAGNOSTICS, DiagnosticArray, KEEP_ALL)
         self.attitude_targets = ros.collect(topics.ATTITUDE_TARGET, QuaternionStamped, KEEP_ALL)
         self.rate_targets = ros.collect(topics.RATE_TARGET, Vector3Stamped, KEEP_ALL)
@@ -374,9 +376,10 @@ def test_parameters_update_refuse_and_file_equals_defaults(ros_processes, ros_cl
 
 
 def command_rate(session, seconds=1.0):
-    session.commands.clear()
+    """Return the rate (Hz) the controller published at for ``seconds`` (DDS source stamps)."""
+    since = time.time()
     session.ros.spin_for(seconds)
-    return len(session.commands) / seconds
+    return publish_rate(session.published, since, time.time())
 
 
 def test_runtime_changes_rebuild_controller_and_timer(ros_processes, ros_client_factory):

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
-from ros_helpers import imu_msg, read_log, RosClient, start_node, stop
+from ros_helpers import imu_msg, publish_rate, read_log, RosClient, start_node, stop
 from ros_helpers import ros_client_factory_fixture, ros_processes_fixture  # noqa: F401
 from ros_helpers import vector_msg
 from sensor_msgs.msg import Imu
@@ -95,11 +95,8 @@ class Controller:
         self.reliable = bool(params.get('reliable_state', False))
         # (DDS source timestamp in s = when the controller published, msg): what the
         # controller did, whatever this process's own delivery and scheduling delays
-        self.published = []
-        ros.node.create_subscription(
-            WrenchStamped, topics.TORQUE_COMMAND,
-            lambda msg, info: self.published.append((info['source_timestamp'] * 1e-9, msg)),
-            KEEP_ALL)
+        self.published = ros.collect_publish_times(topics.TORQUE_COMMAND, WrenchStamped,
+                                                   KEEP_ALL)
 
     def log(self):
         return read_log(self.proc)
@@ -354,9 +351,12 @@ def test_parameter_fuzzing_refused_with_reason_node_keeps_old_values(
     assert not accepted, accepted
     assert c.ros.get_parameters('/controller', PARAMETER_NAMES) == before
     steps = int(c.latest_values()['steps'])
-    c.commands.clear()
+    since = time.time()
     c.ros.spin_for(0.5)
-    assert 35 < len(c.commands) < 65  # still at ts = 0.01
+    # still at ts = 0.01: the rate the controller published at, from DDS source stamps (a
+    # count of what arrived here in 0.5 s also counts a backlog this process drained late)
+    rate = publish_rate(c.published, since, time.time())
+    assert 70.0 < rate < 130.0, (rate, c.log())
     assert c.proc.poll() is None, c.log()
     c.wait_values(lambda v: int(v['steps']) > steps + 30)
     assert_finite_and_bounded(c.messages())
