@@ -7,6 +7,7 @@ The wrong-system-id and signing cases are in test_mavlink_bridge.py and are
 not repeated here; the garbage case there is small, the one here is 1 MiB.
 """
 
+import bisect
 import math
 import os
 import re
@@ -92,6 +93,8 @@ class Controller:
         self.commands = ros.collect(topics.TORQUE_COMMAND, WrenchStamped, KEEP_ALL,
                                     with_time=True)
         self.reports = ros.collect(topics.DIAGNOSTICS, DiagnosticArray, KEEP_ALL)
+        self.published_reports = ros.collect_publish_times(topics.DIAGNOSTICS,
+                                                           DiagnosticArray, KEEP_ALL)
         self.reliable = bool(params.get('reliable_state', False))
         # (DDS source timestamp in s = when the controller published, msg): what the
         # controller did, whatever this process's own delivery and scheduling delays
@@ -519,6 +522,55 @@ def test_one_mebibyte_of_garbage_then_valid_frames_processed(ros_processes):
 # ----- flood ---------------------------------------------------------------------------------
 
 
+def newest_sent_age(sent_ns, at_s: float) -> float:
+    """Return how old (s) the newest state sent by ``at_s`` was then (inf if none was)."""
+    newest = bisect.bisect_right(sent_ns, at_s * 1e9) - 1
+    return at_s - sent_ns[newest] * 1e-9 if newest >= 0 else math.inf
+
+
+def assert_answers_newest_state(window, sent_ns):
+    """
+    Check that each command answered a state at most 2 ts older than the newest one sent.
+
+    ``window`` holds (DDS source time in s, command) in publication order, ``sent_ns`` the
+    stamps of every state sent, in order (a stamp is when the state was built, just before it
+    was published). Stamps advance by about ts and never go back (no queued older state is
+    answered after a newer one). A command's state is never more than 2 ts older than the
+    newest state sent when the command went out: a pause of the flood itself (this test's
+    process stalled) is not counted against the controller, and timer mode may answer a state
+    twice when nothing newer arrived in time. A safe (zero) torque is sent only where the flood
+    paused for about the state timeout.
+    """
+    stamps = [stamp_ns(m.header.stamp) for _, m in window]
+    steps = np.diff(stamps) * 1e-9
+    assert np.all(steps >= 0.0) and abs(float(np.median(steps)) - TS) < 0.2 * TS, steps
+    lag = [published_s - stamp * 1e-9 - newest_sent_age(sent_ns, published_s)
+           for (published_s, _), stamp in zip(window, stamps)]
+    worst = int(np.argmax(lag))
+    assert lag[worst] < 2.0 * TS, (
+        f'command {worst} of {len(lag)} answered a state {lag[worst]:.4f} s older than the '
+        f'newest one sent; {sum(x >= TS for x in lag)} lagged by ts or more')
+    unexplained = [t for t, m in window
+                   if is_safe(m) and newest_sent_age(sent_ns, t) < STATE_TIMEOUT - TS]
+    assert not unexplained, unexplained
+
+
+def assert_state_ages_follow_the_flood(c, since_s, until_s, sent_ns):
+    """
+    Check that the controller's state was never more than 2 ts older than the newest one sent.
+
+    Each diagnostics report published in [since_s, until_s] (DDS source times, s) gives the
+    age of the state the controller held then. No state can be younger than the newest one
+    sent before the report, so that one's age is subtracted: a pause of the flood itself (this
+    test's process stalled) is not counted against the controller.
+    """
+    excess = [float(values['state_age_s']) - newest_sent_age(sent_ns, published_s)
+              for published_s, report in c.published_reports
+              if since_s <= published_s <= until_s and sent_ns[0] * 1e-9 <= published_s
+              for values in controller_values([report])]
+    assert len(excess) >= 10 and max(excess) < 2.0 * TS, (excess, c.log())
+
+
 def test_state_flood_5khz_keeps_cadence_memory_and_latest_state(
         ros_processes, ros_client_factory):
     c = Controller(ros_processes, ros_client_factory, 189)
@@ -528,20 +580,20 @@ def test_state_flood_5khz_keeps_cadence_memory_and_latest_state(
     c.wait_values(lambda v: int(v['steps']) > 50, START_TIMEOUT)
     c.ros.node.destroy_timer(timer)
     rss_before = processes.rss_bytes(c.proc.pid)
-    first_report = len(c.reports)
     rate_hz, seconds = 5000.0, 3.0
     start = time.monotonic()
-    published = 0
+    sent_ns = []  # the flood's stamps, in order (a stamp is the clock when it was built)
     while True:
         now = time.monotonic()
         if now - start >= seconds:
             break
-        while published < int((now - start) * rate_hz):
-            pub.publish(imu_msg(c.ros, rates_flu=(0.01, 0.0, 0.0)))
-            published += 1
+        while len(sent_ns) < int((now - start) * rate_hz):
+            msg = imu_msg(c.ros, rates_flu=(0.01, 0.0, 0.0))
+            sent_ns.append(stamp_ns(msg.header.stamp))
+            pub.publish(msg)
         c.ros.executor.spin_once(timeout_sec=0.0)
     end = time.monotonic()
-    flood_reports = c.reports[first_report:]
+    published = len(sent_ns)
     final = imu_msg(c.ros, rates_flu=(0.123, -0.045, 0.067))
     pub.publish(final)
     c.ros.spin_for(0.05)
@@ -551,16 +603,12 @@ def test_state_flood_5khz_keeps_cadence_memory_and_latest_state(
     # window and cadence by the command stamps (the answered states' stamps): the test's own
     # receipt times bunch up while it publishes at 5 kHz, the controller's stamps do not
     offset = time.time() - time.monotonic()
-    window = [m for m in c.messages() if start + 0.5 <= stamp_ns(m.header.stamp) * 1e-9
-              - offset < end - 0.5]
+    window = [(t, m) for t, m in c.published
+              if start + 0.5 <= stamp_ns(m.header.stamp) * 1e-9 - offset < end - 0.5]
     expected = (end - start - 1.0) / TS
     assert abs(len(window) - expected) <= 0.1 * expected, (len(window), expected)
-    # each command answers a new, fresh state: stamps advance by about ts, none repeats
-    steps = np.diff([stamp_ns(m.header.stamp) * 1e-9 for m in window])
-    assert np.all(steps > 0.0) and abs(float(np.median(steps)) - TS) < 0.2 * TS, steps
-    ages = [float(v['state_age_s']) for v in controller_values(flood_reports)]
-    assert len(ages) >= 10 and max(ages) < 2.0 * TS, ages
-    assert sum(is_safe(m) for m in window) == 0
+    assert_answers_newest_state(window, sent_ns)
+    assert_state_ages_follow_the_flood(c, start + offset, end + offset, sent_ns)
     assert rss_after - rss_before < 20 * 2 ** 20, (rss_before, rss_after)
     final_ns = stamp_ns(final.header.stamp)
     assert any(stamp_ns(m.header.stamp) == final_ns for m in c.messages(since=end)), c.log()
