@@ -462,11 +462,13 @@ def test_watchdog_zero_torque_error_and_recovery(ros_processes, ros_client_facto
 
 def test_watchdog_judges_the_stamp_not_only_the_arrival(ros_processes, ros_client_factory):
     """
-    A state stamped 90 ms ago (timeout 100 ms) is fresh for only ~10 ms after it arrives.
+    A state stamped 80 ms ago (timeout 100 ms) is fresh for only ~20 ms after it arrives.
 
     Judged by its arrival alone it would be answered for 100 ms, about ten ticks; judged
-    by its stamp too, one or two ticks answer it (none if it arrives stale, and then it is
-    refused and counted). A state stamped 1 s ago is refused and counted, the last good
+    by its stamp too, one to three ticks answer it (none if it arrives stale, and then it is
+    refused and counted). 80 ms, not 90: a 10 ms window is one tick period, so a state
+    accepted on arrival could go stale before the next tick and be neither answered nor
+    refused (once in CI). A state stamped 1 s ago is refused and counted, the last good
     state kept.
     """
     s = Session(ros_processes, ros_client_factory, 130, loop_mode='timer')
@@ -477,7 +479,7 @@ def test_watchdog_judges_the_stamp_not_only_the_arrival(ros_processes, ros_clien
     s.stop_states()
     s.ros.spin_for(2 * STATE_TIMEOUT)  # the watchdog has tripped: safe outputs only
     now_ns = s.ros.node.get_clock().now().nanoseconds
-    late = imu_msg(s.ros, stamp_ns_value=now_ns - int(0.09e9))
+    late = imu_msg(s.ros, stamp_ns_value=now_ns - int(0.08e9))
     state_pub.publish(late)
     s.ros.spin_for(3 * STATE_TIMEOUT)
     answers = [c for c in s.commands if c.header.stamp == late.header.stamp]
