@@ -262,16 +262,24 @@ def test_timer_steps_on_one_state_take_its_latency_once(ros_processes, ros_clien
     A state, then none: every tick answers it again, but its latency is taken once.
 
     The reference is this test's own count of the commands that carry the stamps of the
-    states it sent: one latency sample per state answered, every further answer counted
-    in states_reused (the later answers' ages, up to 0.5 s, would pass for latency).
+    states it sent and were published (DDS source time) before the report: one latency
+    sample per state answered, every further answer counted in states_reused, exactly (the
+    later answers' ages, up to 0.5 s, would pass for latency).
     """
     s = Session(ros_processes, ros_client_factory, 134, loop_mode='timer',
                 state_timeout_s=1.0)
+    # reports with their DDS source times: what the node had published when it reported
+    reports = s.ros.collect_publish_times(topics.DIAGNOSTICS, DiagnosticArray, KEEP_ALL)
     state_pub = s.publisher(topics.STATE_IMU, Imu)
     sent = set()
 
     def answers():
         return [c for c in s.commands if stamp_ns(c.header.stamp) in sent]
+
+    def counted(report):
+        status = our_status(report)
+        values = status_values(status) if status is not None else {}
+        return int(values.get('statistics_samples', 0)) + int(values.get('states_reused', 0))
 
     for _ in range(50):  # until the node hears one (discovery)
         msg = imu_msg(s.ros)
@@ -282,13 +290,17 @@ def test_timer_steps_on_one_state_take_its_latency_once(ros_processes, ros_clien
     s.ros.spin_for(0.5)
     before = len(answers())
     assert before >= 10, before
-    values = status_values(wait_for_status(
-        s.ros, s.reports, lambda st: int(status_values(st)['statistics_samples'])
-        + int(status_values(st)['states_reused']) >= before))
-    after = answers()
+    assert s.ros.spin_until(lambda: any(counted(r) >= before for _, r in reports), 5.0)
+    reported_s, report = next((t, r) for t, r in reports if counted(r) >= before)
+    values = status_values(our_status(report))
+    # every command published before the report has arrived once a later one has (one
+    # reliable writer delivers in order); the answers published by then are what it counted
+    assert s.ros.spin_until(lambda: any(t > reported_s for t, _ in s.published), 5.0)
+    after = [m for t, m in s.published if t <= reported_s and stamp_ns(m.header.stamp) in sent]
     answered = len({stamp_ns(c.header.stamp) for c in after})
     assert int(values['statistics_samples']) == answered, (values, answered)
-    assert before <= answered + int(values['states_reused']) <= len(after), values
+    assert int(values['states_reused']) == len(after) - answered, (values, len(after))
+    assert len(after) >= before, (len(after), before)
     assert float(values['latency_ms_max']) < 200.0, values
 
 
@@ -539,10 +551,12 @@ def test_malformed_inputs_rejected_and_counted(ros_processes, ros_client_factory
 
 
 def test_split_state_quaternion_setpoint_lockstep(ros_processes, ros_client_factory):
-    # delay compensation off: this checks the adapter's conversions against the core exactly
+    # delay compensation off: this checks the adapter's conversions against the core exactly;
+    # state_timeout_s 1.0: a pause of this process between two states must not trip the
+    # watchdog, whose reset would leave the node's controller and the core's apart
     s = Session(ros_processes, ros_client_factory, 126, state_input='split',
                 setpoint_input='quaternion', loop_mode='per_state', reliable_state=True,
-                delay_compensation=False)
+                delay_compensation=False, state_timeout_s=1.0)
     attitude_pub = s.publisher(topics.STATE_ATTITUDE, QuaternionStamped)
     rates_pub = s.publisher(topics.STATE_RATES, Vector3Stamped)
     setpoint = (0.0, math.sin(0.1), 0.0, math.cos(0.1))  # REP 103 pitch +0.2 rad: nose down

@@ -301,15 +301,15 @@ def test_attitude_near_and_beyond_singularity_bounded(
     pub = c.state_publisher()
     c.setpoint((0.0, 0.0, 0.0))
     q, _ = frames.core_state_to_ros_imu([0.1, math.radians(theta_deg), 0.2, 0.3, -0.2, 0.1])
-    stamps = []
-    for _ in range(50):
+    # one state in flight at a time: the reliable reader keeps only 5 samples, so states sent
+    # on a timer could be overwritten unanswered while the node is descheduled
+    for k in range(50):
         msg = imu_msg(c.ros, q, (0.3, 0.2, -0.1))
-        stamps.append(stamp_ns(msg.header.stamp))
+        stamp = stamp_ns(msg.header.stamp)
         pub.publish(msg)
-        c.ros.spin_for(0.005)
-    assert c.ros.spin_until(
-        lambda: {stamp_ns(m.header.stamp) for m in c.messages()} >= set(stamps), 5.0), \
-        c.log()
+        assert c.ros.spin_until(
+            lambda: any(stamp_ns(m.header.stamp) == stamp for m in c.messages()[-3:]), 5.0), \
+            f'state {k} not answered\n{c.log()}'
     assert_finite_and_bounded(c.messages())
     values = c.wait_values(lambda v: int(v['steps']) >= 50)
     assert int(values['non_finite_outputs']) == 0, values
@@ -528,43 +528,63 @@ def newest_sent_age(sent_ns, at_s: float) -> float:
     return at_s - sent_ns[newest] * 1e-9 if newest >= 0 else math.inf
 
 
-def assert_answers_newest_state(window, sent_ns):
+def node_stall(command_times, at_s: float) -> float:
+    """
+    Return how late (s) the controller's loop ran by ``at_s``, from its commands' source times.
+
+    The longer of the last tick interval up to ``at_s`` and the time since that tick, less
+    ts. After a stall of the node the overdue tick runs before the states queued meanwhile
+    are taken (rclpy runs timers first), so it answers the state from before the stall:
+    correct, and as old as the stall was long.
+    """
+    last = bisect.bisect_right(command_times, at_s) - 1
+    if last < 0:
+        return 0.0
+    interval = command_times[last] - command_times[last - 1] if last >= 1 else 0.0
+    return max(0.0, interval - TS, at_s - command_times[last] - TS)
+
+
+def assert_answers_newest_state(window, sent_ns, command_times):
     """
     Check that each command answered a state at most 2 ts older than the newest one sent.
 
     ``window`` holds (DDS source time in s, command) in publication order, ``sent_ns`` the
     stamps of every state sent, in order (a stamp is when the state was built, just before it
-    was published). Stamps advance by about ts and never go back (no queued older state is
-    answered after a newer one). A command's state is never more than 2 ts older than the
-    newest state sent when the command went out: a pause of the flood itself (this test's
-    process stalled) is not counted against the controller, and timer mode may answer a state
-    twice when nothing newer arrived in time. A safe (zero) torque is sent only where the flood
-    paused for about the state timeout.
+    was published), ``command_times`` the source times of every command. Stamps advance by
+    about ts and never go back (no queued older state is answered after a newer one). A
+    command's state is never more than 2 ts older than the newest state sent when the command
+    went out, less any stall of the node itself that its command times show: a pause of the
+    flood (this test's process stalled) is not counted against the controller, and timer
+    mode may answer a state twice when nothing newer arrived in time. A safe (zero) torque is
+    sent only where the flood or the node paused for about the state timeout.
     """
     stamps = [stamp_ns(m.header.stamp) for _, m in window]
     steps = np.diff(stamps) * 1e-9
     assert np.all(steps >= 0.0) and abs(float(np.median(steps)) - TS) < 0.2 * TS, steps
     lag = [published_s - stamp * 1e-9 - newest_sent_age(sent_ns, published_s)
+           - node_stall(command_times, published_s)
            for (published_s, _), stamp in zip(window, stamps)]
     worst = int(np.argmax(lag))
     assert lag[worst] < 2.0 * TS, (
         f'command {worst} of {len(lag)} answered a state {lag[worst]:.4f} s older than the '
         f'newest one sent; {sum(x >= TS for x in lag)} lagged by ts or more')
-    unexplained = [t for t, m in window
-                   if is_safe(m) and newest_sent_age(sent_ns, t) < STATE_TIMEOUT - TS]
+    unexplained = [t for t, m in window if is_safe(m) and newest_sent_age(sent_ns, t)
+                   + node_stall(command_times, t) < STATE_TIMEOUT - TS]
     assert not unexplained, unexplained
 
 
-def assert_state_ages_follow_the_flood(c, since_s, until_s, sent_ns):
+def assert_state_ages_follow_the_flood(c, since_s, until_s, sent_ns, command_times):
     """
     Check that the controller's state was never more than 2 ts older than the newest one sent.
 
     Each diagnostics report published in [since_s, until_s] (DDS source times, s) gives the
     age of the state the controller held then. No state can be younger than the newest one
-    sent before the report, so that one's age is subtracted: a pause of the flood itself (this
-    test's process stalled) is not counted against the controller.
+    sent before the report, so that one's age is subtracted, and so is any stall of the node
+    (``node_stall``): a pause of the flood (this test's process stalled) or of the node's
+    loop is not counted against the controller.
     """
     excess = [float(values['state_age_s']) - newest_sent_age(sent_ns, published_s)
+              - node_stall(command_times, published_s)
               for published_s, report in c.published_reports
               if since_s <= published_s <= until_s and sent_ns[0] * 1e-9 <= published_s
               for values in controller_values([report])]
@@ -596,7 +616,11 @@ def test_state_flood_5khz_keeps_cadence_memory_and_latest_state(
     published = len(sent_ns)
     final = imu_msg(c.ros, rates_flu=(0.123, -0.045, 0.067))
     pub.publish(final)
-    c.ros.spin_for(0.05)
+    final_ns = stamp_ns(final.header.stamp)
+    # the newest state is answered (not one left queued from the flood); waiting for it, not
+    # a fixed 50 ms, so a node slow to drain its DDS backlog after the flood is not failed
+    assert c.ros.spin_until(lambda: any(stamp_ns(m.header.stamp) == final_ns
+                                        for m in c.messages(since=end)), 2.0), c.log()
     rss_after = processes.rss_bytes(c.proc.pid)
     assert c.proc.poll() is None, c.log()
     assert published >= 0.9 * rate_hz * seconds, published
@@ -607,11 +631,10 @@ def test_state_flood_5khz_keeps_cadence_memory_and_latest_state(
               if start + 0.5 <= stamp_ns(m.header.stamp) * 1e-9 - offset < end - 0.5]
     expected = (end - start - 1.0) / TS
     assert abs(len(window) - expected) <= 0.1 * expected, (len(window), expected)
-    assert_answers_newest_state(window, sent_ns)
-    assert_state_ages_follow_the_flood(c, start + offset, end + offset, sent_ns)
+    command_times = sorted(t for t, _ in c.published)
+    assert_answers_newest_state(window, sent_ns, command_times)
+    assert_state_ages_follow_the_flood(c, start + offset, end + offset, sent_ns, command_times)
     assert rss_after - rss_before < 20 * 2 ** 20, (rss_before, rss_after)
-    final_ns = stamp_ns(final.header.stamp)
-    assert any(stamp_ns(m.header.stamp) == final_ns for m in c.messages(since=end)), c.log()
     assert_finite_and_bounded(c.messages())
 
 

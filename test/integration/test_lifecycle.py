@@ -103,6 +103,8 @@ def test_a_request_never_answered_gives_none_after_the_timeout():
             return Future()
 
         started = time.monotonic()
-        assert call_until_answered(caller.executor, send, timeout=1.0, resend_s=0.3) is None
-        assert time.monotonic() - started >= 1.0
-        assert len(sent) == 4  # at 0, 0.3, 0.6 and 0.9 s
+        # 1.15 s, not 1.0: sends due at 0, 0.3, 0.6 and 0.9 s, a fifth would be at 1.2; the
+        # 4th then stays in time even if each wait overshoots by tens of ms
+        assert call_until_answered(caller.executor, send, timeout=1.15, resend_s=0.3) is None
+        assert time.monotonic() - started >= 1.15
+        assert len(sent) == 4
