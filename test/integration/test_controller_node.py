@@ -518,16 +518,30 @@ def test_malformed_inputs_rejected_and_counted(ros_processes, ros_client_factory
     s.stream_states(state_pub)
     assert s.ros.spin_until(lambda: s.commands and torque_of(s.commands[-1])[0] > 0.0, 5.0)
     nan, inf = math.nan, math.inf
+
+    def no_orientation():
+        msg = imu_msg(s.ros)
+        msg.orientation_covariance[0] = -1.0  # sensor_msgs: orientation not provided
+        return msg
+
     bad_states = [
-        imu_msg(s.ros, q_xyzw=(nan, 0.0, 0.0, 1.0)),    # NaN orientation
-        imu_msg(s.ros, rates_flu=(0.0, inf, 0.0)),      # Inf rate
-        imu_msg(s.ros, q_xyzw=(0.0, 0.0, 0.0, 0.0)),    # zero quaternion
-        imu_msg(s.ros, q_xyzw=(0.0, 0.0, 0.0, 2.0)),    # non-unit quaternion
+        (lambda: imu_msg(s.ros, q_xyzw=(nan, 0.0, 0.0, 1.0)), 'state_non_finite'),  # NaN
+        (lambda: imu_msg(s.ros, rates_flu=(0.0, inf, 0.0)), 'state_non_finite'),    # Inf rate
+        (lambda: imu_msg(s.ros, q_xyzw=(0.0, 0.0, 0.0, 0.0)), 'state_bad_quaternion'),  # zero
+        (lambda: imu_msg(s.ros, q_xyzw=(0.0, 0.0, 0.0, 2.0)), 'state_bad_quaternion'),  # not unit
+        (no_orientation, 'state_missing_field'),
     ]
-    no_orientation = imu_msg(s.ros)
-    no_orientation.orientation_covariance[0] = -1.0  # sensor_msgs: orientation not provided
-    for msg in bad_states + [no_orientation]:
-        state_pub.publish(msg)
+
+    def rejected(status, reason):
+        return int(status_values(status).get(f'rejected_inputs.{reason}', 0)) if status else 0
+
+    # one at a time, each counted before the next (and built when sent, so none is stale):
+    # the node's state reader keeps 5 samples (sensor-data QoS) beside the 100 Hz stream,
+    # and a burst of five could lose one before the node took it (once in CI)
+    for make_msg, reason in bad_states:
+        before = rejected(latest_status(s.reports), reason)
+        state_pub.publish(make_msg())
+        wait_for_status(s.ros, s.reports, lambda st: rejected(st, reason) > before)
     s.publisher(topics.SETPOINT_EULER, Vector3Stamped).publish(vector_msg(s.ros, (nan, 0, 0)))
 
     def counted(status):
