@@ -202,8 +202,14 @@ def test_first_command_matches_core_and_points_the_right_way(
     assert 'Traceback' not in s.log(), s.log()
 
 
+# Tests whose subject is not the watchdog run the node with state_timeout_s 0.5: with the
+# default 0.1 s a pause of this process's state stream (it shares two cores with the node)
+# trips the watchdog or makes a state stale on arrival, which those tests would miscount.
+PAUSE_TOLERANT = {'state_timeout_s': 0.5}
+
+
 def test_diagnostics_report_has_every_key(ros_processes, ros_client_factory):
-    s = Session(ros_processes, ros_client_factory, 121)
+    s = Session(ros_processes, ros_client_factory, 121, **PAUSE_TOLERANT)
     state_pub = s.publisher(topics.STATE_IMU, Imu)
     s.stream_states(state_pub)
     status = wait_for_status(s.ros, s.reports, lambda st: st.level == DiagnosticStatus.OK
@@ -218,7 +224,7 @@ def test_diagnostics_report_has_every_key(ros_processes, ros_client_factory):
     for key in ('solve_ms_mean', 'solve_ms_p50', 'solve_ms_p99', 'solve_ms_max'):
         assert 0.0 < float(values[key]) < 1e3, key
     assert float(values['solve_ms_p50']) <= float(values['solve_ms_max'])
-    assert 0.0 <= float(values['state_age_s']) < STATE_TIMEOUT
+    assert 0.0 <= float(values['state_age_s']) < PAUSE_TOLERANT['state_timeout_s']
     assert values['reference_source'] == 'hold level at first yaw'
 
 
@@ -512,7 +518,7 @@ def test_watchdog_judges_the_stamp_not_only_the_arrival(ros_processes, ros_clien
 
 
 def test_malformed_inputs_rejected_and_counted(ros_processes, ros_client_factory):
-    s = Session(ros_processes, ros_client_factory, 125)
+    s = Session(ros_processes, ros_client_factory, 125, **PAUSE_TOLERANT)
     state_pub = s.publisher(topics.STATE_IMU, Imu)
     s.set_setpoint_euler((0.2, 0.0, 0.0))
     s.stream_states(state_pub)

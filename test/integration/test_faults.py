@@ -263,8 +263,11 @@ def stream_states(c, pub, make_msg, period=TS):
 
 def test_solver_failure_injected_counted_bounded_and_recovers(ros_processes, ros_client_factory):
     # no delay compensation: it predicts the held state forward with the last (saturated)
-    # torque, past the hard rate bounds, so some QPs are infeasible without any injection
-    c = Controller(ros_processes, ros_client_factory, 181, delay_compensation=False)
+    # torque, past the hard rate bounds, so some QPs are infeasible without any injection;
+    # state_timeout_s 0.5: a pause of this process's state stream must not trip the watchdog
+    # (its safe output would pass for a step that was not solved; once in CI at 0.1 s)
+    c = Controller(ros_processes, ros_client_factory, 181, delay_compensation=False,
+                   state_timeout_s=0.5)
     pub = c.state_publisher()
     # far from the setpoint: the torque bounds are active, so the QP needs iterations
     stream_states(c, pub, lambda: imu_msg(c.ros, rates_flu=(0.3, -0.3, 0.2)))
