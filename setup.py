@@ -37,13 +37,12 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'reproduce = flmpc_ros.reproduce:main',
-            'flmpc-reproduce = flmpc_ros.reproduce:main',
-            'flmpc-bench = flmpc_ros.bench:main',
-            'controller = flmpc_ros.nodes.controller:main',
+            'flmpc-reproduce = flmpc_ros.sim.reproduce:main',
+            'flmpc-bench = flmpc_ros.bench.cli:main',
+            'controller = flmpc_ros.ros.controller_node:main',
             'sim_node = sim_node.sim_node:main',
-            'reference = flmpc_ros.nodes.reference:main',
-            'flmpc-closed-loop = flmpc_ros.closed_loop:main',
+            'reference = sim_node.reference:main',
+            'flmpc-closed-loop = flmpc_ros.ros.closed_loop:main',
             'mavlink_bridge = msg_bridge.bridge:main',
         ],
     },

@@ -3,7 +3,10 @@
 # of the node; units and valid ranges are given per line, and msg_bridge/bridge.py
 # BRIDGE_SCHEMA validates every value. ArduPilot takes SET_ATTITUDE_TARGET in GUIDED or
 # GUIDED_NOGPS only; its thrust field is a climb rate (0.5 = hold altitude) unless
-# GUID_OPTIONS includes 8; GUID_TIMEOUT is its stream-loss timeout. See the README, "Flying a PX4 or ArduPilot SITL".
+# GUID_OPTIONS includes 8; GUID_TIMEOUT is its stream-loss timeout. See docs/sitl.md.
+# Precedence: every section of the shipped files is /**, and the launch files and
+# flmpc-closed-loop give their overrides after these files, under /** too, so an
+# override wins whatever the order of the files (docs/configuration.md).
 /**:
   ros__parameters:
     autopilot: ardupilot                 # -, one of px4, ardupilot

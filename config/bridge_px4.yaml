@@ -2,7 +2,10 @@
 # --params-file config/bridge_px4.yaml`. Every value is a ROS 2 parameter of the node;
 # units and valid ranges are given per line, and msg_bridge/bridge.py BRIDGE_SCHEMA
 # validates every value. PX4 takes SET_ATTITUDE_TARGET in OFFBOARD mode only, after the
-# stream has run at > 2 Hz; COM_OF_LOSS_T is its stream-loss timeout. See the README, "Flying a PX4 or ArduPilot SITL".
+# stream has run at > 2 Hz; COM_OF_LOSS_T is its stream-loss timeout. See docs/sitl.md.
+# Precedence: every section of the shipped files is /**, and the launch files and
+# flmpc-closed-loop give their overrides after these files, under /** too, so an
+# override wins whatever the order of the files (docs/configuration.md).
 /**:
   ros__parameters:
     autopilot: px4                       # -, one of px4, ardupilot

@@ -2,9 +2,12 @@
 # `ros2 run flmpc_ros controller --ros-args --params-file config/flmpc.yaml
 # --params-file config/controller_node.yaml`. Every value is a ROS 2 parameter of the node,
 # changeable at run time; units and valid ranges are given per line, and
-# flmpc_ros/nodes/controller.py NODE_SCHEMA validates every value. The node reads its
+# flmpc_ros/ros/controller_node.py NODE_SCHEMA validates every value. The node reads its
 # defaults from this file.
-/**/controller:
+# Precedence: every section of the shipped files is /**, and the launch files and
+# flmpc-closed-loop give their overrides after these files, under /** too, so an
+# override wins whatever the order of the files (docs/configuration.md).
+/**:
   ros__parameters:
     state_input: imu              # -, imu | split: sensor_msgs/Imu on state/imu, or state/attitude + state/rates
     setpoint_input: euler         # -, euler | quaternion: Vector3Stamped on setpoint/euler, or QuaternionStamped on setpoint/attitude
@@ -14,4 +17,4 @@
     diagnostics_period_s: 1.0     # s, (0, 60]: period of the /diagnostics report
     delay_compensation: true      # -, predict the state from its stamp to when the torque acts
     actuation_delay_s: 0.0        # s, [0, 0.1]: extra delay after publishing until the torque acts
-    statistics_window: 1000       # steps, [10, 1e6]: rolling solve-time and latency statistics
+    statistics_window: 1000       # steps, [10, 1e6]: rolling step-time and latency statistics

@@ -1,8 +1,11 @@
 # Controller settings. Every value is a ROS 2 parameter of the controller node
 # and is read the same way by the library and flmpc-reproduce.
-# Units and valid ranges are given per line; flmpc_ros/config.py CONTROLLER_SCHEMA
+# Units and valid ranges are given per line; flmpc_ros/core/config.py CONTROLLER_SCHEMA
 # validates every value. State-weight order for FLMPC is z = (phi, phi_dot,
 # theta, theta_dot, psi, psi_dot); for LMPC/AMPC it is x = (phi, theta, psi, p, q, r).
+# Precedence: every section of the shipped files is /**, and the launch files and
+# flmpc-closed-loop give their overrides after these files, under /** too, so an
+# override wins whatever the order of the files (docs/configuration.md).
 /**:
   ros__parameters:
     controller_type: flmpc        # -, one of flmpc, lmpc, ampc, cascaded
@@ -10,7 +13,7 @@
     prediction_horizon: 10        # steps, [1, 200]: Np (paper: 10)
     control_horizon: 10           # steps, [1, Np]: Nc (paper: 10)
     fl_gains: [1.414, 1.414, 1.414]  # 1/s, (0, 20]: k1..k3, damping k/2 = 0.707 (paper)
-    torque_min: [-1.0, -1.0, -1.0]   # N*m, [-100, 0]: U_min; the paper's [-1, 1] bounds U (see README)
+    torque_min: [-1.0, -1.0, -1.0]   # N*m, [-100, 0]: U_min; the paper's [-1, 1] bounds U (docs/controller.md)
     torque_max: [1.0, 1.0, 1.0]      # N*m, [0, 100]: U_max
     rate_min: [-1.5, -1.5, -1.5]     # rad/s, [-50, 0]: omega_min (paper: -1.5)
     rate_max: [1.5, 1.5, 1.5]        # rad/s, [0, 50]: omega_max (paper: 1.5)
@@ -33,13 +36,33 @@
       s: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]        # -, [0, 1e9]
       q: [100.0, 100.0, 25.0, 1.0, 1.0, 1.0]   # -, [0, 1e9]
       r: [10.0, 10.0, 10.0]                    # -, (0, 1e9]
+    # flmpc_rate: FLMPC on the autopilot's plant; z = (phi, phi_dot, theta, theta_dot, psi, psi_dot)
+    flmpc_rate:
+      s: [400.0, 4.0, 400.0, 4.0, 400.0, 4.0]  # -, [0, 1e9]: terminal weight S
+      q: [100.0, 1.0, 100.0, 1.0, 100.0, 1.0]  # -, [0, 1e9]: stage weight Q
+      r: [1.0, 1.0, 1.0]                       # -, (0, 1e9]: weight R on the Euler-rate command increments
+    rate_loop_tau_s: 0.03         # s, [0, 1]: autopilot rate loop as a first-order lag (0: ideal)
+    link_delay_s: 0.02            # s, [0, 1]: one-way link delay until the bridge measures one
+    target_lookahead_s: 0.1       # s, [0, 10]: attitude target this far along the prediction (<= Np Ts)
     cascaded:
       attitude_p: [6.5, 6.5, 2.8]              # 1/s, [0, 100]: PX4 MC_ROLL_P, MC_PITCH_P, MC_YAW_P
       rate_p: [0.15, 0.15, 0.2]                # N*m/(rad/s), [0, 100]
       rate_i: [0.2, 0.2, 0.1]                  # N*m/rad, [0, 100]
       rate_d: [0.003, 0.003, 0.0]              # N*m/(rad/s^2), [0, 100]
       integrator_limit: [0.3, 0.3, 0.3]        # N*m, [0, 100]: PX4 MC_RR_INT_LIM style clamp
-    solver: daqp                  # -, daqp | osqp: the QP solver (daqp measured faster here; README, Performance)
+    # model-error estimate and rate back-off (docs/estimator.md); none keeps the paper's FLMPC
+    estimator: none               # -, none | rls: learn 1/I of each axis online (FLMPC, AMPC; LMPC ignores it)
+    rate_margin: [0.0, 0.0, 0.0]  # rad/s, [0, 50]: back-off of the rate bounds by hand (added to the estimator's)
+    rls:
+      forgetting: 0.98            # -, (0.5, 1]: forgetting factor lambda (1/I only on excited samples)
+      inertia_scale_range: [0.5, 2.0]  # -, (0, 100]: estimate clipped to these times the nominal inertia
+      prior_std: 0.3              # -, (0, 10]: relative std of 1/I at start and after a detected change
+      accel_noise_std: 2.0        # rad/s^2, (0, 1e6]: std of the measured angular acceleration
+      disturbance_max: 0.1        # N*m, (0, 100]: disturbance bound (prior std, clip)
+      excitation: 0.05            # -, [0, 1]: |U| / U_max from which a sample informs 1/I
+      change_threshold: 6.0       # -, (0, 1e6]: innovation in std that resets the covariance
+      margin_sigmas: 2.0          # -, [0, 100]: rate back-off in std of the estimate; 0 = none
+    solver: daqp                  # -, daqp | osqp: the QP solver (docs/performance.md)
     daqp:
       iter_limit: 1000            # -, [1, 1e6]: DAQP iteration limit
     osqp:

@@ -1,6 +1,9 @@
 # Quadrotor physical parameters: the paper's Table 1 (Yuan, Xu & Li, 2025).
-# Units and valid ranges are given per line; flmpc_ros/config.py QUADROTOR_SCHEMA
+# Units and valid ranges are given per line; flmpc_ros/core/config.py QUADROTOR_SCHEMA
 # is the machine-readable copy of the same ranges and validates every value.
+# Precedence: every section of the shipped files is /**, and the launch files and
+# flmpc-closed-loop give their overrides after these files, under /** too, so an
+# override wins whatever the order of the files (docs/configuration.md).
 /**:
   ros__parameters:
     mass: 0.8          # kg, (0, 1000]: vehicle mass m

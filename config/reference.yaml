@@ -1,8 +1,11 @@
 # The reference node: `ros2 run flmpc_ros reference --ros-args --params-file
 # config/reference.yaml`. Units and valid ranges are given per line;
-# flmpc_ros/nodes/reference.py REFERENCE_SCHEMA validates every value. The node reads its
+# sim_node/reference.py REFERENCE_SCHEMA validates every value. The node reads its
 # defaults from this file.
-/**/reference:
+# Precedence: every section of the shipped files is /**, and the launch files and
+# flmpc-closed-loop give their overrides after these files, under /** too, so an
+# override wins whatever the order of the files (docs/configuration.md).
+/**:
   ros__parameters:
     scenario: case2               # -, shipped scenario name (case1, case2, case3) or a scenario file
     rate_hz: 100.0                # Hz, [0.1, 1e4]: publish rate when not on sim time

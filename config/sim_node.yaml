@@ -3,7 +3,10 @@
 # default to the chosen scenario's values (config/scenarios/*.yaml; zeros without one).
 # Units and valid ranges are given per line; sim_node/sim_node.py SIM_SCHEMA validates
 # every value. The node reads its defaults from this file.
-/**/sim_node:
+# Precedence: every section of the shipped files is /**, and the launch files and
+# flmpc-closed-loop give their overrides after these files, under /** too, so an
+# override wins whatever the order of the files (docs/configuration.md).
+/**:
   ros__parameters:
     scenario: ''                    # -, shipped scenario name (case1..case3) or a scenario file; '' for none
     rate_hz: 1000.0                 # Hz, [1, 1e5]: plant integration rate, one RK4 step of 1/rate_hz

@@ -3,8 +3,8 @@ The ``mavlink_bridge`` node: controller setpoints to the autopilot, its attitude
 
 A thin adapter: the MAVLink link (connection, heartbeats, target ids, stream
 requests, signing) is ``msg_bridge.link``, every message field and frame change is
-``msg_bridge.encode`` (through ``flmpc_ros.frames``), every topic name and QoS is
-``flmpc_ros.topics``, every parameter is ``BRIDGE_SCHEMA`` below (values in
+``msg_bridge.encode`` (through ``flmpc_ros.ros.frames``), every topic name and QoS is
+``flmpc_ros.ros.topics``, every parameter is ``BRIDGE_SCHEMA`` below (values in
 ``config/bridge_px4.yaml`` and ``config/bridge_ardupilot.yaml``).
 
 - In: the controller's next-step attitude (``controller/attitude_target``) and body
@@ -25,17 +25,17 @@ import time
 from typing import Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from flmpc_ros import topics
-from flmpc_ros.config import config_dir, ParamSpec, read_parameter_file, Settings
-from flmpc_ros.nodes.lifecycle import run_node
-from flmpc_ros.nodes.params import declare_schema
+from flmpc_ros.core.config import config_dir, ParamSpec, read_parameter_file, Settings
+from flmpc_ros.ros import topics
+from flmpc_ros.ros.messages import quaternion_xyzw, vector_xyz
+from flmpc_ros.ros.node_runner import run_node
+from flmpc_ros.ros.params import declare_schema
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
+from msg_bridge import encode
+from msg_bridge.link import LinkSettings, load_signing_key, MavlinkLink, RateMeter, StreamSpec
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float32
-
-from . import encode
-from .link import LinkSettings, load_signing_key, MavlinkLink, RateMeter, StreamSpec
 
 NODE_NAME = 'mavlink_bridge'
 AUTOPILOTS = ('px4', 'ardupilot')
@@ -203,14 +203,6 @@ class SetpointCache:
         return encode.attitude_target_fields(self.mask_mode, attitude, rates, thrust)
 
 
-def _quaternion(q) -> list:
-    return [q.x, q.y, q.z, q.w]
-
-
-def _vector(v) -> list:
-    return [v.x, v.y, v.z]
-
-
 def _prefixed(prefix: str, rates: dict) -> dict:
     return {f'{prefix}.{name}': f'{rate:.1f}' for name, rate in rates.items()}
 
@@ -284,19 +276,19 @@ class MavlinkBridge(Node):
 
     def _on_attitude_target(self, msg: QuaternionStamped) -> None:
         try:
-            encode.attitude_target_fields('attitude', _quaternion(msg.quaternion))
+            encode.attitude_target_fields('attitude', quaternion_xyzw(msg.quaternion))
         except ValueError as error:
             self._reject_setpoint('attitude setpoint', error)
             return
-        self.setpoints.attitude = Stamped(_quaternion(msg.quaternion), time.monotonic())
+        self.setpoints.attitude = Stamped(quaternion_xyzw(msg.quaternion), time.monotonic())
 
     def _on_rate_target(self, msg: Vector3Stamped) -> None:
         try:
-            encode.attitude_target_fields('rates', rates_flu=_vector(msg.vector))
+            encode.attitude_target_fields('rates', rates_flu=vector_xyz(msg.vector))
         except ValueError as error:
             self._reject_setpoint('rate setpoint', error)
             return
-        self.setpoints.rates = Stamped(_vector(msg.vector), time.monotonic())
+        self.setpoints.rates = Stamped(vector_xyz(msg.vector), time.monotonic())
 
     def _on_thrust(self, msg: Float32) -> None:
         if not math.isfinite(msg.data):
@@ -373,7 +365,7 @@ class MavlinkBridge(Node):
             return
         out = QuaternionStamped()
         out.header.stamp = self.get_clock().now().to_msg()
-        out.header.frame_id = 'map'
+        out.header.frame_id = topics.WORLD_FRAME_ID
         _set_quaternion(out.quaternion, echo.orientation_xyzw)
         self.echo_pub.publish(out)
         self.counts['echo_published'] += 1

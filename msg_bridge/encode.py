@@ -4,7 +4,7 @@ Pure MAVLink <-> ROS conversions of the bridge: no sockets, no ROS, no state.
 Sending: the controller's next-step setpoint (ROS: ENU/FLU quaternion x y z w, FLU
 body rates) becomes the fields of SET_ATTITUDE_TARGET (#82): an NED/FRD quaternion
 w x y z, FRD body rates, thrust in [0, 1] and a type_mask. Every frame change goes
-through ``flmpc_ros.frames``. Messages are built by pymavlink's encoders, never by
+through ``flmpc_ros.ros.frames``. Messages are built by pymavlink's encoders, never by
 hand.
 
 type_mask rules (both autopilots):
@@ -24,7 +24,7 @@ specific force.
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
-from flmpc_ros import frames
+from flmpc_ros.ros import frames
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 

@@ -38,10 +38,9 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 os.environ['MAVLINK20'] = '1'
 os.environ.setdefault('MAVLINK_DIALECT', 'common')
 
+from msg_bridge import encode  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
-
-from . import encode  # noqa: E402
 
 NOT_AUTOPILOT_TYPES = frozenset((
     mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_GIMBAL,

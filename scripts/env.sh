@@ -20,6 +20,20 @@
 _FLMPC_ENV_INSTALL='
 root=$1
 venv=$2
+# `python -m venv --clear DIR` empties DIR: never point it at anything but a venv.
+if [ -z "$root" ] || [ -z "$venv" ]; then
+    echo "env.sh: the installer needs the repository root and the venv path" >&2
+    exit 1
+fi
+case "$(cd "$root" && pwd)" in
+    "$(mkdir -p "$venv" && cd "$venv" && pwd)")
+        echo "env.sh: refusing to use the repository root $root as the venv" >&2
+        exit 1 ;;
+esac
+if [ -n "$(ls -A "$venv" 2>/dev/null)" ] && [ ! -f "$venv/pyvenv.cfg" ]; then
+    echo "env.sh: $venv is not empty and not a venv (no pyvenv.cfg); refusing to clear it" >&2
+    exit 1
+fi
 cd "$root"
 mkdir -p "$(dirname "$venv")"
 log=$(mktemp)

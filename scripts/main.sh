@@ -8,4 +8,4 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 # shellcheck source=scripts/env.sh
 source scripts/env.sh
-exec python -m flmpc_ros.closed_loop --out "${OUT:-out/main}" "$@"
+exec python -m flmpc_ros.ros.closed_loop --out "${OUT:-out/main}" "$@"

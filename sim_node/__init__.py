@@ -1,1 +1,1 @@
-"""ROS 2 node that integrates the core's nonlinear quadrotor plant (flmpc_ros.model)."""
+"""ROS 2 node that integrates the core's nonlinear quadrotor plant (flmpc_ros.core.model)."""

@@ -1,10 +1,10 @@
 """
-sim_node: the core's nonlinear quadrotor plant (``flmpc_ros.model``) as a ROS 2 node.
+sim_node: the core's nonlinear quadrotor plant (``flmpc_ros.core.model``) as a ROS 2 node.
 
 A thin adapter: ``QuadrotorPlant`` integrates the equations, ``MeasurementNoise`` and
-``TorqueDisturbance`` (``flmpc_ros.scenario``) add the noise and disturbance layers,
-``flmpc_ros.frames`` converts between the core (NED/FRD) and ROS (ENU/FLU), and
-``flmpc_ros.topics`` names every topic. The node only moves data and keeps time.
+``TorqueDisturbance`` (``flmpc_ros.sim.scenario``) add the noise and disturbance layers,
+``flmpc_ros.ros.frames`` converts between the core (NED/FRD) and ROS (ENU/FLU), and
+``flmpc_ros.ros.topics`` names every topic. The node only moves data and keeps time.
 
 Real-time mode (``lockstep`` false): a steady-clock timer at ``state_rate_hz`` integrates
 the plant in fixed steps of 1/``rate_hz`` up to the wall time elapsed since the start,
@@ -22,7 +22,7 @@ every /clock) and then ``lockstep_setpoint_settle_s`` more, since delivery to di
 readers is not ordered and the controller may get the setpoint a little later; then it
 publishes the state stamped t on reliable topics and waits for a torque command whose
 header.stamp equals t. It holds that torque for ``control_period_s`` (``rate_hz`` RK4
-steps, a fresh disturbance sample per step, as ``flmpc_ros.simulation`` does) and moves
+steps, a fresh disturbance sample per step, as ``flmpc_ros.sim.simulation`` does) and moves
 on to k + 1. While the setpoint is missing /clock is repeated every
 ``SETPOINT_RESEND_S``; without a command within ``lockstep_timeout_s`` of wall time the
 same state (same noise sample) is re-sent. Before k = 0 it waits until a controller is
@@ -49,23 +49,23 @@ import sys
 import time
 from typing import Optional
 
-from builtin_interfaces.msg import Time
-from flmpc_ros import frames
-from flmpc_ros import topics
-from flmpc_ros.config import load_node_defaults
-from flmpc_ros.config import load_quadrotor_params
-from flmpc_ros.config import ParamSpec
-from flmpc_ros.config import Settings
-from flmpc_ros.model import QuadrotorPlant
-from flmpc_ros.nodes.lifecycle import run_node
-from flmpc_ros.nodes.lifecycle import spin_node
-from flmpc_ros.nodes.lifecycle import wants_help
-from flmpc_ros.nodes.params import declare_schema
-from flmpc_ros.scenario import load_scenario
-from flmpc_ros.scenario import MeasurementNoise
-from flmpc_ros.scenario import resolve_scenario
-from flmpc_ros.scenario import TorqueDisturbance
-from flmpc_ros.simulation import plant_steps_per_control_step
+from flmpc_ros.core.config import load_node_defaults
+from flmpc_ros.core.config import load_quadrotor_params
+from flmpc_ros.core.config import ParamSpec
+from flmpc_ros.core.config import Settings
+from flmpc_ros.core.model import QuadrotorPlant
+from flmpc_ros.ros import frames
+from flmpc_ros.ros import topics
+from flmpc_ros.ros.messages import NS_PER_S, stamp_from_ns, stamp_ns
+from flmpc_ros.ros.node_runner import run_node
+from flmpc_ros.ros.node_runner import spin_node
+from flmpc_ros.ros.node_runner import wants_help
+from flmpc_ros.ros.params import declare_schema
+from flmpc_ros.sim.scenario import load_scenario
+from flmpc_ros.sim.scenario import MeasurementNoise
+from flmpc_ros.sim.scenario import resolve_scenario
+from flmpc_ros.sim.scenario import TorqueDisturbance
+from flmpc_ros.sim.simulation import plant_steps_per_control_step
 from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import Vector3Stamped
 from geometry_msgs.msg import WrenchStamped
@@ -80,15 +80,14 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
 
-BODY_FRAME_ID = 'base_link'
-WORLD_FRAME_ID = 'map'
 MAX_CATCH_UP_S = 0.05      # real time: at most this much plant time per tick
 POLL_PERIOD_S = 0.02       # lockstep: how often the start gate and timeouts are checked
 SETPOINT_RESEND_S = 0.1    # lockstep: /clock is repeated this often while no setpoint came
 START_SETTLE_S = 0.5       # wait this long after the start gate opened (both modes)
 ACK_TIMEOUT_S = 1.0        # how long the last messages may take to be acknowledged
 LOG_THROTTLE_S = 5.0
-NS_PER_S = 1_000_000_000
+
+INERTIA_NAMES = ('ixx', 'iyy', 'izz')  # quadrotor.yaml's names; plant_<name> here
 
 SIM_SCHEMA = (
     ParamSpec('scenario', 'str', '-', 'shipped scenario name (case2) or path; supplies the '
@@ -113,10 +112,12 @@ SIM_SCHEMA = (
     ParamSpec('seed', 'int', '-', 'seed of the measurement noise', 0, 2 ** 31 - 1),
     ParamSpec('disturbance_seed', 'int', '-', 'seed of the white torque disturbance',
               0, 2 ** 31 - 1),
-    ParamSpec('ixx', 'float', 'kg*m^2', 'plant roll inertia; 0 = nominal '
-              '(config/quadrotor.yaml)', 0.0, 100.0),
-    ParamSpec('iyy', 'float', 'kg*m^2', 'plant pitch inertia; 0 = nominal', 0.0, 100.0),
-    ParamSpec('izz', 'float', 'kg*m^2', 'plant yaw inertia; 0 = nominal', 0.0, 100.0),
+    ParamSpec('plant_ixx', 'float', 'kg*m^2', "the plant's roll inertia; 0 = nominal "
+              '(config/quadrotor.yaml ixx)', 0.0, 100.0),
+    ParamSpec('plant_iyy', 'float', 'kg*m^2', "the plant's pitch inertia; 0 = nominal",
+              0.0, 100.0),
+    ParamSpec('plant_izz', 'float', 'kg*m^2', "the plant's yaw inertia; 0 = nominal",
+              0.0, 100.0),
     ParamSpec('lockstep', 'bool', '-',
               'true: own /clock and advance only on torque commands stamped with the state'),
     ParamSpec('control_period_s', 'float', 's',
@@ -151,7 +152,7 @@ def scenario_defaults(scenario) -> dict:
         return {'initial_state': (0.0,) * 6, 'angle_noise_std_rad': zeros,
                 'rate_noise_std_rad_s': zeros, 'torque_disturbance_nm': zeros,
                 'torque_noise_std_nm': zeros, 'seed': 0, 'disturbance_seed': 0,
-                'ixx': 0.0, 'iyy': 0.0, 'izz': 0.0}
+                **{f'plant_{name}': 0.0 for name in INERTIA_NAMES}}
     overrides = scenario.plant_overrides
     return {
         'initial_state': scenario.initial_state,
@@ -161,7 +162,7 @@ def scenario_defaults(scenario) -> dict:
         'torque_noise_std_nm': scenario.disturbance.torque_std_nm,
         'seed': scenario.noise.seed,
         'disturbance_seed': scenario.disturbance.seed,
-        **{name: float(overrides.get(name, 0.0)) for name in ('ixx', 'iyy', 'izz')},
+        **{f'plant_{name}': float(overrides.get(name, 0.0)) for name in INERTIA_NAMES},
     }
 
 
@@ -169,16 +170,6 @@ def check_sim_settings(settings: Settings):
     """Cross-parameter rules: a lockstep period must be whole plant steps at >= 1 kHz."""
     if settings['lockstep']:
         plant_steps_per_control_step(settings['rate_hz'], settings['control_period_s'])
-
-
-def stamp_from_ns(ns: int) -> Time:
-    """Convert integer nanoseconds to a builtin_interfaces/Time."""
-    return Time(sec=int(ns // NS_PER_S), nanosec=int(ns % NS_PER_S))
-
-
-def stamp_ns(stamp) -> int:
-    """Convert a builtin_interfaces/Time to integer nanoseconds."""
-    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
 
 
 def _diagonal(values) -> list:
@@ -190,7 +181,7 @@ def imu_message(state, stamp, variances=None) -> Imu:
     quaternion, rates_flu = frames.core_state_to_ros_imu(state)
     msg = Imu()
     msg.header.stamp = stamp
-    msg.header.frame_id = BODY_FRAME_ID
+    msg.header.frame_id = topics.BODY_FRAME_ID
     o, w = msg.orientation, msg.angular_velocity
     o.x, o.y, o.z, o.w = (float(v) for v in quaternion)
     w.x, w.y, w.z = (float(v) for v in rates_flu)
@@ -207,10 +198,10 @@ def state_messages(true_state, measured, stamp, variances=None) -> list:
     """Return (topic, message) pairs for one instant: true state first, then measurement."""
     imu = imu_message(measured, stamp, variances)
     attitude = QuaternionStamped()
-    attitude.header.stamp, attitude.header.frame_id = stamp, WORLD_FRAME_ID
+    attitude.header.stamp, attitude.header.frame_id = stamp, topics.WORLD_FRAME_ID
     attitude.quaternion = imu.orientation
     rates = Vector3Stamped()
-    rates.header.stamp, rates.header.frame_id = stamp, BODY_FRAME_ID
+    rates.header.stamp, rates.header.frame_id = stamp, topics.BODY_FRAME_ID
     rates.vector = imu.angular_velocity
     return [(topics.TRUE_STATE_IMU, imu_message(true_state, stamp)),
             (topics.STATE_ATTITUDE, attitude), (topics.STATE_RATES, rates),
@@ -249,7 +240,8 @@ class SimNode(Node):
 
     def _setup_plant(self):
         s = self.settings
-        inertia = {k: s[k] for k in ('ixx', 'iyy', 'izz') if s[k] > 0.0}
+        inertia = {name: s[f'plant_{name}'] for name in INERTIA_NAMES
+                   if s[f'plant_{name}'] > 0.0}
         overrides = dict(self.scenario.plant_overrides) if self.scenario else {}
         # Explicit (or scenario) inertia wins; other scenario overrides (mass...) stay.
         params = load_quadrotor_params(overrides={**overrides, **inertia} or None)
@@ -327,7 +319,7 @@ class SimNode(Node):
             for _ in range(steps):
                 self.plant.step(torque + self._disturbance.sample(), self._dt)
         else:
-            # Same arithmetic as flmpc_ros.simulation uses for an undisturbed period.
+            # Same arithmetic as flmpc_ros.sim.simulation uses for an undisturbed period.
             self.plant.step_many(torque, self._dt, steps)
         if not np.all(np.isfinite(self.plant.state)):
             # Only an absurd (finite) torque gets here; restart instead of crashing.

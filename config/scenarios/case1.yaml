@@ -1,7 +1,7 @@
 # Paper case 1 (Yuan, Xu & Li 2025, Section 4, Figure 3): roll oscillation and a
 # pitch step from hover, yaw held at 0.
 #
-# Chosen where the paper is silent (see README and /work/shared/paper/MODEL.md):
+# Chosen where the paper is silent (docs/controller.md, "Open points of the paper"):
 # - roll sine frequency 0.2 Hz. The paper gives only the 0.5 rad amplitude; at
 #   0.2 Hz the reference's peak rate 0.5 * 2 pi * 0.2 = 0.63 rad/s stays well inside
 #   the 1.5 rad/s body-rate bound, so the comparison is about tracking, not saturation.

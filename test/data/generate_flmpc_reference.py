@@ -13,9 +13,9 @@ import numpy as np
 def main(source_dir: str, out_path: str):
     """Run case 2 (exact and paper modes) for 5 s and save states and torques."""
     sys.path.insert(0, source_dir)
-    from flmpc_ros.config import load_controller_settings, load_quadrotor_params
-    from flmpc_ros.controllers import make_controller
-    from flmpc_ros.model import QuadrotorPlant
+    from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
+    from flmpc_ros.core.controllers import make_controller
+    from flmpc_ros.core.model import QuadrotorPlant
     quad = load_quadrotor_params()
     out = {}
     for mode in ('exact', 'paper'):

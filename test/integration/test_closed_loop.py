@@ -15,20 +15,20 @@ from pathlib import Path
 import subprocess
 import sys
 
-from flmpc_ros import frames
-from flmpc_ros import reproduce
-from flmpc_ros import topics
-from flmpc_ros.nodes.lifecycle import call_until_answered
+from flmpc_ros.ros import frames
+from flmpc_ros.ros import topics
+from flmpc_ros.ros.node_runner import call_until_answered
+from flmpc_ros.sim import reproduce
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import pytest
-from ros_helpers import read_log
-from ros_helpers import ros_environment
-from ros_helpers import RosClient
-from ros_helpers import start_node
-from ros_helpers import stop
 from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
+from support.ros_helpers import read_log
+from support.ros_helpers import ros_environment
+from support.ros_helpers import RosClient
+from support.ros_helpers import start_node
+from support.ros_helpers import stop
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -50,7 +50,7 @@ controllers: [flmpc]
 
 def closed_loop_command(out: Path, domain_id: int, *options) -> list:
     """Return the flmpc-closed-loop command line (as a module of this interpreter)."""
-    return [sys.executable, '-m', 'flmpc_ros.closed_loop', '--domain-id', str(domain_id),
+    return [sys.executable, '-m', 'flmpc_ros.ros.closed_loop', '--domain-id', str(domain_id),
             '--out', str(out), *options]
 
 

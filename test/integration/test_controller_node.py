@@ -13,19 +13,19 @@ import subprocess
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from flmpc_ros import frames, topics
-from flmpc_ros.config import load_controller_settings, load_quadrotor_params
-from flmpc_ros.controllers import make_controller
+from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
+from flmpc_ros.core.controllers import make_controller
+from flmpc_ros.ros import frames, topics
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
-from ros_helpers import executable, imu_msg, LEVEL_QUAT, publish_rate, read_log
-from ros_helpers import ros_client_factory_fixture, ros_processes_fixture  # noqa: F401
-from ros_helpers import ros_environment, stop, vector_msg
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
+from support.ros_helpers import executable, imu_msg, LEVEL_QUAT, publish_rate, read_log
+from support.ros_helpers import ros_client_factory_fixture, ros_processes_fixture  # noqa: F401
+from support.ros_helpers import ros_environment, stop, vector_msg
 
 pytestmark = pytest.mark.integration
 
@@ -39,8 +39,8 @@ START_TIMEOUT = 20.0  # node start-up plus DDS discovery
 # test-side subscriptions keep everything: a reliable keep-last 10 could drop on a slow spin
 KEEP_ALL = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTIC_KEYS = (
-    'controller_type', 'steps', 'solve_ms_mean', 'solve_ms_p50', 'solve_ms_p99',
-    'solve_ms_max', 'last_status', 'solver_failures', 'rejected_inputs', 'state_age_s',
+    'controller_type', 'steps', 'step_ms_mean', 'step_ms_p50', 'step_ms_p99',
+    'step_ms_max', 'last_status', 'solver_failures', 'rejected_inputs', 'state_age_s',
     'safe_output_count', 'latency_ms_p50', 'latency_ms_p99', 'latency_ms_max',
     'statistics_samples', 'states_reused', 'delay_compensation_skipped', 'publish_stalls',
     'publish_stall_max_s')
@@ -221,9 +221,9 @@ def test_diagnostics_report_has_every_key(ros_processes, ros_client_factory):
     assert values['last_status'] == 'solved'
     assert int(values['solver_failures']) == 0
     assert int(values['rejected_inputs']) == 0, (values, s.log())
-    for key in ('solve_ms_mean', 'solve_ms_p50', 'solve_ms_p99', 'solve_ms_max'):
+    for key in ('step_ms_mean', 'step_ms_p50', 'step_ms_p99', 'step_ms_max'):
         assert 0.0 < float(values[key]) < 1e3, key
-    assert float(values['solve_ms_p50']) <= float(values['solve_ms_max'])
+    assert float(values['step_ms_p50']) <= float(values['step_ms_max'])
     assert 0.0 <= float(values['state_age_s']) < PAUSE_TOLERANT['state_timeout_s']
     assert values['reference_source'] == 'hold level at first yaw'
 

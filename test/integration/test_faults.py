@@ -15,18 +15,18 @@ import signal
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from flmpc_ros import frames, processes, topics
-from flmpc_ros.config import load_controller_settings
+from flmpc_ros.core.config import load_controller_settings
+from flmpc_ros.ros import frames, processes, topics
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
-from mavlink_peer import MavlinkPeer
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
-from ros_helpers import imu_msg, publish_rate, read_log, RosClient, start_node, stop
-from ros_helpers import ros_client_factory_fixture, ros_processes_fixture  # noqa: F401
-from ros_helpers import vector_msg
 from sensor_msgs.msg import Imu
+from support.mavlink_peer import MavlinkPeer
+from support.ros_helpers import imu_msg, publish_rate, read_log, RosClient, start_node, stop
+from support.ros_helpers import ros_client_factory_fixture, ros_processes_fixture  # noqa: F401
+from support.ros_helpers import vector_msg
 from test_mavlink_bridge import bridge_diagnostics, FAST_LINK, free_port, LOCALHOST, ned_q
 from test_mavlink_bridge import RATE_HZ, SETPOINT_TIMEOUT_S, SetpointSource, shows_pose
 

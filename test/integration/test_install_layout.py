@@ -20,7 +20,7 @@ pytestmark = pytest.mark.integration
 PACKAGE = 'flmpc_ros'
 ROOT = Path(__file__).resolve().parents[2]
 # executable -> the ROS_DOMAIN_ID its test uses (none of them talks DDS for --help)
-EXECUTABLES = {'controller': 154, 'sim_node': 155, 'reference': 156, 'reproduce': 157,
+EXECUTABLES = {'controller': 154, 'sim_node': 155, 'reference': 156, 'flmpc-reproduce': 157,
                'flmpc-closed-loop': 149}
 NOT_COPIED = ('.venv', '.git', 'build', 'install', 'log', 'out', '*.egg-info', '__pycache__',
               '.pytest_cache')
@@ -107,7 +107,7 @@ def test_colcon_build_installs_the_ros_layout(tmp_path):
     site = next(install.glob('lib/python*/site-packages'))
     env = _environment(158, PYTHONPATH=str(site), AMENT_PREFIX_PATH=str(install))
     check = subprocess.run(
-        [sys.executable, '-c', 'import flmpc_ros.nodes.reference as m; print(m.__file__)'],
+        [sys.executable, '-c', 'import sim_node.reference as m; print(m.__file__)'],
         capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path)
     assert check.returncode == 0 and str(site) in check.stdout, check.stdout + check.stderr
     done = subprocess.run([str(install / 'lib' / PACKAGE / 'sim_node'), '--help'],

@@ -15,14 +15,14 @@ std_srvs service over DDS (ROS_DOMAIN_ID 132; 133 for the timeout).
 import threading
 import time
 
-from flmpc_ros.nodes.lifecycle import call_until_answered, spin_node
+from flmpc_ros.ros.node_runner import call_until_answered, spin_node
 import pytest
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
-from ros_helpers import RosClient
 from std_msgs.msg import Int32
 from std_srvs.srv import Trigger
+from support.ros_helpers import RosClient
 
 pytestmark = pytest.mark.integration
 

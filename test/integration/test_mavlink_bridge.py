@@ -12,17 +12,17 @@ import socket
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from flmpc_ros import frames, topics
+from flmpc_ros.ros import frames, topics
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
-from mavlink_peer import MavlinkPeer, signing_timestamp
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc
 import pytest
-from ros_helpers import read_log, ros_processes_fixture, RosClient  # noqa: F401
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float32
+from support.mavlink_peer import MavlinkPeer, signing_timestamp
+from support.ros_helpers import read_log, ros_processes_fixture, RosClient  # noqa: F401
 
 pytestmark = pytest.mark.integration
 

@@ -1,0 +1,348 @@
+"""
+flmpc-bench ros: the controller node's latency and cadence over real DDS.
+
+For each rate (100 and 250 Hz) and each pipeline, separate processes run on a
+private ROS domain, LOCALHOST only:
+
+    sim_node (RK4 at 1 kHz, state published at the rate) -> node under test -> torque
+    reference (case-2 setpoints)                          ->
+
+where the node under test is the ``controller`` (loop_mode per_state, ts = 1/rate) or
+a pass-through node that answers every state with a zero torque at once: the DDS
+floor. This process subscribes to the state and to the torque and matches them by
+header stamp (the controller stamps each command with its state's stamp):
+
+- latency (the issue's figure): from the middleware's receipt of the state in the node
+  under test to the return of its torque publish, on the node's system clock. The
+  controller reports it in /diagnostics over its ``statistics_window``, which this
+  probe restarts when the window opens (so it covers the window and up to one report
+  period after it); the pass-through node sends its own figure back in the reply's
+  unused ``force.x`` (bench only);
+- end to end: from sim_node's publish of a state to the node's publish of its torque,
+  both DDS source timestamps, so one DDS hop plus the node's work, free of this
+  probe's own scheduling;
+- missed cycles: states that never got a torque; late cycles: end to end > 1 period;
+- CPU: user + system time of the node's process over the window, in % of one core;
+- step p99: the controller's own ``step_ms_p99`` from /diagnostics.
+"""
+
+import argparse
+import json
+from pathlib import Path
+import sys
+import time
+
+from flmpc_ros.bench.stats import percentiles
+from flmpc_ros.ros import processes, topics, wiring
+from flmpc_ros.ros.messages import stamp_ns
+import numpy as np
+
+PIPELINES = ('controller', 'passthrough')
+WARMUP_S = 3.0
+ANSWER_TIMEOUT_S = 30.0
+PROBE_QUEUE_DEPTH = 1000
+
+
+def build_parser():
+    """Build the command-line parser of ``flmpc-bench ros``."""
+    parser = argparse.ArgumentParser(prog='flmpc-bench ros', description=__doc__.split('\n')[1])
+    parser.add_argument('--duration', type=float, default=30.0,
+                        help='measured seconds per rate and pipeline (default 30)')
+    parser.add_argument('--rates', type=float, nargs='+', default=[100.0, 250.0])
+    parser.add_argument('--domain-id', type=int, default=88)
+    parser.add_argument('--fifo-priority', type=int, nargs='+', default=[0, 50],
+                        metavar='P',
+                        help='run each pipeline with its node under test at each SCHED_FIFO '
+                             'priority P (chrt -f P, as a launch-file prefix would); 0: the '
+                             'normal scheduler (default: 0 50)')
+    parser.add_argument('--quick', action='store_true', help='3 s per run (proves it works)')
+    parser.add_argument('--out', default='out/bench')
+    parser.add_argument('--passthrough-node', metavar='LATENCY_FILE', help=argparse.SUPPRESS)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Run every (rate, pipeline), print the table, write bench_ros.json."""
+    args = build_parser().parse_args(argv)
+    if args.passthrough_node:
+        return run_passthrough(args.passthrough_node)
+    duration = 3.0 if args.quick else args.duration
+    priorities = [p for p in args.fifo_priority if p == 0 or processes.fifo_allowed(p)]
+    skipped = sorted(set(args.fifo_priority) - set(priorities))
+    if skipped:
+        print(f'[bench ros] SCHED_FIFO not available here (no chrt, or not permitted): '
+              f'priorities {skipped} skipped',
+              file=sys.stderr, flush=True)
+    results = {}
+    for priority in priorities:
+        for rate in args.rates:
+            for pipeline in PIPELINES:
+                name = _run_name(pipeline, rate, priority)
+                print(f'[bench ros] {name} for {duration:g} s', file=sys.stderr, flush=True)
+                results[name] = measure(pipeline, rate, duration, args.domain_id, priority)
+    report = {'duration_s': duration, 'results': results}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'bench_ros.json').write_text(json.dumps(report, indent=2))
+    print(format_table(results, args.rates, priorities))
+    return 0
+
+
+def _run_name(pipeline, rate, priority):
+    return f'{pipeline}@{rate:g}' + (f' fifo{priority}' if priority else '')
+
+
+def node_commands(pipeline, rate, latency_file, priority=0):
+    """Return the command lines of the pipeline's processes (the launch file's nodes)."""
+    specs = wiring.updated(wiring.closed_loop('case2', controller_fifo_priority=priority), {
+        'sim_node': {'rate_hz': 1000.0, 'state_rate_hz': float(rate)},
+        # the same load in both pipelines: the reference publishes whoever listens
+        'reference': {'wait_subscribers': 0},
+        'controller': {'loop_mode': 'per_state', 'ts': 1.0 / rate, 'state_timeout_s': 0.5}})
+    commands = wiring.command_lines(specs, processes.installed_executable('sim_node').parent,
+                                    Path(latency_file).parent / 'params')
+    if pipeline == 'passthrough':
+        commands['passthrough'] = [*wiring.fifo_prefix(priority), sys.executable, '-m',
+                                   'flmpc_ros.bench.ros', '--passthrough-node',
+                                   str(latency_file)]
+        del commands['controller']
+    return commands
+
+
+def measure(pipeline, rate, duration, domain_id, priority=0):
+    """Run one pipeline and return its latency, cadence and CPU figures."""
+    import os
+    import tempfile
+    os.environ.update(processes.ros_environment(domain_id))  # this process too: LOCALHOST
+    import rclpy
+    window_steps = int(rate * (duration + 5.0))
+    latency_file = Path(tempfile.mkdtemp(prefix='flmpc-bench-ros-')) / 'passthrough.json'
+    procs = {name: processes.start_process(command, domain_id)
+             for name, command in node_commands(pipeline, rate, latency_file, priority).items()}
+    context = rclpy.Context()
+    # the probe must neither be starved by the normal processes nor delay the node under
+    # test: one FIFO level below it
+    processes.set_own_fifo_priority(max(priority - 1, 0))
+    try:
+        rclpy.init(context=context, domain_id=domain_id)
+        probe = _Probe(context)
+        # discovery can take seconds on a loaded machine: warm up once answers flow
+        if not probe.spin_until_answering(ANSWER_TIMEOUT_S):
+            raise RuntimeError(f'{pipeline} answered no state in {ANSWER_TIMEOUT_S:g} s')
+        probe.spin_for(WARMUP_S)
+        if pipeline == 'controller':
+            probe.restart_controller_statistics(window_steps)
+        cpu_start, wall_start = processes.cpu_seconds(procs[pipeline].pid), time.monotonic()
+        probe.start_window()
+        probe.spin_for(duration)
+        probe.stop_window()
+        probe.spin_for(min(0.5, 20.0 / rate))  # let the answers to the last states arrive
+        if pipeline == 'controller':
+            probe.wait_for_report(timeout=3.0)
+        cpu = (processes.cpu_seconds(procs[pipeline].pid) - cpu_start) / \
+            (time.monotonic() - wall_start)
+    finally:
+        if context.ok():
+            rclpy.shutdown(context=context)
+        processes.stop_processes(procs.values())
+        processes.set_own_fifo_priority(0)
+    if pipeline == 'passthrough':
+        probe.in_node_ms = _passthrough_latencies(latency_file, probe.states)
+    return probe.figures(rate, cpu)
+
+
+def _passthrough_latencies(latency_file, window_states) -> list:
+    """Return the pass-through's receipt-to-publish times (ms) of the window's states."""
+    if not latency_file.exists():
+        return []
+    recorded = json.loads(latency_file.read_text())
+    return [recorded[str(key)] for key in window_states if str(key) in recorded]
+
+
+def _deep(profile):
+    import copy
+    profile = copy.copy(profile)
+    profile.depth = PROBE_QUEUE_DEPTH
+    return profile
+
+
+class _Probe:
+    """The measuring node: state and torque receive times, keyed by header stamp."""
+
+    def __init__(self, context):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from sensor_msgs.msg import Imu
+        self.node = Node('bench_probe', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.states, self.torques, self.window = {}, {}, None
+        self.seen, self.answering = set(), False
+        self.in_node_ms, self.report = [], {}
+        # the instrument must not drop what it measures: its own queues are deep
+        self.node.create_subscription(Imu, topics.STATE_IMU, self._on_state,
+                                      _deep(topics.qos(topics.STATE_IMU)))
+        self.node.create_subscription(WrenchStamped, topics.TORQUE_COMMAND, self._on_torque,
+                                      _deep(topics.qos(topics.TORQUE_COMMAND)))
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
+                                      topics.qos(topics.DIAGNOSTICS))
+
+    @staticmethod
+    def _key(msg):
+        return stamp_ns(msg.header.stamp)
+
+    def _on_state(self, msg, info):
+        key = self._key(msg)
+        self.seen.add(key)
+        if self.window == 'open':
+            self.states[key] = info['source_timestamp']
+
+    def _on_torque(self, msg, info):
+        # kept whatever the order: the answer can reach this node before the state does
+        key = self._key(msg)
+        self.torques.setdefault(key, info['source_timestamp'])
+        self.answering = self.answering or key in self.seen
+
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            self.report = {value.key: value.value for value in status.values}
+
+    def restart_controller_statistics(self, steps):
+        """Set the controller's statistics_window: a change restarts its statistics."""
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+        from flmpc_ros.ros.node_runner import call_until_answered
+        client = AsyncParameterClient(self.node, 'controller')
+        if not client.wait_for_services(timeout_sec=5.0):
+            raise RuntimeError('the controller has no parameter services')
+        response = call_until_answered(
+            self.executor,
+            lambda: client.set_parameters([Parameter('statistics_window', value=steps)]), 10.0)
+        if response is None or not response.results[0].successful:
+            raise RuntimeError('the controller did not take statistics_window')
+
+    def wait_for_report(self, timeout):
+        """Wait for the controller's next diagnostics report."""
+        self.report = {}
+        deadline = time.monotonic() + timeout
+        while not self.report and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def spin_until_answering(self, timeout) -> bool:
+        """Spin until a torque answers a state this probe saw; False on timeout."""
+        deadline = time.monotonic() + timeout
+        while not self.answering and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+        return self.answering
+
+    def spin_for(self, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def start_window(self):
+        self.window = 'open'
+
+    def stop_window(self):
+        self.window = 'closed'
+
+    def figures(self, rate, cpu):
+        period_ms = 1e3 / rate
+        end_to_end = np.array([self.torques[k] - t for k, t in self.states.items()
+                               if k in self.torques]) * 1e-6
+        missed = len(self.states) - end_to_end.size
+        if self.in_node_ms:
+            latency = percentiles(np.array(self.in_node_ms))
+        else:
+            latency = {key: self._reported(f'latency_ms_{key}') for key in ('p50', 'p99', 'max')}
+        return {
+            'states': len(self.states), 'answered': int(end_to_end.size), 'missed': int(missed),
+            'late': int(np.count_nonzero(end_to_end > period_ms)),
+            'latency_ms': latency, 'end_to_end_ms': percentiles(end_to_end),
+            'cpu_percent': 100.0 * cpu, 'step_p99_ms': self._reported('step_ms_p99'),
+        }
+
+    def _reported(self, key):
+        value = self.report.get(key)
+        return None if value is None else float(value)
+
+
+def run_passthrough(latency_file) -> int:
+    """
+    Answer every state with a zero torque carrying its stamp, as fast as possible.
+
+    At exit, write each state's receipt-to-publish time in ms, keyed by stamp, as JSON.
+    """
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.executors import ExternalShutdownException
+    from sensor_msgs.msg import Imu
+    from flmpc_ros.ros.node_runner import settle_garbage_collector
+    rclpy.init()
+    node = rclpy.create_node('passthrough')
+    publisher = node.create_publisher(WrenchStamped, topics.TORQUE_COMMAND,
+                                      topics.qos(topics.TORQUE_COMMAND))
+
+    latencies = {}
+
+    def answer(msg, info):
+        command = WrenchStamped()
+        command.header = msg.header
+        publisher.publish(command)
+        received = info.get('received_timestamp') or time.time_ns()
+        latencies[_Probe._key(msg)] = (time.time_ns() - received) * 1e-6
+    node.create_subscription(Imu, topics.STATE_IMU, answer, topics.qos(topics.STATE_IMU))
+    settle_garbage_collector()  # as every node of the package does
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        Path(latency_file).write_text(json.dumps(latencies))
+    return 0
+
+
+def format_table(results, rates, priorities=(0,)) -> str:
+    """Format latency, cadence and CPU per rate, controller beside the DDS floor."""
+    lines = ['latency: state receipt -> torque published, in the node; end to end: state '
+             'published -> torque published',
+             f'{"run":<18} {"latency p50":>11} {"p99":>7} {"max":>7} {"e2e p50":>8} '
+             f'{"p99":>7} {"max":>7} {"missed":>6} {"late":>5} {"cpu %":>6} {"step p99":>10}']
+    for name, figures in results.items():
+        lat, e2e = figures['latency_ms'], figures['end_to_end_ms']
+        solver = figures['step_p99_ms']
+        lines.append(
+            f'{name:<18} {_fmt(lat["p50"], 11)} {_fmt(lat["p99"])} {_fmt(lat["max"])} '
+            f'{_fmt(e2e["p50"], 8)} {_fmt(e2e["p99"])} {_fmt(e2e["max"])} '
+            f'{figures["missed"]:>6} {figures["late"]:>5} {figures["cpu_percent"]:>6.1f} '
+            f'{"-" if solver is None else f"{solver:.3f}":>10}')
+    for priority in priorities:
+        for rate in rates:
+            ctrl = results[_run_name('controller', rate, priority)]
+            floor = results[_run_name('passthrough', rate, priority)]
+            if ctrl['latency_ms']['p99'] is None or floor['latency_ms']['p99'] is None:
+                continue
+            extra = ctrl['latency_ms']['p99'] - floor['latency_ms']['p99']
+            lines.append(f'{_run_name("", rate, priority)[1:]}: controller p99 - floor p99 = '
+                         f'{extra:.3f} ms; target p99 <= step p99 + 0.5 ms: '
+                         f'{_verdict(ctrl)}; missed cycles: {ctrl["missed"]}')
+    return '\n'.join(lines)
+
+
+def _verdict(figures):
+    solver, p99 = figures['step_p99_ms'], figures['latency_ms']['p99']
+    if solver is None or p99 is None:
+        return 'not measured'
+    return f'{p99:.3f} vs {solver + 0.5:.3f} -> ' + ('met' if p99 <= solver + 0.5 else 'MISSED')
+
+
+def _fmt(value, width=7):
+    return f'{"-":>{width}}' if value is None else f'{value:>{width}.3f}'
+
+
+if __name__ == '__main__':
+    sys.exit(main())

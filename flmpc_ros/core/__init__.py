@@ -1,0 +1,1 @@
+"""The control core: model, feedback linearization, prediction and controllers; no ROS."""

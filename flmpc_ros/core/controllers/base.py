@@ -1,0 +1,94 @@
+"""The interface every attitude controller shares."""
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+import math
+
+from flmpc_ros.core.model import STATE_SIZE
+import numpy as np
+
+
+@dataclass
+class StepInfo:
+    """What one control step did, beside the torque it returns."""
+
+    step_time_s: float = 0.0           # wall time of the whole step (FL, mapping, QP, fallback)
+    qp_time_s: float = 0.0             # the QP solver's own time (0 for non-QP controllers)
+    status: str = 'solved'             # solver status text ('solved', 'fallback: ...', 'n/a')
+    iterations: int = 0                # solver iterations
+    active_constraints: int = 0        # constraint rows at a bound
+    fallback_used: bool = False        # the QP failed: a fallback (soft-bound QP, shifted plan)
+    guard_active: bool = False         # the theta guard changed M/N this step
+    # (phi, theta, psi) at k+1
+    predicted_attitude: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # (p, q, r) at k+1
+    predicted_rates: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    cost: float = 0.0                  # the MPC objective J at the solution (0 for cascaded)
+
+
+def check_state_and_reference(state, reference):
+    """Validate and convert the inputs of ``step``; ValueError names what is wrong."""
+    x = np.array(state, dtype=float).reshape(-1)  # a copy: the caller's array stays as given
+    if x.shape != (STATE_SIZE,):
+        raise ValueError(
+            f'state must have 6 entries (phi, theta, psi, p, q, r), got shape {x.shape}')
+    if not _all_finite(x):
+        raise ValueError(f'state has a non-finite entry: {x.tolist()}')
+    ref = np.array(reference, dtype=float).reshape(-1)
+    if ref.shape != (3,):
+        raise ValueError(
+            f'reference must have 3 entries (phi_r, theta_r, psi_r), got shape {ref.shape}')
+    if not _all_finite(ref):
+        raise ValueError(f'reference has a non-finite entry: {ref.tolist()}')
+    return x, ref
+
+
+def _all_finite(vector: np.ndarray) -> bool:
+    # for six numbers, math on a list costs a fifth of np.isfinite(...).all()
+    return all(map(math.isfinite, vector.tolist()))
+
+
+def wrap_yaw_reference(yaw: float, yaw_ref: float) -> float:
+    """Return the yaw reference moved by whole turns to lie within pi of the current yaw."""
+    return yaw + (yaw_ref - yaw + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class AttitudeController(ABC):
+    """
+    ``step(state, reference) -> (torque, StepInfo)``; ``reset()`` clears memory.
+
+    state: plant state (phi, theta, psi, p, q, r) in rad and rad/s, NED/FRD, Z-Y-X.
+    reference: (phi_r, theta_r, psi_r) in rad. torque: (U1, U2, U3) in N*m, always
+    finite and within [torque_min, torque_max].
+    """
+
+    name = 'base'
+
+    def __init__(self, settings, quad):
+        self.settings = settings
+        self.quad = quad
+        self.torque_min = settings['torque_min']
+        self.torque_max = settings['torque_max']
+        self.failures = 0
+        self._yaw_unwrapped = None
+        self._yaw_wrap = bool(settings['yaw_wrap'])
+
+    @abstractmethod
+    def step(self, state, reference):
+        """Compute the torque for this control period."""
+
+    @abstractmethod
+    def reset(self):
+        """Forget v[k-1], z[k-1], integrators and warm starts."""
+
+    def _prepare(self, state, reference):
+        x, ref = check_state_and_reference(state, reference)
+        if self._yaw_wrap:
+            # yaw measured in (-pi, pi] jumps by 2 pi; keep it continuous, and chase the
+            # reference the shortest way round
+            yaw = float(x[2])
+            if self._yaw_unwrapped is not None:
+                yaw = wrap_yaw_reference(self._yaw_unwrapped, yaw)
+            x[2] = self._yaw_unwrapped = yaw
+            ref[2] = wrap_yaw_reference(yaw, float(ref[2]))
+        return x, ref

@@ -1,0 +1,44 @@
+"""
+Small conversions between ROS messages and plain numbers, written once.
+
+Stamps go to and from integer nanoseconds (the key every node and tool matches
+messages by); quaternion and vector fields to lists in the order frames expects
+(x, y, z, w for quaternions). Frame conversions are ``flmpc_ros.ros.frames``'.
+"""
+
+import time
+
+from builtin_interfaces.msg import Time
+
+NS_PER_S = 1_000_000_000
+
+
+def stamp_ns(stamp) -> int:
+    """Return a builtin_interfaces/Time (a header stamp, a /clock) as integer nanoseconds."""
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+
+
+def stamp_s(stamp) -> float:
+    """Return a builtin_interfaces/Time in seconds."""
+    return stamp_ns(stamp) / NS_PER_S
+
+
+def stamp_from_ns(ns: int) -> Time:
+    """Return integer nanoseconds as a builtin_interfaces/Time."""
+    return Time(sec=int(ns // NS_PER_S), nanosec=int(ns % NS_PER_S))
+
+
+def quaternion_xyzw(q) -> list:
+    """Return a geometry_msgs/Quaternion as [x, y, z, w]."""
+    return [q.x, q.y, q.z, q.w]
+
+
+def vector_xyz(v) -> list:
+    """Return a geometry_msgs/Vector3 as [x, y, z]."""
+    return [v.x, v.y, v.z]
+
+
+def receipt_ns(info) -> int:
+    """Return the middleware's receipt time of a message (system clock), else now."""
+    received = info.get('received_timestamp') if info else None
+    return received if received else time.time_ns()

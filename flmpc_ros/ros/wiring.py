@@ -1,0 +1,332 @@
+"""
+One wiring of every set-up of the package's nodes, for every way they start.
+
+Each set-up (the simulated closed loop, the SITL controller + MAVLink bridge) is a
+tuple of ``NodeSpec``: pure data, no launch_ros import. Two renderings turn a spec
+into something that runs:
+
+- ``launch_node_kwargs``: the keyword arguments of a ``launch_ros.actions.Node``
+  (launch/*.launch.py do only this, through ``launch_support``);
+- ``command_line``: the command line launch_ros would build for that ``Node``,
+  for ``flmpc-closed-loop``, ``flmpc-bench ros`` and ``flmpc-bench soak``, which start
+  the nodes without ros2 launch.
+
+The two agree by construction, and ``test/unit/ros/test_wiring.py`` renders both and
+compares them.
+
+Parameter precedence (docs/configuration.md). rcl merges a node's parameter files
+per node-name key and applies the keys in the order each *first appeared*, a later
+key overriding an earlier one; launch_ros writes a ``parameters=[{...}]`` dict as one
+more file under ``/**``. The rule that holds for any order: every section of every
+shipped file is ``/**`` (``test_node_config.py`` enforces it), and the overrides are
+written last, under ``/**`` as well, exactly as launch_ros writes a dict. So a node's
+overrides always beat its files, and the files' order never matters.
+"""
+
+from dataclasses import dataclass, field, replace
+import os
+from pathlib import Path
+import shlex
+from types import MappingProxyType
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+from flmpc_ros.core.config import config_dir, CONTROLLER_NAMES, read_parameter_file
+from flmpc_ros.ros import topics
+import yaml
+
+PACKAGE = 'flmpc_ros'
+OVERRIDES_KEY = '/**'  # launch_ros's key for a parameters dict
+MAX_FIFO_PRIORITY = 99
+AUTOPILOTS = ('px4', 'ardupilot')
+MASK_MODES = ('attitude', 'rates', 'attitude_rates')
+LOOP_MODES = ('per_state', 'timer')
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """How one node starts: what a launch_ros ``Node`` takes, as plain data."""
+
+    name: str                       # node name (-r __node:=name)
+    executable: str                 # in lib/flmpc_ros
+    parameter_files: Tuple[str, ...] = ()  # shipped config/ names or paths, in order
+    overrides: Mapping[str, Any] = field(default_factory=dict)  # written last, under /**
+    remappings: Tuple[Tuple[str, str], ...] = ()
+    prefix: Tuple[str, ...] = ()    # argv before the executable, e.g. chrt -f 50
+    namespace: str = ''             # '' or '/a/b'
+
+    def with_overrides(self, extra: Mapping[str, Any]) -> 'NodeSpec':
+        """Return this spec with ``extra`` overrides added (they win over the existing)."""
+        return replace(self, overrides=MappingProxyType({**self.overrides, **extra}))
+
+
+@dataclass(frozen=True)
+class LaunchArgument:
+    """A launch argument: its name, default (text, as ros2 launch passes it) and help."""
+
+    name: str
+    default: str
+    description: str
+    choices: Optional[Tuple[str, ...]] = None
+
+
+CLOSED_LOOP_ARGUMENTS = (
+    LaunchArgument('scenario', 'case2',
+                   'shipped scenario name (case1, case2, case3, ...) or a scenario file'),
+    LaunchArgument('controller', 'flmpc', 'controller_type', CONTROLLER_NAMES),
+    LaunchArgument('lockstep', 'false',
+                   'true: sim_node owns /clock and steps on each torque command'),
+    LaunchArgument('namespace', '', 'namespace of the loop, e.g. /uav1 (default: none)'),
+    LaunchArgument('controller_fifo_priority', '0',
+                   'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an '
+                   'rtprio limit); 0: the normal scheduler'),
+)
+SITL_ARGUMENTS = (
+    LaunchArgument('autopilot', 'px4', 'which autopilot runs', AUTOPILOTS),
+    LaunchArgument('connection', '',
+                   'pymavlink connection string; empty: the default of '
+                   'config/bridge_<autopilot>.yaml'),
+    LaunchArgument('mask_mode', 'attitude_rates', 'SET_ATTITUDE_TARGET fields the bridge sends',
+                   MASK_MODES),
+    LaunchArgument('controller_params', 'flmpc.yaml',
+                   "the controller's parameter file: a config/ name or a path (with a /)"),
+    LaunchArgument('loop_mode', 'per_state',
+                   "the controller's loop: one step per autopilot state, or one every ts",
+                   LOOP_MODES),
+    LaunchArgument('namespace', '', 'namespace of both nodes, e.g. /uav1 (default: none)'),
+    LaunchArgument('controller_fifo_priority', '0',
+                   'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an '
+                   'rtprio limit); 0: the normal scheduler'),
+)
+
+
+# ----- the set-ups ------------------------------------------------------------------------
+
+
+def normalize_namespace(namespace: str) -> str:
+    """Return '' or '/a/b' (leading slash, no trailing slash)."""
+    namespace = (namespace or '').strip().strip('/')
+    return f'/{namespace}' if namespace else ''
+
+
+def fifo_prefix(priority) -> Tuple[str, ...]:
+    """Return the ``chrt -f P`` prefix of a SCHED_FIFO priority (empty for 0)."""
+    level = int(priority)
+    if not 0 <= level <= MAX_FIFO_PRIORITY:
+        raise ValueError(f'controller_fifo_priority must be in [0, {MAX_FIFO_PRIORITY}], '
+                         f'got {priority!r}')
+    return ('chrt', '-f', str(level)) if level else ()
+
+
+def closed_loop(scenario='case2', controller='flmpc', lockstep=False, namespace='',
+                controller_fifo_priority=0, recorder=False,
+                stop_at_end=False) -> Tuple[NodeSpec, ...]:
+    """
+    Return sim_node, controller and reference of the simulated closed loop.
+
+    ``recorder``: one more process (flmpc-closed-loop's) subscribes to the state and
+    the setpoint, so the start gates wait for one more reader. ``stop_at_end``: sim_node
+    exits at the scenario's end. These two are the only ways the main job's loop
+    differs from the launch file's.
+    """
+    from flmpc_ros.sim.scenario import load_scenario, resolve_scenario
+    if controller not in CONTROLLER_NAMES:
+        raise ValueError(f'unknown controller {controller!r}; expected one of '
+                         f'{", ".join(CONTROLLER_NAMES)}')
+    path = resolve_scenario(scenario).resolve()
+    loaded = load_scenario(path)
+    ts = float(read_parameter_file(config_dir() / 'flmpc.yaml')['ts'])
+    namespace = normalize_namespace(namespace)
+    lockstep, extra = bool(lockstep), int(bool(recorder))
+    # one clock per lockstep loop: /clock is absolute, so loops would share it otherwise
+    remappings = ((topics.CLOCK, f'{namespace}{topics.CLOCK}'),) if lockstep and namespace \
+        else ()
+    common = {'remappings': remappings, 'namespace': namespace}
+    return (
+        NodeSpec('sim_node', 'sim_node', ('sim_node.yaml',), MappingProxyType({
+            'scenario': str(path), 'lockstep': lockstep,
+            'rate_hz': float(loaded.plant_rate_hz), 'control_period_s': ts,
+            'max_sim_time_s': float(loaded.duration_s) if stop_at_end else 0.0,
+            # lockstep: the state of t goes out once the setpoint of t has arrived
+            'lockstep_wait_setpoint': lockstep,
+            'lockstep_wait_subscribers': extra,           # readers of sim/true_imu
+            # real time: hold the run until the controller (and recorder) read the state
+            'realtime_wait_subscribers': 0 if lockstep else 1 + extra}), **common),
+        NodeSpec('controller', 'controller',
+                 ('flmpc.yaml', 'quadrotor.yaml', 'controller_node.yaml'),
+                 MappingProxyType({
+                     'controller_type': controller, 'use_sim_time': lockstep,
+                     'loop_mode': 'per_state' if lockstep else 'timer',
+                     'reliable_state': lockstep}),
+                 prefix=fifo_prefix(controller_fifo_priority), **common),
+        NodeSpec('reference', 'reference', ('reference.yaml',), MappingProxyType({
+            'scenario': str(path), 'use_sim_time': lockstep,
+            # hold the first setpoint until its readers hear it: the controller, sim_node
+            # in lockstep, and the recorder
+            'wait_subscribers': (2 if lockstep else 1) + extra}), **common),
+    )
+
+
+def mavlink_bridge(autopilot='px4', connection='', mask_mode='attitude_rates',
+                   namespace='') -> NodeSpec:
+    """Return the MAVLink bridge for ``autopilot`` (its config/bridge_<autopilot>.yaml)."""
+    if autopilot not in AUTOPILOTS:
+        raise ValueError(f'autopilot must be one of {", ".join(AUTOPILOTS)}, got {autopilot!r}')
+    if mask_mode not in MASK_MODES:
+        raise ValueError(f'mask_mode must be one of {", ".join(MASK_MODES)}, got {mask_mode!r}')
+    overrides = {'autopilot': autopilot, 'mask_mode': mask_mode}
+    if connection:
+        overrides['connection'] = connection
+    return NodeSpec('mavlink_bridge', 'mavlink_bridge', (f'bridge_{autopilot}.yaml',),
+                    MappingProxyType(overrides), namespace=normalize_namespace(namespace))
+
+
+def sitl(autopilot='px4', connection='', mask_mode='attitude_rates',
+         controller_params='flmpc.yaml', loop_mode='per_state', namespace='',
+         controller_fifo_priority=0) -> Tuple[NodeSpec, ...]:
+    """Return the controller and the MAVLink bridge that fly a PX4 or ArduPilot."""
+    if loop_mode not in LOOP_MODES:
+        raise ValueError(f'loop_mode must be one of {", ".join(LOOP_MODES)}, got {loop_mode!r}')
+    namespace = normalize_namespace(namespace)
+    controller = NodeSpec(
+        'controller', 'controller',
+        (controller_params or 'flmpc.yaml', 'quadrotor.yaml', 'controller_node.yaml'),
+        # delay compensation predicts a torque-driven plant; the autopilot follows the
+        # attitude and rate targets instead, so it is off here
+        MappingProxyType({'state_input': 'imu', 'loop_mode': loop_mode,
+                          'delay_compensation': False}),
+        # the controller closes its loop on the autopilot's attitude
+        remappings=((topics.STATE_IMU, topics.AUTOPILOT_IMU),),
+        prefix=fifo_prefix(controller_fifo_priority), namespace=namespace)
+    return controller, mavlink_bridge(autopilot, connection, mask_mode, namespace)
+
+
+def updated(specs: Sequence[NodeSpec], overrides: Mapping[str, Mapping[str, Any]]):
+    """Return ``specs`` with per-node extra overrides (``{node name: {param: value}}``)."""
+    unknown = sorted(set(overrides) - {spec.name for spec in specs})
+    if unknown:
+        raise ValueError(f'no node named {unknown} in this set-up')
+    return tuple(spec.with_overrides(overrides.get(spec.name, {})) for spec in specs)
+
+
+# ----- launch arguments -------------------------------------------------------------------
+
+
+def flag(text) -> bool:
+    """Read a launch argument as a boolean (true/1/yes/on, false/0/no/off)."""
+    if isinstance(text, bool):
+        return text
+    value = str(text).strip().lower()
+    if value in ('true', '1', 'yes', 'on'):
+        return True
+    if value in ('false', '0', 'no', 'off', ''):
+        return False
+    raise ValueError(f'expected true or false, got {text!r}')
+
+
+def closed_loop_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...]:
+    """Return the closed loop from the text of ``CLOSED_LOOP_ARGUMENTS``, as launch gives it."""
+    return closed_loop(scenario=values['scenario'], controller=values['controller'],
+                       lockstep=flag(values['lockstep']), namespace=values['namespace'],
+                       controller_fifo_priority=int(values['controller_fifo_priority']))
+
+
+def sitl_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...]:
+    """Return the SITL set-up from the text of ``SITL_ARGUMENTS``."""
+    return sitl(autopilot=values['autopilot'], connection=values['connection'],
+                mask_mode=values['mask_mode'], controller_params=values['controller_params'],
+                loop_mode=values['loop_mode'], namespace=values['namespace'],
+                controller_fifo_priority=int(values['controller_fifo_priority']))
+
+
+# ----- renderings -------------------------------------------------------------------------
+
+
+def parameter_file_path(name: str, config: Optional[Path] = None) -> Path:
+    """
+    Return where a spec's parameter file is.
+
+    A bare file name is a shipped one, in ``config`` (default: the package's config/);
+    a name with a ``/`` is a path of the user's.
+    """
+    if os.sep in name:
+        return Path(name).expanduser()
+    return Path(config or config_dir()) / name
+
+
+def launch_node_kwargs(spec: NodeSpec, config: Optional[Path] = None) -> Dict[str, Any]:
+    """Return the keyword arguments of the ``launch_ros.actions.Node`` of ``spec``."""
+    return {
+        'package': PACKAGE, 'executable': spec.executable, 'name': spec.name,
+        'namespace': spec.namespace or None,
+        'parameters': [str(parameter_file_path(name, config)) for name in spec.parameter_files]
+        + ([dict(spec.overrides)] if spec.overrides else []),
+        'remappings': [tuple(pair) for pair in spec.remappings],
+        'prefix': shlex.join(spec.prefix) if spec.prefix else None,
+        'output': 'screen',
+    }
+
+
+def launch_parameter_value(value):
+    """
+    Return a parameter value as launch_ros passes it on from a ``parameters`` dict.
+
+    launch_ros turns a string into substitutions and reads their text back as YAML, so
+    'true' arrives as a bool and '2' as an int; other values pass unchanged (tuples as
+    lists). The command-line rendering applies the same rule, so both forms give a node
+    the same types.
+    """
+    if isinstance(value, str):
+        parsed = yaml.safe_load(value) if value else value
+        return parsed if type(parsed) in (bool, int, float, str) else value
+    if isinstance(value, tuple):
+        return [launch_parameter_value(v) for v in value]
+    return value
+
+
+def overrides_document(spec: NodeSpec) -> dict:
+    """Return the parameter file launch_ros writes for ``spec``'s overrides, as YAML data."""
+    return {OVERRIDES_KEY: {'ros__parameters': {
+        name: launch_parameter_value(value) for name, value in spec.overrides.items()}}}
+
+
+def write_overrides_file(spec: NodeSpec, directory: Path) -> Optional[Path]:
+    """Write ``spec``'s overrides file into ``directory``; return its path (None if none)."""
+    if not spec.overrides:
+        return None
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / f'{spec.name}.overrides.yaml'
+    path.write_text(yaml.safe_dump(overrides_document(spec), default_flow_style=False))
+    return path
+
+
+def command_line(spec: NodeSpec, lib_dir: Path, overrides_file: Optional[Path] = None,
+                 config: Optional[Path] = None, arguments: Sequence[str] = ()) -> List[str]:
+    """
+    Return the command line launch_ros builds for ``spec``'s ``Node``.
+
+    ``[prefix] <lib>/<exe> [arguments] --ros-args -r __node:=N [-r __ns:=NS]
+    --params-file F ... [--params-file OVERRIDES] [-r from:=to ...]``, as launch_ros 0.26
+    (Jazzy) orders them. ``overrides_file``: ``write_overrides_file``'s path.
+    """
+    if spec.overrides and overrides_file is None:
+        raise ValueError(f'{spec.name}: its overrides need an overrides file')
+    command = [*spec.prefix, str(Path(lib_dir) / spec.executable), *arguments,
+               '--ros-args', '-r', f'__node:={spec.name}']
+    if spec.namespace:
+        command += ['-r', f'__ns:={spec.namespace}']
+    for name in spec.parameter_files:
+        command += ['--params-file', str(parameter_file_path(name, config))]
+    if overrides_file is not None:
+        command += ['--params-file', str(overrides_file)]
+    for source, target in spec.remappings:
+        command += ['-r', f'{source}:={target}']
+    return command
+
+
+def command_lines(specs: Sequence[NodeSpec], lib_dir: Path, params_dir: Path,
+                  config: Optional[Path] = None) -> Dict[str, List[str]]:
+    """Write each spec's overrides file into ``params_dir``; return {name: command line}."""
+    return {spec.name: command_line(spec, lib_dir, write_overrides_file(spec, params_dir),
+                                    config)
+            for spec in specs}

@@ -1,0 +1,1 @@
+"""The experiment harness: scenarios, in-process closed loop, metrics, plots; no ROS."""

@@ -1,0 +1,1 @@
+"""Helpers of the integration tests: process control, a ROS client, a MAVLink peer."""
