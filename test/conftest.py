@@ -1,11 +1,18 @@
 """Shared pytest setup: keep ROS traffic on this machine, plots headless."""
 
 import os
+from pathlib import Path
+import sys
 
 # Set before any test module imports rclpy or matplotlib.
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', '77')
 os.environ.setdefault('MPLBACKEND', 'Agg')
+
+# The test helpers (test/integration/support) import as ``support.*`` from every test.
+_INTEGRATION = str(Path(__file__).resolve().parent / 'integration')
+if _INTEGRATION not in sys.path:
+    sys.path.insert(0, _INTEGRATION)
 
 
 def pytest_configure(config):

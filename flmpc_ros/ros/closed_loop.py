@@ -2,7 +2,7 @@
 flmpc-closed-loop: one scenario over real DDS, with each node in its own process.
 
 Usage: ``flmpc-closed-loop [--scenario NAME|FILE] [--controller NAME] [--domain-id N]
-[--namespace NS] [--out DIR] [--realtime] [--timeout S]`` (also
+[--namespace NS] [--out DIR] [--realtime] [--timeout S] [--no-bag]`` (also
 ``python -m flmpc_ros.ros.closed_loop``).
 
 It starts the installed executables ``sim_node``, ``controller`` and ``reference``
@@ -40,7 +40,13 @@ Writes to --out (default ``out/closed_loop``): ``metrics.json`` (``{scenario:
 {controller: metrics}}``, as flmpc-reproduce), ``<scenario>_<controller>.csv`` (the
 trace, reproduce's columns), ``<scenario>_<controller>.npz`` (every array of the trace
 at full precision), ``<scenario>.png``, ``run_info.json`` (mode, domain, counts,
-diagnostics) and ``logs/<node>.log``.
+diagnostics) and ``logs/<node>.log``; and, unless ``--no-bag``, ``bag/``: a rosbag2 bag
+(MCAP, zstd chunks, each topic's offered QoS; see ``flmpc_ros.ros.bag``) of every topic
+of the loop (true and measured state, state/attitude and state/rates, setpoints, torque,
+attitude and rate targets, /diagnostics and, in lockstep, /clock), each message at its
+header stamp (/clock at its value). The recorder's subscriptions are the bag's (one per
+topic, so the start gates count the same readers), so the bag holds what the record
+holds; its file list and one line per topic are printed after the table.
 
 With ``--namespace /uav1`` every node of the loop runs in that namespace; in lockstep
 /clock is remapped to ``<namespace>/clock`` too, so several loops can share a domain.
@@ -62,6 +68,7 @@ import time
 
 from flmpc_ros.core.config import CONTROLLER_NAMES, load_controller_settings
 from flmpc_ros.ros import frames, processes, topics, wiring
+from flmpc_ros.ros.bag import BagTap, BagWriter, declared_qos, summary_lines
 from flmpc_ros.ros.messages import NS_PER_S, stamp_ns
 from flmpc_ros.sim.metrics import compute_metrics
 from flmpc_ros.sim.reproduce import summary_table, write_csv
@@ -101,6 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help='run against wall time instead of lockstep')
     parser.add_argument('--timeout', type=float, metavar='S',
                         help='wall-time limit of the run (default: 60 s + 20 x duration)')
+    parser.add_argument('--no-bag', action='store_true',
+                        help='do not record the loop into DIR/bag')
     return parser
 
 
@@ -123,6 +132,8 @@ def main(argv=None) -> int:
         return 1
     results = write_results(plan, trace, record)
     print(summary_table(results))
+    if record.get('bag'):
+        print('\n'.join(summary_lines(record['bag'])))
     return 0
 
 
@@ -149,7 +160,7 @@ def prepare(args) -> dict:
         'scenario': scenario, 'scenario_path': path, 'settings': settings,
         'controller': args.controller, 'domain_id': domain_id,
         'namespace': wiring.normalize_namespace(args.namespace), 'out': Path(args.out),
-        'lockstep': not args.realtime,
+        'lockstep': not args.realtime, 'bag': not args.no_bag,
         'timeout_s': args.timeout if args.timeout else 60.0 + 20.0 * duration,
     }
 
@@ -211,9 +222,10 @@ class Recorder:
     this process stays light beside the nodes it watches.
     """
 
-    def __init__(self, node, lockstep: bool, controller_fqn: str):
+    def __init__(self, node, lockstep: bool, controller_fqn: str, tap=None, clock_topic=None):
         from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+        from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
+        from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import Imu
         self.true_states, self.measured, self.setpoints, self.commands = {}, {}, {}, {}
         self.state_wall, self.command_wall = {}, {}
@@ -221,15 +233,27 @@ class Recorder:
         self._controller_name = f'{controller_fqn}: '
         self._setpoint_type = Vector3Stamped
 
-        def subscribe(msg_type, topic, callback):
-            return node.create_subscription(msg_type, topic, callback,
-                                            _deep(topics.qos(topic, reliable_state=lockstep)))
+        def subscribe(msg_type, topic, callback, qos_topic=None):
+            profile = _deep(topics.qos(qos_topic or topic, reliable_state=lockstep))
+            if tap is None:
+                return node.create_subscription(msg_type, topic, callback, profile)
+            # one subscription per topic: the bag's raw one hands the message on
+            return tap.subscribe(msg_type, topic, profile, callback,
+                                 declared_qos(qos_topic or topic, reliable_state=lockstep))
 
         self._subscribe = subscribe
         self._inputs = [subscribe(Imu, topics.TRUE_STATE_IMU, self._on_true),
                         subscribe(Imu, topics.STATE_IMU, self._on_measured),
                         subscribe(WrenchStamped, topics.TORQUE_COMMAND, self._on_command)]
         subscribe(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics)
+        if tap is not None:     # the loop's other topics, for the bag alone
+            for msg_type, topic in ((QuaternionStamped, topics.STATE_ATTITUDE),
+                                    (Vector3Stamped, topics.STATE_RATES),
+                                    (QuaternionStamped, topics.ATTITUDE_TARGET),
+                                    (Vector3Stamped, topics.RATE_TARGET)):
+                subscribe(msg_type, topic, None)
+            if clock_topic:
+                subscribe(Clock, clock_topic, None, qos_topic=topics.CLOCK)
         self.armed = False
 
     def arm(self, when_matched: bool = True) -> bool:
@@ -312,6 +336,7 @@ def run_loop(plan) -> dict:
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=plan['domain_id'])
     children = {}
+    bag = None
     started = time.monotonic()
     # SIGTERM (and SIGHUP) would end this process without `finally`: make them unwind.
     previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
@@ -320,7 +345,13 @@ def run_loop(plan) -> dict:
                                  context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        recorder = Recorder(node, plan['lockstep'], f"{plan['namespace']}/controller")
+        if plan.get('bag'):
+            bag = BagWriter(plan['out'] / 'bag', overwrite=True)
+        # lockstep: sim_node's /clock (remapped into the namespace, see wiring.closed_loop)
+        clock_topic = (f"{plan['namespace']}{topics.CLOCK}" if plan['namespace']
+                       else topics.CLOCK) if plan['lockstep'] else None
+        recorder = Recorder(node, plan['lockstep'], f"{plan['namespace']}/controller",
+                            tap=BagTap(node, bag) if bag else None, clock_topic=clock_topic)
         loop = _Loop(plan, executor, recorder, children, logs)
 
         def start(name):
@@ -344,6 +375,8 @@ def run_loop(plan) -> dict:
     finally:
         codes = dict(zip(children, processes.stop_processes(children.values())))
         context.try_shutdown()
+        if bag is not None:
+            bag.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     _progress(f'{plan["scenario"].name} / {plan["controller"]} done in '
@@ -352,7 +385,8 @@ def run_loop(plan) -> dict:
         raise RunError(f'sim_node exited with {codes["sim_node"]}:\n'
                        f'{log_tail(logs / "sim_node.log")}')
     return {'recorder': recorder, 'exit_codes': codes,
-            'wall_time_s': time.monotonic() - started}
+            'wall_time_s': time.monotonic() - started,
+            'bag': bag.path if bag else None, 'bag_counts': dict(bag.counts) if bag else {}}
 
 
 class _Loop:
@@ -595,6 +629,7 @@ def run_info(plan, trace: Trace, record) -> dict:
                      'setpoints': len(recorder.setpoints),
                      'commands': len(recorder.commands)},
         'exit_codes': record['exit_codes'],
+        'bag_messages': record.get('bag_counts', {}),
         'sim_node_counters': sim_counters(plan['out'] / 'logs' / 'sim_node.log'),
         'controller_diagnostics': recorder.diagnostics,
     }

@@ -96,3 +96,62 @@ def test_installed_share_layout_matches_tree():
     for path in glob.glob(_path('config', '**', '*.yaml'), recursive=True):
         rel = os.path.relpath(path, ROOT)
         assert os.path.isfile(os.path.join(share, rel)), rel
+
+
+def _modules_of(subpackage: str):
+    folder = _path('flmpc_ros', subpackage)
+    names = []
+    for path in sorted(glob.glob(os.path.join(folder, '**', '*.py'), recursive=True)):
+        rel = os.path.relpath(path, ROOT)[:-3].replace(os.sep, '.')
+        names.append(rel.removesuffix('.__init__'))
+    return names
+
+
+ROS_ONLY_MODULES = ('rclpy', 'rcl_interfaces', 'builtin_interfaces', 'std_msgs',
+                    'geometry_msgs', 'sensor_msgs', 'diagnostic_msgs', 'rosgraph_msgs',
+                    'std_srvs', 'launch', 'launch_ros', 'ament_index_python')
+
+
+def test_core_and_sim_import_without_ros():
+    """
+    Import every module of flmpc_ros.core and flmpc_ros.sim with ROS blocked.
+
+    A fresh interpreter, with a meta-path finder that refuses rclpy, the message
+    packages, launch and the ament index, imports each module; one that reaches for
+    ROS fails with ImportError naming it.
+    """
+    modules = _modules_of('core') + _modules_of('sim')
+    assert 'flmpc_ros.core.controllers.mpc' in modules and 'flmpc_ros.sim.scenario' in modules
+    script = f"""
+import importlib, importlib.abc, sys
+BLOCKED = {ROS_ONLY_MODULES!r}
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in BLOCKED:
+            raise ImportError(f'ROS module {{name}} imported')
+        return None
+sys.meta_path.insert(0, Block())
+for name in {modules!r}:
+    importlib.import_module(name)
+leaked = sorted(m for m in sys.modules if m.split('.')[0] in BLOCKED)
+assert not leaked, leaked
+print('imported', len({modules!r}))
+"""
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, '-c', script], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300, env=dict(os.environ, MPLBACKEND='Agg'))
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert f'imported {len(modules)}' in done.stdout
+
+
+def test_the_ros_side_is_what_imports_ros():
+    """The blocking check above has teeth: the controller node does import rclpy."""
+    import subprocess
+    import sys
+    script = ('import sys; import flmpc_ros.ros.controller_node; '
+              "print('rclpy' in sys.modules)")
+    done = subprocess.run([sys.executable, '-c', script], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == 'True'
