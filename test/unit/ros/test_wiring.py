@@ -20,7 +20,7 @@ from support.launch_emulation import effective_parameters
 import yaml
 
 ROOT = Path(__file__).resolve().parents[3]
-LIB = Path('/opt/flmpc/lib/flmpc_ros')   # a made-up prefix: nothing is executed here
+LIB = Path('install/lib/flmpc_ros')   # a made-up prefix: nothing is executed here
 
 CLOSED_LOOP_CASES = [
     {}, {'lockstep': 'true'}, {'namespace': '/uav1'}, {'lockstep': 'true', 'namespace': 'uav2'},
@@ -173,7 +173,7 @@ def test_every_node_gets_the_files_it_reads_its_defaults_from():
         ('flmpc.yaml', 'quadrotor.yaml', 'controller_node.yaml')
     assert loop['sim_node'].parameter_files == ('sim_node.yaml',)
     assert loop['reference'].parameter_files == ('reference.yaml',)
-    user_file = '/home/user/my_flmpc.yaml'
+    user_file = 'my_configs/my_flmpc.yaml'
     controller, bridge = wiring.sitl(controller_params=user_file)
     assert controller.parameter_files[0] == user_file
     assert wiring.parameter_file_path(user_file) == Path(user_file)
