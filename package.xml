@@ -29,10 +29,10 @@
   <!-- pymavlink is pip-only in rosdistro too: its key is "python3-pymavlink-pip"
        (there is no "python3-pymavlink" key). -->
   <exec_depend>python3-pymavlink-pip</exec_depend>
-  <!-- numba compiles the controllers' per-step kernels (flmpc_ros/compiled.py). rosdistro has
+  <!-- numba compiles the controllers' per-step kernels (flmpc_ros/core/compiled.py). rosdistro has
        the key (Ubuntu's python3-numba, ros/rosdistro#36477); where that package is missing or
        too old for the system Python, pip install numba (version in requirements.txt).
-       Without numba the same code runs interpreted: correct, but ~40x slower (1.6 ms/step). -->
+       Without numba the same code runs interpreted: correct, but slower (docs/performance.md). -->
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>

@@ -2,8 +2,8 @@
 Optional compilation of the per-step kernels with numba.
 
 A control step evaluates a few dozen small expressions; in numpy or plain Python
-each one costs 0.3-1 us of interpreter overhead whatever its size, so the step's
-time is that overhead, not arithmetic. The loops below the ``kernel`` decorator
+each one pays the interpreter's fixed overhead whatever its size, so the step's
+time is that overhead, not arithmetic (docs/performance.md has the figures). The loops below the ``kernel`` decorator
 are compiled by numba where it is installed (cached on disk after the first
 run). Without numba, or with ``FLMPC_NO_JIT=1``, the very same functions run as
 plain Python: slower, never different.

@@ -10,8 +10,9 @@ the delay nears Ts (docs/controller.md, "Delay compensation").
 from flmpc_ros.core.model import INPUT_SIZE, QuadrotorParams, QuadrotorPlant
 import numpy as np
 
-# RK4 at 5 ms predicts the attitude over a delay of a few ms to ~1e-12 rad: the plant's
-# 1 ms substep would only spend the controller's time
+# RK4 at 5 ms substeps is already exact to the tests' tolerance against solve_ivp over a
+# delay of a few ms (test_delay_compensation.py): the plant's 1 ms substep would only
+# spend the controller's time
 PREDICTION_MAX_SUBSTEP_S = 5e-3
 
 

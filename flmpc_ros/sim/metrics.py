@@ -1,7 +1,7 @@
 """
 Performance metrics of one closed-loop run.
 
-Definitions (the README quotes this block). Every metric uses the TRUE plant state
+Definitions (docs/reproduction.md quotes this block). Every metric uses the TRUE plant state
 sampled at the plant rate, never the noisy measurement. The error of an axis is
 ``e = angle - reference``; for yaw it is wrapped to (-pi, pi], so a yaw that is a
 whole turn away from its reference counts as on it.

@@ -44,7 +44,7 @@ def check_state_and_reference(state, reference):
 
 
 def _all_finite(vector: np.ndarray) -> bool:
-    # for six numbers, math on a list costs a fifth of np.isfinite(...).all()
+    # for six numbers, math on a list is cheaper than np.isfinite(...).all()
     return all(map(math.isfinite, vector.tolist()))
 
 

@@ -292,7 +292,7 @@ def box_bounds_kernel(prev_input, free_rates, bounds, nc, lower, upper, rate_lo_
 
 # ----- one kernel before the solve and one after it ------------------------------------------
 # A step of the MPC controllers is these two calls around the solver: each dispatch from
-# Python costs about a microsecond, more than most of the arithmetic it starts.
+# Python costs more than most of the arithmetic it starts (docs/performance.md).
 
 @kernel
 def flmpc_qp_kernel(z, prev_state, desired, prediction, response, horizon, fl, maps,

@@ -128,8 +128,8 @@ class DenseActiveSetQP:
     step updates q and the bounds, and the workspace's last working set warm-starts
     the next solve. Where H or A change every step (FLMPC's exact constraints, AMPC)
     each step is one ``daqp.solve`` call, warm-started from the last active set
-    (``sense``): measured on case 2, ``Model.update`` with a new A costs 12 us against
-    9 us for the whole one-shot solve.
+    (``sense``): on case 2 a ``Model.update`` with a new A costs more than the whole
+    one-shot solve (docs/performance.md).
     """
 
     def __init__(self, p_dense, q, a_dense, lower, upper, iteration_limit: int,

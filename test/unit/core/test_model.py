@@ -1,7 +1,7 @@
 """
 Tests of flmpc_ros.core.model against independent references.
 
-The references are scipy's rotation algebra, the equations of MODEL.md typed
+The references are scipy's rotation algebra, the paper's equations (docs/controller.md) typed
 again here, Euler's rigid-body equations in vector form, scipy's DOP853
 integrator and central finite differences.
 """
@@ -108,7 +108,7 @@ def test_w_singular_at_ninety_degrees_but_inverse_finite():
 
 
 def test_state_derivative_matches_hand_written_eq5():
-    """state_derivative equals eq. 5 of MODEL.md typed independently here."""
+    """state_derivative equals the paper's eq. 5 typed independently here."""
     rng = np.random.default_rng(13)
     for _ in range(30):
         ix, iy, iz = rng.uniform(1e-3, 5e-2, 3)

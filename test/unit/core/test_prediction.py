@@ -31,7 +31,7 @@ def _systems():
 
 
 def test_target_system_structure():
-    """Each axis is z'' = -z - k z' + v, typed here from MODEL.md."""
+    """Each axis is z'' = -z - k z' + v, typed here from the paper (docs/controller.md)."""
     gains = (0.5, 1.414, 3.0)
     a, b = target_system(gains)
     expected_a = np.zeros((6, 6))
