@@ -3,10 +3,10 @@ Optional compilation of the per-step kernels with numba.
 
 A control step evaluates a few dozen small expressions; in numpy or plain Python
 each one pays the interpreter's fixed overhead whatever its size, so the step's
-time is that overhead, not arithmetic (docs/performance.md has the figures). The loops below the ``kernel`` decorator
-are compiled by numba where it is installed (cached on disk after the first
-run). Without numba, or with ``FLMPC_NO_JIT=1``, the very same functions run as
-plain Python: slower, never different.
+time is that overhead, not arithmetic (docs/performance.md has the figures). The
+loops below the ``kernel`` decorator are compiled by numba where it is installed
+(cached on disk after the first run). Without numba, or with ``FLMPC_NO_JIT=1``,
+the very same functions run as plain Python: slower, never different.
 
 numba keys its on-disk cache on each kernel's own source file: after changing the
 options below, clear it (``find flmpc_ros -name '*.nb[ic]' -delete``).

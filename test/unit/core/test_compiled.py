@@ -45,7 +45,7 @@ def interpreted(kernel):
 
 
 def test_kernels_are_compiled_in_the_pinned_environment():
-    """requirements.txt pins numba: the speed figures of docs/performance.md assume compiled kernels."""
+    """requirements.txt pins numba: docs/performance.md's figures assume compiled kernels."""
     if os.environ.get('FLMPC_NO_JIT'):
         pytest.skip('FLMPC_NO_JIT is set')
     assert COMPILED
