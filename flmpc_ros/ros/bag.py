@@ -24,7 +24,8 @@ import importlib
 from pathlib import Path
 import shutil
 
-from flmpc_ros.ros import topics
+from flmpc_ros.ros import frames, topics
+import numpy as np
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
@@ -129,8 +130,9 @@ class BagWriter:
     One rosbag2 bag being written: topics are added on first use, messages counted.
 
     ``storage`` is 'mcap' (default; zstd chunk compression unless ``compress`` is False)
-    or 'sqlite3'. ``overwrite`` removes an existing bag directory first (rosbags never
-    overwrites one).
+    or 'sqlite3' (uncompressed: rosbags compresses sqlite3 bags only per file or message,
+    which ``ros2 bag`` then has to undo). ``overwrite`` removes an existing bag directory
+    first (rosbags never overwrites one).
     """
 
     def __init__(self, path, storage: str = 'mcap', compress: bool = True,
@@ -142,8 +144,8 @@ class BagWriter:
         if storage not in plugins:
             raise ValueError(f'storage must be mcap or sqlite3, got {storage!r}')
         self._writer = Writer(self.path, version=BAG_VERSION, storage_plugin=plugins[storage])
-        if compress:
-            # zstd per MCAP chunk (sqlite3: per database), as ros2 bag's storage presets
+        if compress and storage == 'mcap':
+            # zstd per MCAP chunk, as ros2 bag's MCAP storage presets do
             self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._writer.open()
         self._connections = {}
@@ -277,13 +279,14 @@ def summary_lines(path) -> list:
         for connection, time_ns, _ in reader.messages():
             first.setdefault(connection.topic, time_ns)
             last[connection.topic] = time_ns
+        width = max([len(c.topic) for c in reader.connections] + [0])
         for connection in sorted(reader.connections, key=lambda c: c.topic):
             topic = connection.topic
             qos = connection.ext.offered_qos_profiles
             reliability = qos[0].reliability.name.lower() if qos else 'no QoS'
             span = (f't {first[topic] / NS_PER_S:.3f} .. {last[topic] / NS_PER_S:.3f} s'
                     if topic in first else 'no messages')
-            lines.append(f'  {topic:<28} {connection.msgcount:>7} x '
+            lines.append(f'  {topic:<{width}} {connection.msgcount:>7} x '
                          f'{connection.msgtype:<36} {span}, {reliability}')
     return lines
 
@@ -296,3 +299,75 @@ def read_messages(path, topic_names=None):
                        if topic_names is None or c.topic in topic_names]
         for connection, time_ns, raw in reader.messages(connections=connections):
             yield connection.topic, time_ns, reader.deserialize(raw, connection.msgtype)
+
+
+# ----- an in-process run as a bag (flmpc-reproduce --bag) ------------------------------------
+
+def _header(time_ns: int, frame_id: str):
+    stamp = new_message('builtin_interfaces/msg/Time', sec=int(time_ns // NS_PER_S),
+                        nanosec=int(time_ns % NS_PER_S))
+    return new_message('std_msgs/msg/Header', stamp=stamp, frame_id=frame_id)
+
+
+def _vector(values):
+    x, y, z = (float(v) for v in values)
+    return new_message('geometry_msgs/msg/Vector3', x=x, y=y, z=z)
+
+
+def _quaternion(q_xyzw):
+    x, y, z, w = (float(v) for v in q_xyzw)
+    return new_message('geometry_msgs/msg/Quaternion', x=x, y=y, z=z, w=w)
+
+
+def _imu(time_ns: int, state):
+    q, rates = frames.core_state_to_ros_imu(state)
+    unknown = np.zeros(9)
+    unknown[0] = -1.0           # REP 145: no linear acceleration
+    return new_message('sensor_msgs/msg/Imu', header=_header(time_ns, topics.BODY_FRAME_ID),
+                       orientation=_quaternion(q), orientation_covariance=np.zeros(9),
+                       angular_velocity=_vector(rates), angular_velocity_covariance=np.zeros(9),
+                       linear_acceleration=_vector((0.0, 0.0, 0.0)),
+                       linear_acceleration_covariance=unknown)
+
+
+def write_trace_bag(trace, path, reliable_state: bool = True) -> BagWriter:
+    """
+    Write an in-process run (``simulation.Trace``) as the loop's topics at simulated stamps.
+
+    Per control step k (t = k Ts): /clock, sim/true_imu (the true state), state/imu,
+    state/attitude and state/rates (what the controller measured), setpoint/euler (the
+    reference it was given, REP 103) and command/torque (its output, FLU); and the true
+    state at the end of the run. The frames are ``flmpc_ros.ros.frames``', as over DDS.
+    The targets and /diagnostics exist only over DDS (flmpc-closed-loop's bag).
+    """
+    steps = int(round(trace.plant_rate_hz * trace.ts))
+    qos = {topic: [declared_qos(topic, reliable_state)] for topic in LOOP_TOPIC_TYPES}
+    with BagWriter(path, overwrite=True) as bag:
+        for k, t in enumerate(trace.t_control):
+            time_ns = int(round(t * NS_PER_S))
+            clock = new_message('rosgraph_msgs/msg/Clock', clock=_header(time_ns, '').stamp)
+            bag.write_message(topics.CLOCK, time_ns, clock, qos[topics.CLOCK])
+            true_state = _imu(time_ns, trace.state[k * steps])
+            bag.write_message(topics.TRUE_STATE_IMU, time_ns, true_state,
+                              qos[topics.TRUE_STATE_IMU])
+            measured = _imu(time_ns, trace.measured[k])
+            bag.write_message(topics.STATE_ATTITUDE, time_ns, new_message(
+                'geometry_msgs/msg/QuaternionStamped', header=measured.header,
+                quaternion=measured.orientation), qos[topics.STATE_ATTITUDE])
+            bag.write_message(topics.STATE_RATES, time_ns, new_message(
+                'geometry_msgs/msg/Vector3Stamped', header=measured.header,
+                vector=measured.angular_velocity), qos[topics.STATE_RATES])
+            bag.write_message(topics.STATE_IMU, time_ns, measured, qos[topics.STATE_IMU])
+            bag.write_message(topics.SETPOINT_EULER, time_ns, new_message(
+                'geometry_msgs/msg/Vector3Stamped', header=_header(time_ns, topics.WORLD_FRAME_ID),
+                vector=_vector(frames.core_euler_to_ros_rpy(trace.reference_control[k]))),
+                qos[topics.SETPOINT_EULER])
+            wrench = new_message('geometry_msgs/msg/Wrench', force=_vector((0.0, 0.0, 0.0)),
+                                 torque=_vector(frames.body_frd_to_flu(trace.torque_command[k])))
+            bag.write_message(topics.TORQUE_COMMAND, time_ns, new_message(
+                'geometry_msgs/msg/WrenchStamped', header=_header(time_ns, topics.BODY_FRAME_ID),
+                wrench=wrench), qos[topics.TORQUE_COMMAND])
+        end_ns = int(round(trace.t[-1] * NS_PER_S))
+        bag.write_message(topics.TRUE_STATE_IMU, end_ns, _imu(end_ns, trace.state[-1]),
+                          qos[topics.TRUE_STATE_IMU])
+    return bag

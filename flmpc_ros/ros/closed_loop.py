@@ -81,6 +81,7 @@ READY_TIMEOUT_S = 30.0
 INSTALL_WAIT_S = 10.0
 STOP_TIMEOUT_S = 5.0
 RECORDER_DEPTH = 10000     # messages the recorder can queue per topic
+DRAIN_PASS_S = 0.05        # at the end, a pass that brings no message this long ends the record
 
 
 class RunError(Exception):
@@ -242,6 +243,7 @@ class Recorder:
                                  declared_qos(qos_topic or topic, reliable_state=lockstep))
 
         self._subscribe = subscribe
+        self._tap = tap
         self._inputs = [subscribe(Imu, topics.TRUE_STATE_IMU, self._on_true),
                         subscribe(Imu, topics.STATE_IMU, self._on_measured),
                         subscribe(WrenchStamped, topics.TORQUE_COMMAND, self._on_command)]
@@ -269,6 +271,12 @@ class Recorder:
             self._subscribe(self._setpoint_type, topics.SETPOINT_EULER, self._on_setpoint)
             self.armed = True
         return self.armed
+
+    def received(self) -> int:
+        """Return how many messages have arrived so far (the bag's count, if recording)."""
+        if self._tap is not None:
+            return sum(self._tap.bag.counts.values())
+        return sum(map(len, (self.true_states, self.measured, self.setpoints, self.commands)))
 
     @staticmethod
     def _key(msg) -> int:
@@ -443,6 +451,21 @@ class _Loop:
             self.spin_until(lambda: sim.poll() is not None, STOP_TIMEOUT_S, 'sim_node')
         except RunError:
             pass   # the record is complete; stop_processes ends it
+        self.drain()
+
+    def drain(self):
+        """
+        Take what is still queued in this process's readers, until a pass brings nothing.
+
+        sim_node exits once its last messages are acknowledged, which happens when they
+        reach the reader's queue, not when a callback took them: without this, under load
+        the bag could miss the final instant's messages.
+        """
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        seen = -1
+        while time.monotonic() < deadline and self.recorder.received() != seen:
+            seen = self.recorder.received()
+            self.executor.spin_once(timeout_sec=DRAIN_PASS_S)
 
 
 def _progress(text: str):
