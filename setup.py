@@ -28,6 +28,8 @@ setup(
         'pyyaml',
         'pymavlink',
         'matplotlib',
+        'rosbags',
+        'pyulog',
     ],
     zip_safe=True,
     maintainer='flmpc_ros maintainers',
@@ -44,6 +46,9 @@ setup(
             'reference = sim_node.reference:main',
             'flmpc-closed-loop = flmpc_ros.ros.closed_loop:main',
             'mavlink_bridge = msg_bridge.bridge:main',
+            'px4_dds_bridge = msg_bridge.px4_dds_bridge:main',
+            'recorder = flmpc_ros.ros.recorder:main',
+            'flmpc-replay = flmpc_ros.replay.cli:main',
         ],
     },
 )

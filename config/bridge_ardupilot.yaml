@@ -31,5 +31,7 @@
     poll_rate_hz: 200.0                  # Hz, (0.0, 2000.0]: how often the link is read
     signing_key_file: ''                 # -, signing key file (64 hex digits, 32 bytes or a passphrase); '': off
     signing_required: false              # -, drop and count unsigned or badly signed incoming messages
+    timesync_rate_hz: 5.0                # Hz, [0.0, 50.0]: TIMESYNC requests measuring the round trip (ArduPilot answers TIMESYNC); 0: none
+    fallback_link_latency_s: 0.01        # s, [0.0, 1.0]: one-way latency published while no TIMESYNC answer arrives
     frame_id: base_link                  # -, frame_id of autopilot/imu (body FLU)
     reliable_state: false                # -, reliable QoS on autopilot/imu; false: sensor-data QoS

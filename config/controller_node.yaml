@@ -17,4 +17,5 @@
     diagnostics_period_s: 1.0     # s, (0, 60]: period of the /diagnostics report
     delay_compensation: true      # -, predict the state from its stamp to when the torque acts
     actuation_delay_s: 0.0        # s, [0, 0.1]: extra delay after publishing until the torque acts
+    estimator_reset: false        # -, set true to return the online model estimate (estimator: rls) to the nominal model
     statistics_window: 1000       # steps, [10, 1e6]: rolling step-time and latency statistics

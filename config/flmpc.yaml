@@ -8,7 +8,7 @@
 # override wins whatever the order of the files (docs/configuration.md).
 /**:
   ros__parameters:
-    controller_type: flmpc        # -, one of flmpc, lmpc, ampc, cascaded
+    controller_type: flmpc        # -, one of flmpc, lmpc, ampc, cascaded, flmpc_rate
     ts: 0.01                      # s, (0, 1]: control period Ts (paper: 0.01)
     prediction_horizon: 10        # steps, [1, 200]: Np (paper: 10)
     control_horizon: 10           # steps, [1, Np]: Nc (paper: 10)
@@ -38,10 +38,10 @@
       r: [10.0, 10.0, 10.0]                    # -, (0, 1e9]
     # flmpc_rate: FLMPC on the autopilot's plant; z = (phi, phi_dot, theta, theta_dot, psi, psi_dot)
     flmpc_rate:
-      s: [400.0, 4.0, 400.0, 4.0, 400.0, 4.0]  # -, [0, 1e9]: terminal weight S
-      q: [100.0, 1.0, 100.0, 1.0, 100.0, 1.0]  # -, [0, 1e9]: stage weight Q
+      s: [400.0, 1.2, 400.0, 1.2, 400.0, 1.2]  # -, [0, 1e9]: terminal weight S
+      q: [100.0, 0.3, 100.0, 0.3, 100.0, 0.3]  # -, [0, 1e9]: stage weight Q
       r: [1.0, 1.0, 1.0]                       # -, (0, 1e9]: weight R on the Euler-rate command increments
-    rate_loop_tau_s: 0.03         # s, [0, 1]: autopilot rate loop as a first-order lag (0: ideal)
+    rate_loop_tau_s: 0.025        # s, [0, 1]: autopilot rate loop as a first-order lag (0: ideal)
     link_delay_s: 0.02            # s, [0, 1]: one-way link delay until the bridge measures one
     target_lookahead_s: 0.1       # s, [0, 10]: attitude target this far along the prediction (<= Np Ts)
     cascaded:
@@ -59,9 +59,9 @@
       prior_std: 0.3              # -, (0, 10]: relative std of 1/I at start and after a detected change
       accel_noise_std: 2.0        # rad/s^2, (0, 1e6]: std of the measured angular acceleration
       disturbance_max: 0.1        # N*m, (0, 100]: disturbance bound (prior std, clip)
-      excitation: 0.05            # -, [0, 1]: |U| / U_max from which a sample informs 1/I
+      excitation: 0.15            # -, [0, 1]: |U| / U_max from which a sample informs 1/I
       change_threshold: 6.0       # -, (0, 1e6]: innovation in std that resets the covariance
-      margin_sigmas: 2.0          # -, [0, 100]: rate back-off in std of the estimate; 0 = none
+      margin_sigmas: 3.0          # -, [0, 100]: rate back-off in std of the estimate; 0 = none
     solver: daqp                  # -, daqp | osqp: the QP solver (docs/performance.md)
     daqp:
       iter_limit: 1000            # -, [1, 1e6]: DAQP iteration limit

@@ -15,7 +15,10 @@ requests, signing) is ``msg_bridge.link``, every message field and frame change 
   offboard-loss failsafe acts instead of a stale command being repeated.
 - Out to ROS: ``autopilot/imu`` (sensor_msgs/Imu, REP 103) from ATTITUDE_QUATERNION
   (ATTITUDE when no quaternion arrives; specific force from HIGHRES_IMU when fresh),
-  ``autopilot/attitude_target`` (the ATTITUDE_TARGET echo) and ``/diagnostics``.
+  ``autopilot/attitude_target`` (the ATTITUDE_TARGET echo), ``autopilot/link_latency``
+  (std_msgs/Float32, s: the one-way link latency, half the median TIMESYNC round trip,
+  or ``fallback_link_latency_s`` while the autopilot answers no TIMESYNC; published
+  every TIMESYNC period) and ``/diagnostics`` (which report the latency and its source).
 """
 
 from dataclasses import dataclass
@@ -45,6 +48,7 @@ AUTOPILOT_IDS = {'px4': 12, 'ardupilot': 3}  # MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_
 ATTITUDE_FALLBACK_S = 0.5   # ATTITUDE is used when no ATTITUDE_QUATERNION came for this long
 ACCEL_FRESH_S = 0.2         # HIGHRES_IMU older than this is not put into the Imu message
 DIAGNOSTICS_PERIOD_S = 1.0
+LINK_LATENCY_PERIOD_S = 1.0  # how often the latency is published when TIMESYNC is off
 WARN_THROTTLE_S = 5.0
 
 BRIDGE_SCHEMA = (
@@ -94,6 +98,11 @@ BRIDGE_SCHEMA = (
               'empty: no signing'),
     ParamSpec('signing_required', 'bool', '-',
               'drop (and count) unsigned or badly signed incoming messages'),
+    ParamSpec('timesync_rate_hz', 'float', 'Hz',
+              'TIMESYNC requests that measure the link round trip; 0: none', 0.0, 50.0),
+    ParamSpec('fallback_link_latency_s', 'float', 's',
+              'one-way link latency published while no TIMESYNC round trip is measured',
+              0.0, 1.0),
     ParamSpec('frame_id', 'str', '-', 'frame_id of the Imu messages (body FLU)'),
     ParamSpec('reliable_state', 'bool', '-',
               'reliable QoS on autopilot/imu (lockstep); false: sensor-data QoS'),
@@ -142,7 +151,16 @@ def link_settings(settings: Settings) -> LinkSettings:
         signing_key=load_signing_key(key_file) if key_file else None,
         signing_required=settings['signing_required'],
         streams=stream_specs(settings),
-        dialect=settings['dialect'])
+        dialect=settings['dialect'],
+        timesync_period_s=(1.0 / settings['timesync_rate_hz']
+                           if settings['timesync_rate_hz'] > 0.0 else 0.0))
+
+
+def link_latency(measured: Optional[float], fallback: float):
+    """Return (one-way latency in s, its source): the measured one, else the fallback."""
+    if measured is not None and math.isfinite(measured):
+        return float(measured), 'timesync'
+    return float(fallback), 'parameter'
 
 
 @dataclass
@@ -225,7 +243,8 @@ class MavlinkBridge(Node):
         self.setpoints = SetpointCache(self.settings)
         self.counts = dict.fromkeys((
             'sent', 'imu_published', 'echo_published', 'rejected_setpoints',
-            'rejected_telemetry', 'thrust_clamped', 'not_sent_invalid'), 0)
+            'rejected_telemetry', 'thrust_clamped', 'not_sent_invalid', 'latency_published'),
+            0)
         self.sent_meter = RateMeter(time.monotonic())
         self.streaming = False
         self.not_streaming_reason = 'starting'
@@ -256,6 +275,8 @@ class MavlinkBridge(Node):
             topics.qos(topics.AUTOPILOT_TARGET_ECHO))
         self.diagnostics_pub = self.create_publisher(
             DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
+        self.latency_pub = self.create_publisher(
+            Float32, topics.AUTOPILOT_LINK_LATENCY, topics.qos(topics.AUTOPILOT_LINK_LATENCY))
         self.create_subscription(QuaternionStamped, topics.ATTITUDE_TARGET,
                                  self._on_attitude_target, topics.qos(topics.ATTITUDE_TARGET))
         self.create_subscription(Vector3Stamped, topics.RATE_TARGET,
@@ -266,6 +287,9 @@ class MavlinkBridge(Node):
         self.create_timer(1.0 / self.settings['poll_rate_hz'], self._on_poll)
         self.create_timer(1.0 / self.settings['rate_hz'], self._on_stream)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        timesync_hz = self.settings['timesync_rate_hz']
+        self.create_timer(1.0 / timesync_hz if timesync_hz > 0.0 else LINK_LATENCY_PERIOD_S,
+                          self._publish_link_latency)
 
     # ----- setpoints from the controller --------------------------------------------------
 
@@ -391,6 +415,18 @@ class MavlinkBridge(Node):
         self.imu_pub.publish(msg)
         self.counts['imu_published'] += 1
 
+    # ----- link latency -------------------------------------------------------------------
+
+    def link_latency(self, now: float):
+        """Return (one-way latency in s, source 'timesync' or 'parameter')."""
+        return link_latency(self.link.latency.one_way_s(now),
+                            self.settings['fallback_link_latency_s'])
+
+    def _publish_link_latency(self) -> None:
+        latency, _ = self.link_latency(time.monotonic())
+        self.latency_pub.publish(Float32(data=latency))
+        self.counts['latency_published'] += 1
+
     # ----- diagnostics --------------------------------------------------------------------
 
     def _level_and_message(self):
@@ -419,6 +455,8 @@ class MavlinkBridge(Node):
         age = link.heartbeat_age(now)
         stats = link.stats()
         requests = stats.pop('stream_requests')
+        latency, source = self.link_latency(now)
+        round_trip = link.latency.round_trip_s(now)
         values = {
             'connection': link.settings.connection,
             'connected': link.connected,
@@ -428,6 +466,10 @@ class MavlinkBridge(Node):
             'streaming': self.streaming,
             'not_streaming_reason': self.not_streaming_reason,
             'setpoint_age_s': f'{self.setpoints.age(now):.3f}',
+            'link_latency_s': f'{latency:.4f}',
+            'link_latency_source': source,
+            'link_round_trip_s': 'none' if round_trip is None else f'{round_trip:.4f}',
+            'timesync_round_trips': link.latency.samples,
             **_prefixed('sent_rate_hz', self.sent_meter.take_rates(now)),
             **_prefixed('rx_rate_hz', link.rx.take_rates(now)),
             **{f'stream_request.{k}': v for k, v in requests.items()},

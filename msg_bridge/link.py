@@ -16,6 +16,9 @@ told otherwise) and does, for the bridge node:
   own, as MAV_TYPE_ONBOARD_CONTROLLER / MAV_AUTOPILOT_INVALID;
 - message-interval requests (MAV_CMD_SET_MESSAGE_INTERVAL), sent one at a time so
   that each COMMAND_ACK answers a known request, retried until acknowledged;
+- TIMESYNC: requests every ``timesync_period_s``, whose answers give the link's round
+  trip (``LinkLatencyEstimator``: the one-way latency is half the median of the last
+  round trips); the autopilot's own requests are answered, as MAVROS does;
 - MAVLink 2 signing with a key from a file; when signing is required, unsigned or
   badly signed incoming messages are dropped by the parser and counted;
 - filtering: only the target's traffic is handed on; the rest is counted.
@@ -24,6 +27,7 @@ Malformed bytes never raise: pymavlink parses robustly and any parser exception 
 caught and counted.
 """
 
+from collections import deque
 import contextlib
 from dataclasses import dataclass
 import hashlib
@@ -46,6 +50,8 @@ NOT_AUTOPILOT_TYPES = frozenset((
     mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_GIMBAL,
     mavlink.MAV_TYPE_ADSB, mavlink.MAV_TYPE_CAMERA))
 HEARTBEAT_PERIOD_S = 1.0
+TIMESYNC_WINDOW = 15        # round trips the latency estimate is the median of
+TIMESYNC_MAX_AGE_S = 5.0    # older requests are forgotten; an estimate this old expires
 SIGNING_KEY_BYTES = 32
 MAX_MESSAGES_PER_POLL = 1000
 RESULT_NAMES = {
@@ -118,6 +124,7 @@ class LinkSettings:
     ack_timeout: float = 1.0
     request_attempts: int = 5
     dialect: str = 'common'
+    timesync_period_s: float = 0.0  # 0: no TIMESYNC requests
 
 
 class StreamRequest:
@@ -153,6 +160,73 @@ class RateMeter:
         self._counts = {}
         self._since = now
         return rates
+
+
+class LinkLatencyEstimator:
+    """
+    The link's one-way latency from TIMESYNC round trips: half their median.
+
+    ``request(now)`` returns the ts1 (ns of the link's clock) of a new request and
+    remembers when it left; ``reply(ts1, now)`` takes an answer (the autopilot echoes
+    ts1) and returns its round trip, or None for a ts1 this side did not send or has
+    forgotten (``max_age_s``), which is counted as unmatched. The median of the last
+    ``window`` round trips ignores the odd late answer (a retransmission, a stall);
+    with no answer for ``max_age_s`` there is no estimate.
+    """
+
+    def __init__(self, window: int = TIMESYNC_WINDOW, max_age_s: float = TIMESYNC_MAX_AGE_S):
+        self.max_age_s = max_age_s
+        self._pending: Dict[int, float] = {}
+        self._round_trips = deque(maxlen=window)
+        self._last_reply: Optional[float] = None
+        self.requests = self.replies = self.unmatched = 0
+
+    def reset(self) -> None:
+        """Forget the round trips and the requests in flight (a new connection)."""
+        self._pending.clear()
+        self._round_trips.clear()
+        self._last_reply = None
+
+    def request(self, now: float) -> int:
+        """Return the ts1 of a request sent at ``now`` (s)."""
+        self._pending = {ts1: sent for ts1, sent in self._pending.items()
+                         if now - sent <= self.max_age_s}
+        ts1 = max(1, int(round(now * 1e9)))
+        while ts1 in self._pending:
+            ts1 += 1
+        self._pending[ts1] = now
+        self.requests += 1
+        return ts1
+
+    def reply(self, ts1: int, now: float) -> Optional[float]:
+        """Take the answer to request ``ts1`` received at ``now``; return the round trip."""
+        sent = self._pending.pop(int(ts1), None)
+        if sent is None or not 0.0 <= now - sent <= self.max_age_s:
+            self.unmatched += 1
+            return None
+        round_trip = now - sent
+        self._round_trips.append(round_trip)
+        self._last_reply = now
+        self.replies += 1
+        return round_trip
+
+    def round_trip_s(self, now: float) -> Optional[float]:
+        """Return the median round trip (s), or None without a recent answer."""
+        if self._last_reply is None or now - self._last_reply > self.max_age_s:
+            return None
+        ordered = sorted(self._round_trips)
+        middle = len(ordered) // 2
+        return ordered[middle] if len(ordered) % 2 else 0.5 * (ordered[middle - 1]
+                                                               + ordered[middle])
+
+    def one_way_s(self, now: float) -> Optional[float]:
+        """Return half the median round trip (s), or None without a recent answer."""
+        round_trip = self.round_trip_s(now)
+        return None if round_trip is None else 0.5 * round_trip
+
+    @property
+    def samples(self) -> int:
+        return len(self._round_trips)
 
 
 class _TcpLink(mavutil.mavtcp):
@@ -227,6 +301,8 @@ class MavlinkLink:
             'bad_signatures', 'heartbeats_sent', 'messages_sent', 'send_errors'), 0)
         self.last_error = ''
         self.rx = RateMeter(clock())
+        self.latency = LinkLatencyEstimator()
+        self.timesync_answered = 0
         self._reset_session()
 
     # ----------------------------------------------------------------- state
@@ -241,7 +317,9 @@ class MavlinkLink:
         self.vehicle_type: Optional[int] = None
         self._connected_at = self._clock()
         self._last_heartbeat_sent = -float('inf')
+        self._last_timesync_sent = -float('inf')
         self.requests = [StreamRequest(spec) for spec in self.settings.streams]
+        self.latency.reset()
 
     @property
     def connected(self) -> bool:
@@ -380,7 +458,18 @@ class MavlinkLink:
             self._track_heartbeat(msg)
         elif kind == 'COMMAND_ACK':
             self._handle_ack(msg)
+        elif kind == 'TIMESYNC':
+            self._handle_timesync(msg)
         return True
+
+    def _handle_timesync(self, msg) -> None:
+        """Answer the autopilot's request (tc1 = 0), or take the answer to ours."""
+        now = self._clock()
+        if msg.tc1 == 0:
+            if self._write(self._conn.mav.timesync_encode(int(now * 1e9), msg.ts1)):
+                self.timesync_answered += 1
+            return
+        self.latency.reply(msg.ts1, now)
 
     def _adopt_target(self, msg) -> None:
         if self.target is not None or not is_autopilot_heartbeat(msg):
@@ -454,6 +543,14 @@ class MavlinkLink:
             return
         self._send_heartbeat(now)
         self._send_stream_request(now)
+        self._send_timesync(now)
+
+    def _send_timesync(self, now: float) -> None:
+        period = self.settings.timesync_period_s
+        if period <= 0.0 or not self.ready or now - self._last_timesync_sent < period:
+            return
+        self._last_timesync_sent = now
+        self._write(self._conn.mav.timesync_encode(0, self.latency.request(now)))
 
     def _check_heartbeat(self, now: float) -> None:
         """
@@ -515,4 +612,8 @@ class MavlinkLink:
             counters['signing_rejected'] += signing.reject_count
             counters['bad_signatures'] += signing.badsig_count
         counters['stream_requests'] = {r.spec.name: r.state for r in self.requests}
+        counters['timesync_requests'] = self.latency.requests
+        counters['timesync_replies'] = self.latency.replies
+        counters['timesync_unmatched'] = self.latency.unmatched
+        counters['timesync_answered'] = self.timesync_answered
         return counters

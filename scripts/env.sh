@@ -76,6 +76,10 @@ if [ ! -x "$venv/bin/python" ] || [ "$want" != "$have" ]; then
     printf "%s\n" "$want" >"$venv/.requirements.sha256"
 fi
 
+# The stand-in interface packages of interfaces/ (px4_msgs, mavros_msgs), built into the
+# venv; a no-op unless interfaces/, requirements.txt or the build script changed.
+run_quiet bash scripts/build_interfaces.sh "$root" "$venv"
+
 # Re-install the package itself every time (no deps: fast).  Non-editable,
 # because editable installs skip data_files (no ament index marker, no
 # share/flmpc_ros).  setuptools reuses build/lib between builds, so clear it

@@ -40,8 +40,10 @@ held) and, with ``lockstep_wait_setpoint``, SETPOINT_EULER. Service SIM_RESET
 (in lockstep /clock jumps back to 0; the controller keeps its own memory).
 
 A ``scenario`` (shipped name or path) supplies the defaults of ``initial_state``, the
-noise and disturbance parameters, their seeds and the inertia overrides; parameters
-given explicitly still win. With ``max_sim_time_s`` > 0 the node publishes the state at
+noise and disturbance parameters, their seeds, the inertia overrides and its plant change
+(``inertia_change_time_s``, ``inertia_change_scale``: a payload mid-run, applied at the
+first integration step at or after that plant time, as ``flmpc_ros.sim.simulation`` does);
+parameters given explicitly still win. With ``max_sim_time_s`` > 0 the node publishes the state at
 that time and exits with code 0.
 """
 
@@ -63,6 +65,8 @@ from flmpc_ros.ros.node_runner import wants_help
 from flmpc_ros.ros.params import declare_schema
 from flmpc_ros.sim.scenario import load_scenario
 from flmpc_ros.sim.scenario import MeasurementNoise
+from flmpc_ros.sim.scenario import PlantChange
+from flmpc_ros.sim.scenario import PlantSchedule
 from flmpc_ros.sim.scenario import resolve_scenario
 from flmpc_ros.sim.scenario import TorqueDisturbance
 from flmpc_ros.sim.simulation import plant_steps_per_control_step
@@ -118,6 +122,11 @@ SIM_SCHEMA = (
               0.0, 100.0),
     ParamSpec('plant_izz', 'float', 'kg*m^2', "the plant's yaw inertia; 0 = nominal",
               0.0, 100.0),
+    ParamSpec('inertia_change_time_s', 'float', 's',
+              'plant time at which the inertia changes (a payload); 0 = never', 0.0, 1e7),
+    ParamSpec('inertia_change_scale', 'float_array', '-',
+              'the inertia (Ix, Iy, Iz) from then on, times that at t = 0', 0.0, 100.0,
+              low_open=True, length=3),
     ParamSpec('lockstep', 'bool', '-',
               'true: own /clock and advance only on torque commands stamped with the state'),
     ParamSpec('control_period_s', 'float', 's',
@@ -152,8 +161,13 @@ def scenario_defaults(scenario) -> dict:
         return {'initial_state': (0.0,) * 6, 'angle_noise_std_rad': zeros,
                 'rate_noise_std_rad_s': zeros, 'torque_disturbance_nm': zeros,
                 'torque_noise_std_nm': zeros, 'seed': 0, 'disturbance_seed': 0,
-                **{f'plant_{name}': 0.0 for name in INERTIA_NAMES}}
+                **{f'plant_{name}': 0.0 for name in INERTIA_NAMES},
+                'inertia_change_time_s': 0.0, 'inertia_change_scale': (1.0, 1.0, 1.0)}
     overrides = scenario.plant_overrides
+    if len(scenario.plant_changes) > 1:
+        raise ValueError(f'{scenario.source}: sim_node takes one plant change, the scenario '
+                         f'has {len(scenario.plant_changes)}')
+    change = scenario.plant_changes[0] if scenario.plant_changes else None
     return {
         'initial_state': scenario.initial_state,
         'angle_noise_std_rad': scenario.noise.angle_std_rad,
@@ -163,6 +177,9 @@ def scenario_defaults(scenario) -> dict:
         'seed': scenario.noise.seed,
         'disturbance_seed': scenario.disturbance.seed,
         **{f'plant_{name}': float(overrides.get(name, 0.0)) for name in INERTIA_NAMES},
+        'inertia_change_time_s': change.time_s if change else 0.0,
+        'inertia_change_scale': tuple(float(change.inertia_scale.get(name, 1.0)) if change
+                                      else 1.0 for name in INERTIA_NAMES),
     }
 
 
@@ -246,6 +263,9 @@ class SimNode(Node):
         # Explicit (or scenario) inertia wins; other scenario overrides (mass...) stay.
         params = load_quadrotor_params(overrides={**overrides, **inertia} or None)
         self._dt = 1.0 / s['rate_hz']
+        changes = [] if s['inertia_change_time_s'] <= 0.0 else [PlantChange(
+            s['inertia_change_time_s'], dict(zip(INERTIA_NAMES, s['inertia_change_scale'])))]
+        self._schedule = PlantSchedule(params, changes)  # as flmpc_ros.sim.simulation uses it
         self.plant = QuadrotorPlant(params, s['initial_state'], max_substep=self._dt)
         self._noise = MeasurementNoise(s['angle_noise_std_rad'], s['rate_noise_std_rad_s'],
                                        s['seed'])
@@ -292,6 +312,9 @@ class SimNode(Node):
 
     def _start_run(self):
         """(Re)start from the initial state at t = 0: at start-up and on reset."""
+        self._schedule.reset()
+        if self.plant.params != self._schedule.params:  # a payload changed it: back to t = 0
+            self.plant = QuadrotorPlant(self._schedule.params, max_substep=self._dt)
         self.plant.reset(self.settings['initial_state'], 0.0)
         self._noise.reset()
         self._disturbance.reset()
@@ -315,6 +338,13 @@ class SimNode(Node):
         """Hold ``torque`` (FRD) for ``steps`` plant steps; False if the run was restarted."""
         if steps <= 0:
             return True
+        changed = self._schedule.due(self.plant.time)
+        if changed is not None:  # a payload: the motion goes on with the new inertia
+            state, now = self.plant.state, self.plant.time
+            self.plant = QuadrotorPlant(changed, state, max_substep=self._dt)
+            self.plant.reset(state, now)
+            self.get_logger().info(
+                f'plant inertia now {changed.inertia.tolist()} at t = {now:.3f} s')
         if self._disturbance.active:
             for _ in range(steps):
                 self.plant.step(torque + self._disturbance.sample(), self._dt)

@@ -76,6 +76,12 @@ def main(argv=None) -> int:
     if argv[:1] == ['parts']:
         from flmpc_ros.bench import parts as bench_parts
         return bench_parts.main(argv[1:])
+    if argv[:1] == ['autopilot']:
+        from flmpc_ros.bench import autopilot as bench_autopilot
+        return bench_autopilot.main(argv[1:])
+    if argv[:1] == ['sitl']:
+        from flmpc_ros.bench import sitl as bench_sitl
+        return bench_sitl.main(argv[1:])
     args = build_parser().parse_args(argv)
     settings = load_controller_settings()
     quad = load_quadrotor_params()
@@ -90,6 +96,8 @@ def main(argv=None) -> int:
         print(f'[bench] {scenario.name}: closed-loop quality', file=sys.stderr, flush=True)
         quality = closed_loop_quality(scenario, names, settings, quad)
         report['scenarios'][scenario.name] = {'timing_ms': timing, 'quality': quality}
+    from flmpc_ros.sim.family import bench_family  # the mismatch family (docs/estimator.md)
+    report['mismatch_family'] = bench_family(settings, quad, args.quick, not args.no_peers)
     report['realtime_factor'] = realtime_factor(settings, quad, args.quick)
     report['ratios'] = ratios(report)
     out = Path(args.out)

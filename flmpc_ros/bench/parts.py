@@ -30,6 +30,7 @@ from pathlib import Path
 import time
 
 from flmpc_ros.bench import bounds as bench_bounds
+from flmpc_ros.bench.budgets import format_verdicts, parts_budgets, verdicts
 from flmpc_ros.bench.replay import build, recorded_states
 from flmpc_ros.core.compiled import kernel
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
@@ -70,6 +71,9 @@ def main(argv=None) -> int:
     (out / 'parts.json').write_text(json.dumps(report, indent=2))
     print(format_parts(report))
     print(format_bounds(report['bounds']))
+    results = {f'{name}: {budget}': met for name in CONTROLLERS
+               for budget, met in verdicts(parts_budgets(PIECES), report[name]).items()}
+    print('\n'.join(format_verdicts(results)))
     return 0
 
 

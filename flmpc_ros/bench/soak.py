@@ -10,14 +10,17 @@ The peer is a minimal autopilot written here (pymavlink): it sends a heartbeat
 (armed, offboard) every second and counts the SET_ATTITUDE_TARGET it receives.
 This process subscribes to the torque and /diagnostics and reports:
 
-- the RSS growth of each process, from /proc, after a warm-up (target < 5 MB);
+- the RSS growth of each process, from /proc, after a warm-up;
 - cycles later than Ts: intervals between the controller's torque publications (their
   DDS source timestamps, so this probe's own scheduling does not count) above 1.5 Ts
-  and above 2 Ts (target: none above 2 Ts); the intervals as received here beside them;
+  and above 2 Ts; the intervals as received here beside them;
 - the latency, the publication of a torque minus its header stamp (the stamp of the
   state it answers: the state's age when its torque went out), and its maximum;
-- solver failures and non-finite outputs (target: none) from the controller's
-  diagnostics and the torques themselves; the SET_ATTITUDE_TARGET rate at the peer.
+- solver failures and non-finite outputs from the controller's diagnostics and the
+  torques themselves; the SET_ATTITUDE_TARGET rate at the peer.
+
+Each figure is judged against its recorded budget (``flmpc_ros.bench.budgets``:
+SOAK_BUDGETS), reported as met or MISSED; the exit status is 1 when one is missed.
 """
 
 import argparse
@@ -31,6 +34,7 @@ import tempfile
 import threading
 import time
 
+from flmpc_ros.bench.budgets import format_verdicts, SOAK_BUDGETS, verdicts
 from flmpc_ros.bench.stats import percentiles
 from flmpc_ros.ros import processes, topics, wiring
 from flmpc_ros.ros.messages import stamp_s
@@ -38,8 +42,8 @@ import numpy as np
 
 WARMUP_S = 5.0
 RSS_SAMPLE_S = 5.0
-RSS_TARGET_BYTES = 5 * 2 ** 20
 TS = 0.01
+BRIDGE_RATE_HZ = 50.0
 
 
 def build_parser():
@@ -137,7 +141,7 @@ def node_commands(bridge_port: int, params_dir: Path, priority: int = 0) -> dict
         'sim_node': {'rate_hz': 1000.0, 'state_rate_hz': 250.0},
         'controller': {'loop_mode': 'timer', 'ts': TS}})
     bridge = wiring.mavlink_bridge('px4', f'udpin:127.0.0.1:{bridge_port}').with_overrides(
-        {'rate_hz': 50.0})
+        {'rate_hz': BRIDGE_RATE_HZ})
     return wiring.command_lines(loop + (bridge,),
                                 processes.installed_executable('sim_node').parent, params_dir)
 
@@ -260,6 +264,8 @@ def _figures(probe, peer, rss_start, rss_end, rss_max, alive, elapsed, failures_
         'rss_growth_bytes': growth,
         'torques': len(probe.arrivals),
         'torque_rate_hz': len(probe.arrivals) / elapsed,
+        'loop_rate_hz': 1.0 / TS,
+        'bridge_rate_hz': BRIDGE_RATE_HZ,
         'fifo_priority': priority,
         'interval_ms': percentiles(intervals * 1e3),
         'received_interval_ms': percentiles(received_intervals * 1e3),
@@ -274,13 +280,8 @@ def _figures(probe, peer, rss_start, rss_end, rss_max, alive, elapsed, failures_
         'rejected_inputs': {key: int(value) for key, value in diagnostics.items()
                             if key.startswith('rejected_inputs')},
     }
-    report['targets'] = {
-        'all processes alive': all(alive.values()),
-        'rss growth < 5 MB per process': all(
-            g is not None and g < RSS_TARGET_BYTES for g in growth.values()),
-        'zero cycles later than 2 Ts': report['cycles_later_than_2_ts'] == 0,
-        'zero non-finite outputs': non_finite == 0,
-    }
+    # the recorded budgets (flmpc_ros.bench.budgets), met or MISSED
+    report['targets'] = verdicts(SOAK_BUDGETS, report)
     return report
 
 
@@ -311,8 +312,7 @@ def format_report(report) -> str:
                  f'{report["safe_output_count"]} since start-up, '
                  f'{report["safe_outputs_in_window"]} in the window; rejected inputs '
                  f'{report["rejected_inputs"]}')
-    for target, met in report['targets'].items():
-        lines.append(f'  target {target}: {"met" if met else "MISSED"}')
+    lines += format_verdicts(report['targets'])
     return '\n'.join(lines)
 
 

@@ -167,7 +167,7 @@ CONTROLLER_SCHEMA = (
               'none: the nominal model (the paper); rls: learn 1/I per axis online (FLMPC, AMPC)',
               choices=('none', 'rls')),
     ParamSpec('rate_margin', 'float_array', 'rad/s',
-              'back-off of the rate bounds set by hand (added to the estimator\'s)',
+              "back-off of the rate bounds set by hand (added to the estimator's)",
               0.0, 50.0, length=3),
     ParamSpec('rls.forgetting', 'float', '-', 'RLS forgetting factor lambda',
               0.5, 1.0, low_open=True),

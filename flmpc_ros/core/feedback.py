@@ -75,6 +75,11 @@ class FeedbackLinearization:
         self.theta_guard = float(theta_guard_rad)
         self.guard_mode = guard_mode
 
+    def set_inertia(self, inertia):
+        """Use another inertia (an online estimate) from now on: in U = I u and in N."""
+        self.inertia = np.array(inertia, dtype=float)
+        self.coupling = coupling_coefficients(self.inertia)
+
     def guarded_theta(self, theta, strict: bool = True):
         """
         Return the theta to use inside M and N, and whether the guard acted.

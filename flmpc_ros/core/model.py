@@ -201,10 +201,48 @@ def euler_to_rotation(euler) -> Rotation:
     return Rotation.from_euler('ZYX', [euler[2], euler[1], euler[0]])
 
 
+# Below this distance of pitch from +-90 deg (rad) roll and yaw are not separable: roll is
+# set to 0 and yaw carries the combined angle. The attitude then moves by at most about
+# this much, far below what any sensor resolves.
+GIMBAL_LOCK_TOLERANCE = 1e-10
+
+
+def quaternion_to_euler(q_xyzw) -> list:
+    """
+    Convert a unit quaternion (x, y, z, w) to Z-Y-X Euler [roll, pitch, yaw] (plain floats).
+
+    The direct method of Bernardes & Viollet (2022), which scipy's ``as_euler`` also uses:
+    pitch from the two half-angle norms, and roll +- yaw from two atan2 of quaternion
+    components, so the result is the same attitude to rounding at every pitch, including
+    +-90 deg. There (within ``GIMBAL_LOCK_TOLERANCE``) roll is 0 and yaw is yaw - roll at
+    +90 deg, yaw + roll at -90 deg. Yaw and roll in (-pi, pi].
+    """
+    x, y, z, w = q_xyzw
+    # R = Rz(yaw) Ry(pitch) Rx(roll) is the extrinsic x-y-z sequence; these are its
+    # permuted components: pitch + 90 deg = 2 atan2(|(c, d)|, |(a, b)|)
+    a, b, c, d = w - y, x + z, y + w, z - x
+    norm_ab, norm_cd = math.hypot(a, b), math.hypot(c, d)
+    pitch = 2.0 * math.atan2(norm_cd, norm_ab) - 0.5 * math.pi
+    half_sum, half_diff = math.atan2(b, a), math.atan2(d, c)  # (yaw + roll) / 2, (yaw - roll) / 2
+    lock = GIMBAL_LOCK_TOLERANCE / math.sqrt(2.0)  # |(a, b)| or |(c, d)| at that pitch distance
+    if norm_ab <= lock:  # pitch +90 deg: only yaw - roll is defined
+        roll, yaw = 0.0, 2.0 * half_diff
+    elif norm_cd <= lock:  # pitch -90 deg: only yaw + roll is defined
+        roll, yaw = 0.0, 2.0 * half_sum
+    else:
+        roll, yaw = half_sum - half_diff, half_sum + half_diff
+    return [_wrap_angle(roll), pitch, _wrap_angle(yaw)]
+
+
+def _wrap_angle(angle: float) -> float:
+    """Return the angle moved by whole turns into (-pi, pi]."""
+    wrapped = math.remainder(angle, 2.0 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
 def rotation_to_euler(rotation: Rotation) -> np.ndarray:
-    """Rotation -> Z-Y-X Euler (roll, pitch, yaw), yaw in (-pi, pi]."""
-    yaw, pitch, roll = rotation.as_euler('ZYX')
-    return np.array([roll, pitch, yaw])
+    """Rotation -> Z-Y-X Euler (roll, pitch, yaw), yaw in (-pi, pi]; see quaternion_to_euler."""
+    return np.array(quaternion_to_euler(rotation.as_quat()))
 
 
 def matvec(matrices, vectors) -> np.ndarray:

@@ -39,6 +39,7 @@ Behaviour in brief:
 import argparse
 from collections import Counter, deque
 from dataclasses import dataclass
+import math
 import sys
 import time
 from typing import Optional
@@ -50,7 +51,7 @@ from flmpc_ros.core.config import (
     ParamSpec, quadrotor_params, QUADROTOR_SCHEMA, Settings)
 from flmpc_ros.core.controllers import make_controller
 from flmpc_ros.core.delay import predict_state_through, torques_in_effect
-from flmpc_ros.ros import frames, topics
+from flmpc_ros.ros import frames, topics, watchdog
 from flmpc_ros.ros.messages import NS_PER_S, quaternion_xyzw, receipt_ns, stamp_ns, vector_xyz
 from flmpc_ros.ros.node_runner import run_node, settle_garbage_collector
 from flmpc_ros.ros.params import constraint_text, declare_schema, schema_changes
@@ -60,8 +61,10 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import Imu
+from std_msgs.msg import Float32
 
 NODE_NAME = 'controller'
+LINK_LATENCY_MAX_S = 1.0  # a longer one-way latency is a wrong estimate, not a link
 COMMAND_HISTORY = 256  # torques kept for delay compensation (a 0.1 s window at 1 kHz fits)
 
 NODE_SCHEMA = (
@@ -90,6 +93,9 @@ NODE_SCHEMA = (
     ParamSpec('actuation_delay_s', 'float', 's',
               'extra delay after publishing until the torque acts (autopilot, ESCs)',
               0.0, 0.1),
+    ParamSpec('estimator_reset', 'bool', '-',
+              "setting it true returns the controller's online model estimate "
+              '(estimator: rls) to the nominal model'),
     ParamSpec('statistics_window', 'int', 'steps',
               'steps in the rolling step-time and latency statistics; a change restarts them',
               10, 1000000),
@@ -178,6 +184,14 @@ def _older(a: Time, b: Time) -> Time:
     return a if a.nanoseconds <= b.nanoseconds else b
 
 
+def _diagnostic_text(value) -> str:
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return '[' + ', '.join(_diagnostic_text(float(v)) for v in value) + ']'
+    return str(value)
+
+
 def _rejection_kind(numbers) -> str:
     # frames raises ValueError only for non-finite numbers or a zero/non-unit quaternion
     return 'non_finite' if not np.all(np.isfinite(numbers)) else 'bad_quaternion'
@@ -211,6 +225,7 @@ class ControllerNode(Node):
         self._reference = None
         self._reference_source = 'none'
         self._pending = None
+        self._link_latency_s = None  # the bridge's measured one-way latency (flmpc_rate)
         self._make_publishers()
         self._state_subs, self._setpoint_sub = [], None
         self._loop_timer = self._diagnostics_timer = None
@@ -219,6 +234,8 @@ class ControllerNode(Node):
         # meanwhile would reach the callbacks older than state_timeout_s, counted as rejected.
         settle_garbage_collector()
         self._wire(state=True, setpoint=True, loop=True, diagnostics=True)
+        self.create_subscription(Float32, topics.AUTOPILOT_LINK_LATENCY, self._on_link_latency,
+                                 topics.qos(topics.AUTOPILOT_LINK_LATENCY))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self.get_logger().info(
@@ -291,6 +308,16 @@ class ControllerNode(Node):
 
     # ----- inputs -------------------------------------------------------------------------
 
+    def _on_link_latency(self, msg: Float32):
+        # the MAVLink bridge's TIMESYNC estimate; a controller of the autopilot's plant
+        # predicts over it (set_timing), others ignore it
+        latency = float(msg.data)
+        if not math.isfinite(latency) or not 0.0 <= latency <= LINK_LATENCY_MAX_S:
+            self._reject('link_latency', f'{latency!r} s is not a latency',
+                         kind='out_of_range')
+            return
+        self._link_latency_s = latency
+
     def _reject(self, source: str, error, numbers=None, kind=None):
         reason = f'{source}_{kind or _rejection_kind(numbers)}'
         self._stats.rejected[reason] += 1
@@ -300,11 +327,9 @@ class ControllerNode(Node):
         """Reject (and count) a state message whose stamp is older than the timeout."""
         stamped_ns = stamp_ns(stamp)
         now_ns = self.get_clock().now().nanoseconds
-        if stamped_ns == 0 or now_ns == 0:  # unstamped, or sim time before the first /clock
+        if not watchdog.stamp_is_stale(stamped_ns, now_ns, self._option('state_timeout_s')):
             return False
-        age = (now_ns - stamped_ns) / NS_PER_S
-        if age <= self._option('state_timeout_s'):
-            return False
+        age = watchdog.stamp_age_s(stamped_ns, now_ns)
         self._reject('state', f'header stamp {age:.3f} s old (state_timeout_s '
                      f'{self._option("state_timeout_s")} s)', kind='stale_stamp')
         return True
@@ -398,16 +423,12 @@ class ControllerNode(Node):
         """Return the older of the state's receive age and its stamp's age (if stamped)."""
         if self._state is None:
             return float('inf')
-        now = self.get_clock().now()
-        age = (now - self._state.received).nanoseconds / NS_PER_S
-        stamped_ns = stamp_ns(self._state.stamp)
-        if stamped_ns and age >= 0.0:  # a negative age (clock jumped back) is stale anyway
-            age = max(age, (now.nanoseconds - stamped_ns) / NS_PER_S)
-        return age
+        return watchdog.state_age_s(stamp_ns(self._state.stamp),
+                                    self._state.received.nanoseconds,
+                                    self.get_clock().now().nanoseconds)
 
     def _state_is_stale(self) -> bool:
-        # a negative age means the clock jumped back (simulation reset): not trusted either
-        return not 0.0 <= self._state_age() <= self._option('state_timeout_s')
+        return watchdog.state_is_stale(self._state_age(), self._option('state_timeout_s'))
 
     def _on_tick(self):
         if self._option('loop_mode') == 'timer':
@@ -440,8 +461,11 @@ class ControllerNode(Node):
         measured = Time.from_msg(state.stamp, clock_type=self.get_clock().clock_type)
         if measured.nanoseconds == 0:  # unstamped: the receive time is the best we know
             measured = state.received
+        now = self.get_clock().now()
+        if hasattr(self._controller, 'set_timing'):
+            return self._time_autopilot_step(state, measured, now)
         delay = self._option('actuation_delay_s')
-        horizon = (self.get_clock().now() - measured).nanoseconds * 1e-9 + delay
+        horizon = (now - measured).nanoseconds * 1e-9 + delay
         horizon = min(horizon, self._option('state_timeout_s') + delay)
         self._stats.last_compensation_s = horizon
         # the torques sent since the state was measured, each from when it acts
@@ -461,6 +485,24 @@ class ControllerNode(Node):
                 f'(rates {state.value[3:].tolist()} rad/s)', throttle_duration_sec=1.0)
             return state.value
         return predicted
+
+    def _time_autopilot_step(self, state: Latest, measured: Time, now: Time) -> np.ndarray:
+        """
+        Tell a controller of the autopilot's plant how old the state is and the link's delay.
+
+        It predicts through the autopilot's rate loop itself (flmpc_rate). The bridge
+        stamps the autopilot's attitude when it arrives, so the state is older than its
+        stamp by the downlink's latency; the command then takes the uplink's latency to
+        act. Both are the bridge's measured one-way latency, or the controller's
+        ``link_delay_s`` until the bridge reports one.
+        """
+        latency = self._link_latency_s
+        age = (now - measured).nanoseconds * 1e-9 + (latency or 0.0)
+        age = min(age, self._option('state_timeout_s') + (latency or 0.0))
+        self._controller.set_timing(age, latency, now_s=now.nanoseconds * 1e-9)
+        self._stats.last_compensation_s = age + (
+            latency if latency is not None else self._settings['link_delay_s'])
+        return state.value
 
     def _publish_outputs(self, torque, info, state: Latest):
         """Publish the torque at once (latency ends there), then the targets."""
@@ -594,6 +636,10 @@ class ControllerNode(Node):
             self._controller = controller
         if old_node['statistics_window'] != node_settings['statistics_window']:
             self._stats.restart_windows(node_settings['statistics_window'])
+        if any(p.name == 'estimator_reset' and p.value for p in parameters):
+            # every set to true resets, also when it already was true
+            self._controller.reset_estimator()
+            self.get_logger().info('online model estimate reset to the nominal model')
 
         def changed(*names):
             return any(old_node[n] != node_settings[n] for n in names)
@@ -644,7 +690,15 @@ class ControllerNode(Node):
             'publish_stalls': stats.publish_stalls,
             'publish_stall_max_s': f'{stats.publish_stall_max_s:.4f}',
             'reference_source': self._reference_source,
+            'link_latency_s': 'none' if self._link_latency_s is None
+            else f'{self._link_latency_s:.4f}',
         }
+        # what a controller reports of itself: the autopilot plant's timing (flmpc_rate),
+        # an online model estimate
+        for prefix, report in (('timing', 'timing_report'), ('estimator', 'estimator_report')):
+            if hasattr(self._controller, report):
+                values.update({f'{prefix}.{key}': _diagnostic_text(value)
+                               for key, value in getattr(self._controller, report)().items()})
         return {key: str(value) for key, value in values.items()}
 
     def _publish_diagnostics(self):

@@ -14,13 +14,14 @@ The controller's hot path (a state in, an attitude target out, at up to 250 Hz) 
 closed forms on plain floats: scipy's Rotation costs 40-60 us per conversion through its
 array-API dispatch, about a third of a control step. The quaternion frame change is the
 fixed linear map ``ATTITUDE_FRAME_MAP`` (quat(T R F) = M quat(R), as quaternion products
-are bilinear), computed once from scipy's own composition; the Euler closed forms are the
-Z-Y-X ones. The tests check every function against hand-written rotation matrices.
+are bilinear), computed once from scipy's own composition; quaternion -> Euler is
+``model.quaternion_to_euler`` (exact at pitch +-90 deg, where roll is 0 and yaw carries
+the combined angle). The tests check every function against hand-written rotation matrices.
 """
 
 import math
 
-from flmpc_ros.core.model import euler_to_rotation, rotation_to_euler
+from flmpc_ros.core.model import euler_to_rotation, quaternion_to_euler, rotation_to_euler
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -59,15 +60,6 @@ def _change_attitude_frame(q_xyzw) -> list:
     """ROS <-> core quaternion (x, y, z, w): the fixed linear map of ATTITUDE_FRAME_MAP."""
     return [a * q_xyzw[0] + b * q_xyzw[1] + c * q_xyzw[2] + d * q_xyzw[3]
             for a, b, c, d in _MAP_ROWS]
-
-
-def _quaternion_to_euler(q_xyzw) -> list:
-    """Convert a unit quaternion (x, y, z, w) to Z-Y-X Euler [roll, pitch, yaw]."""
-    x, y, z, w = q_xyzw
-    sin_pitch = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
-    return [math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
-            math.asin(sin_pitch),
-            math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))]
 
 
 def _euler_to_quaternion(euler) -> list:
@@ -118,7 +110,7 @@ body_frd_to_flu = body_flu_to_frd
 
 def ros_quaternion_to_core_euler(q_xyzw) -> np.ndarray:
     """ROS orientation (ENU/FLU, x y z w) -> core (phi, theta, psi) NED/FRD."""
-    return np.array(_quaternion_to_euler(
+    return np.array(quaternion_to_euler(
         _change_attitude_frame(_checked_quaternion_floats(q_xyzw))))
 
 
@@ -141,7 +133,7 @@ def core_euler_to_ros_rpy(euler) -> np.ndarray:
 
 def ros_imu_to_core_state(q_xyzw, angular_velocity_flu) -> np.ndarray:
     """ROS orientation + body rates (FLU) -> core state (phi, theta, psi, p, q, r)."""
-    euler = _quaternion_to_euler(_change_attitude_frame(_checked_quaternion_floats(q_xyzw)))
+    euler = quaternion_to_euler(_change_attitude_frame(_checked_quaternion_floats(q_xyzw)))
     rates = _checked_floats(angular_velocity_flu, 'angular velocity')
     return np.array(euler + [rates[0], -rates[1], -rates[2]])
 
@@ -176,3 +168,15 @@ def mavlink_quaternion_to_ros(q_wxyz) -> np.ndarray:
     q_xyzw = checked_quaternion_xyzw(np.r_[q_wxyz[1:4], q_wxyz[0]] if q_wxyz.shape == (4,)
                                      else q_wxyz)
     return core_to_ros_rotation(Rotation.from_quat(q_xyzw)).as_quat()
+
+
+def mavlink_quaternion_to_core_euler(q_wxyz) -> np.ndarray:
+    """MAVLink/PX4 attitude (NED/FRD, w x y z; PX4 ULog q) -> core Z-Y-X Euler (NED/FRD)."""
+    w, x, y, z = _checked_quaternion_floats(q_wxyz)
+    return np.array(quaternion_to_euler([x, y, z, w]))
+
+
+def px4_quaternion_to_ros(q_wxyz) -> np.ndarray:
+    """PX4/MAVLink attitude (NED/FRD, w x y z) -> ROS orientation (x y z w): the closed form."""
+    w, x, y, z = _checked_quaternion_floats(q_wxyz)
+    return np.array(_change_attitude_frame([x, y, z, w]))

@@ -40,6 +40,9 @@ MAX_FIFO_PRIORITY = 99
 AUTOPILOTS = ('px4', 'ardupilot')
 MASK_MODES = ('attitude', 'rates', 'attitude_rates')
 LOOP_MODES = ('per_state', 'timer')
+# the controller whose model is the plant SET_ATTITUDE_TARGET drives: kinematics, the
+# autopilot's rate loop and the link's delay
+AUTOPILOT_CONTROLLER = 'flmpc_rate'
 
 
 @dataclass(frozen=True)
@@ -82,6 +85,9 @@ CLOSED_LOOP_ARGUMENTS = (
 )
 SITL_ARGUMENTS = (
     LaunchArgument('autopilot', 'px4', 'which autopilot runs', AUTOPILOTS),
+    LaunchArgument('controller', AUTOPILOT_CONTROLLER,
+                   "controller_type; flmpc_rate predicts the autopilot's rate loop and the "
+                   'link delay (docs/autopilot_controller.md)', CONTROLLER_NAMES),
     LaunchArgument('connection', '',
                    'pymavlink connection string; empty: the default of '
                    'config/bridge_<autopilot>.yaml'),
@@ -182,18 +188,28 @@ def mavlink_bridge(autopilot='px4', connection='', mask_mode='attitude_rates',
 
 def sitl(autopilot='px4', connection='', mask_mode='attitude_rates',
          controller_params='flmpc.yaml', loop_mode='per_state', namespace='',
-         controller_fifo_priority=0) -> Tuple[NodeSpec, ...]:
-    """Return the controller and the MAVLink bridge that fly a PX4 or ArduPilot."""
+         controller_fifo_priority=0, controller=AUTOPILOT_CONTROLLER) -> Tuple[NodeSpec, ...]:
+    """
+    Return the controller and the MAVLink bridge that fly a PX4 or ArduPilot.
+
+    ``controller``: flmpc_rate (default) plans the body-rate targets for the plant the
+    autopilot presents and compensates the state's age and the link's delay itself; a
+    torque-level controller (flmpc, ...) sends its next-step targets, with the node's
+    torque-model delay compensation off, since the autopilot, not a torque, drives the
+    vehicle.
+    """
     if loop_mode not in LOOP_MODES:
         raise ValueError(f'loop_mode must be one of {", ".join(LOOP_MODES)}, got {loop_mode!r}')
+    if controller not in CONTROLLER_NAMES:
+        raise ValueError(f'unknown controller {controller!r}; expected one of '
+                         f'{", ".join(CONTROLLER_NAMES)}')
     namespace = normalize_namespace(namespace)
     controller = NodeSpec(
         'controller', 'controller',
         (controller_params or 'flmpc.yaml', 'quadrotor.yaml', 'controller_node.yaml'),
-        # delay compensation predicts a torque-driven plant; the autopilot follows the
-        # attitude and rate targets instead, so it is off here
-        MappingProxyType({'state_input': 'imu', 'loop_mode': loop_mode,
-                          'delay_compensation': False}),
+        MappingProxyType({'controller_type': controller, 'state_input': 'imu',
+                          'loop_mode': loop_mode,
+                          'delay_compensation': controller == AUTOPILOT_CONTROLLER}),
         # the controller closes its loop on the autopilot's attitude
         remappings=((topics.STATE_IMU, topics.AUTOPILOT_IMU),),
         prefix=fifo_prefix(controller_fifo_priority), namespace=namespace)
@@ -235,7 +251,8 @@ def sitl_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...]:
     return sitl(autopilot=values['autopilot'], connection=values['connection'],
                 mask_mode=values['mask_mode'], controller_params=values['controller_params'],
                 loop_mode=values['loop_mode'], namespace=values['namespace'],
-                controller_fifo_priority=int(values['controller_fifo_priority']))
+                controller_fifo_priority=int(values['controller_fifo_priority']),
+                controller=values['controller'])
 
 
 # ----- renderings -------------------------------------------------------------------------
@@ -330,3 +347,62 @@ def command_lines(specs: Sequence[NodeSpec], lib_dir: Path, params_dir: Path,
     return {spec.name: command_line(spec, lib_dir, write_overrides_file(spec, params_dir),
                                     config)
             for spec in specs}
+
+
+# ----- PX4 over uXRCE-DDS (px4_dds_bridge; docs/px4_dds.md) -------------------------------
+
+PX4_DDS_MODES = ('thrust_and_torque', 'body_rate', 'attitude')
+PX4_DDS_ARGUMENTS = (
+    LaunchArgument('mode', 'thrust_and_torque',
+                   'what PX4 gets: the torque law itself, or its next-step rates or attitude',
+                   PX4_DDS_MODES),
+    LaunchArgument('px4_namespace', '',
+                   "PX4's PX4_UXRCE_DDS_NS (e.g. px4_1 for /px4_1/fmu/...); empty: /fmu/..."),
+    LaunchArgument('controller_params', 'flmpc.yaml',
+                   "the controller's parameter file: a config/ name or a path (with a /)"),
+    LaunchArgument('namespace', '', 'namespace of both nodes, e.g. /uav1 (default: none)'),
+    LaunchArgument('controller_fifo_priority', '0',
+                   'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an '
+                   'rtprio limit); 0: the normal scheduler'),
+)
+
+
+def px4_dds(mode='thrust_and_torque', px4_namespace='', controller_params='flmpc.yaml',
+            namespace='', controller_fifo_priority=0, scenario='') -> Tuple[NodeSpec, ...]:
+    """
+    Return the controller and px4_dds_bridge that fly PX4 over uXRCE-DDS.
+
+    The controller closes its loop on PX4's attitude (``state/imu`` remapped to the
+    bridge's ``autopilot/imu``) and steps every ts. In mode thrust_and_torque its torque
+    drives the vehicle directly, so delay compensation stays on; in the other modes PX4's
+    own loops follow its targets, as in ``sitl``. ``scenario`` (a shipped name or a
+    file; '' none): a reference node too, publishing that scenario's setpoint.
+    """
+    if mode not in PX4_DDS_MODES:
+        raise ValueError(f'mode must be one of {", ".join(PX4_DDS_MODES)}, got {mode!r}')
+    namespace = normalize_namespace(namespace)
+    controller = NodeSpec(
+        'controller', 'controller',
+        (controller_params or 'flmpc.yaml', 'quadrotor.yaml', 'controller_node.yaml'),
+        MappingProxyType({'state_input': 'imu', 'loop_mode': 'timer',
+                          'delay_compensation': mode == 'thrust_and_torque'}),
+        remappings=((topics.STATE_IMU, topics.AUTOPILOT_IMU),),
+        prefix=fifo_prefix(controller_fifo_priority), namespace=namespace)
+    bridge = NodeSpec('px4_dds_bridge', 'px4_dds_bridge', ('px4_dds_bridge.yaml',),
+                      MappingProxyType({'mode': mode, 'px4_namespace': px4_namespace or ''}),
+                      namespace=namespace)
+    if not scenario:
+        return controller, bridge
+    from flmpc_ros.sim.scenario import resolve_scenario
+    reference = NodeSpec('reference', 'reference', ('reference.yaml',), MappingProxyType({
+        'scenario': str(resolve_scenario(scenario).resolve()), 'use_sim_time': False,
+        'wait_subscribers': 1}), namespace=namespace)
+    return controller, bridge, reference
+
+
+def px4_dds_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...]:
+    """Return the PX4 uXRCE-DDS set-up from the text of ``PX4_DDS_ARGUMENTS``."""
+    return px4_dds(mode=values['mode'], px4_namespace=values['px4_namespace'],
+                   controller_params=values['controller_params'],
+                   namespace=values['namespace'],
+                   controller_fifo_priority=int(values['controller_fifo_priority']))

@@ -2,7 +2,7 @@
 flmpc-reproduce: run the paper's cases for every controller and write the results.
 
 Usage: ``flmpc-reproduce [--case N ...] [--scenario FILE ...] [--controllers NAME ...]
-[--config FILE] [--quadrotor FILE] [--out DIR] [--no-plots]``
+[--config FILE] [--quadrotor FILE] [--out DIR] [--no-plots] [--bag]``
 (also ``python -m flmpc_ros.sim.reproduce``). Without --case or --scenario it runs the
 shipped cases 1, 2 and 3.
 
@@ -10,7 +10,8 @@ Writes to --out (default ``out/reproduce``): ``metrics.json``
 (``{scenario: {controller: metrics}}``, see ``flmpc_ros.sim.metrics``), ``table2.md``
 (case 2 beside the paper's Table 2), one CSV trace per run at plant rate
 (``<scenario>_<controller>.csv``) and one figure per scenario (``<scenario>.png``).
-Progress goes to stderr, a summary table to stdout.
+Progress goes to stderr, a summary table to stdout. ``--family [FILE]`` runs the
+model-mismatch family instead (``flmpc_ros.sim.family``; --controllers then names its rows).
 
 Exit codes: 0 all runs done; 1 a run failed (the others are still written);
 2 bad input (unknown controller, malformed scenario or parameter file), nothing run.
@@ -67,6 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--out', default='out/reproduce', metavar='DIR',
                         help='output directory (default: out/reproduce)')
     parser.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
+    parser.add_argument('--family', nargs='?', const='', metavar='FILE',
+                        help='run the model-mismatch family instead (default '
+                             'config/scenarios/mismatch_family.yaml): DIR/family.md, '
+                             '.json, .png (flmpc_ros.sim.family)')
+    parser.add_argument('--bag', action='store_true',
+                        help='also write each run as a rosbag2 bag: '
+                             'DIR/bag/<scenario>_<controller>')
     return parser
 
 
@@ -76,6 +84,14 @@ def main(argv=None) -> int:
         args = build_parser().parse_args(argv)
     except SystemExit as done:       # --help (0) or a usage error (2)
         return int(done.code or 0)
+    if args.family is not None:  # the model-mismatch family (docs/estimator.md)
+        from flmpc_ros.sim.family import main_family
+        try:
+            settings = load_controller_settings(args.config)
+            return main_family(args, settings, load_quadrotor_params(args.quadrotor))
+        except (InputError, ValueError, FileNotFoundError) as error:
+            print(f'flmpc-reproduce: error: {error}', file=sys.stderr)
+            return 2
     try:
         settings, quad, plan = prepare(args)
     except (InputError, ValueError, FileNotFoundError) as error:
@@ -84,6 +100,11 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results, failed = run_plan(plan, settings, quad, out, plots=not args.no_plots)
+    if args.bag:  # the loop's topics at their simulated stamps (flmpc_ros.ros.bag)
+        from flmpc_ros.ros.bag import write_trace_bag
+        for scenario, runs in results.items():
+            for name, run in runs.items():
+                write_trace_bag(run['trace'], out / 'bag' / f'{scenario}_{name}')
     write_outputs(results, out, settings['solver'])
     print(summary_table(results))
     return 1 if failed else 0

@@ -18,6 +18,14 @@ A scenario file holds one mapping::
     noise: {angle_std_rad: [..3], rate_std_rad_s: [..3], seed: 1}       # optional
     disturbance: {torque_nm: [..3], torque_std_nm: [..3], seed: 2}      # optional
     plant_overrides: {ixx: 0.011}    # optional model mismatch: the plant uses these
+    plant_changes:                   # optional: the plant's inertia changes during the run
+      - {time_s: 2.0, inertia_scale: {ixx: 1.4, iyy: 1.4}}  # times its inertia at t = 0
+    family:                          # optional: a sweep of the plant (flmpc-reproduce --family)
+      scales: [0.7, 1.0, 1.3]        # each inertia in `axes` times each scale, > 0
+      axes: [ixx, iyy, izz]
+      variants:                      # name: noise and disturbance blocks replacing this file's
+        clean: {}
+        disturbed: {disturbance: {torque_nm: [0.02, 0.02, 0.02]}}
     controllers: [flmpc, lmpc, ampc, cascaded]
 
 A step holds ``value`` from ``time_s`` on (``initial`` before, default 0); a
@@ -31,7 +39,7 @@ noise and disturbance layers (``MeasurementNoise``, ``TorqueDisturbance``) are
 plain classes that the ROS sim node reuses.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from pathlib import Path
 import re
@@ -49,7 +57,8 @@ DEFAULT_PLANT_RATE_HZ = 1000.0
 
 _TOP_LEVEL_REQUIRED = ('name', 'duration_s', 'initial_state', 'reference', 'controllers')
 _TOP_LEVEL_OPTIONAL = ('description', 'plant_rate_hz', 'noise', 'disturbance',
-                       'plant_overrides')
+                       'plant_overrides', 'plant_changes', 'family')
+INERTIA_NAMES = ('ixx', 'iyy', 'izz')
 _REFERENCE_FIELDS = {
     'constant': (('value',), ()),
     'step': (('value', 'time_s'), ('initial',)),
@@ -203,6 +212,52 @@ class DisturbanceSpec:
 
 
 @dataclass(frozen=True)
+class PlantChange:
+    """From ``time_s`` on, the plant's inertia is ``inertia_scale`` times that at t = 0."""
+
+    time_s: float
+    inertia_scale: Mapping[str, float]
+
+
+@dataclass(frozen=True)
+class FamilySpec:
+    """A sweep of the plant's inertia: each scale on ``axes``, in each variant."""
+
+    scales: Tuple[float, ...]
+    axes: Tuple[str, ...]
+    variants: Tuple[Tuple[str, NoiseSpec, DisturbanceSpec], ...]
+
+
+class PlantSchedule:
+    """
+    The plant's parameters along a run: those at t = 0, then each ``PlantChange``.
+
+    ``due(t)`` returns the new parameters once, at the first call with t at or after a
+    change's time, and None otherwise; ``reset()`` starts over. The runner and sim_node
+    both ask it before each integration step.
+    """
+
+    def __init__(self, params: QuadrotorParams, changes=()):
+        self.initial = params
+        self.changes = tuple(sorted(changes, key=lambda change: change.time_s))
+        self.reset()
+
+    def reset(self):
+        """Start over from the parameters at t = 0."""
+        self.params, self._next = self.initial, 0
+
+    def due(self, t: float) -> Optional[QuadrotorParams]:
+        """Return the parameters that hold from time t if they changed since the last call."""
+        changed = False
+        while self._next < len(self.changes) and t >= self.changes[self._next].time_s - 1e-9:
+            scale = self.changes[self._next].inertia_scale
+            self.params = self.initial.replace(
+                **{name: getattr(self.initial, name) * factor for name, factor in scale.items()})
+            self._next, changed = self._next + 1, True
+        return self.params if changed else None
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario; build it with ``load_scenario`` or ``parse_scenario``."""
 
@@ -217,7 +272,13 @@ class Scenario:
     disturbance: DisturbanceSpec = DisturbanceSpec()
     plant_overrides: Mapping[str, float] = field(
         default_factory=lambda: MappingProxyType({}), hash=False)
+    plant_changes: Tuple[PlantChange, ...] = ()
+    family: Optional[FamilySpec] = None
     source: str = '<memory>'
+
+    def plant_schedule(self, params: QuadrotorParams) -> PlantSchedule:
+        """Return the plant's parameters along the run, from the nominal ``params``."""
+        return PlantSchedule(params.replace(**self.plant_overrides), self.plant_changes)
 
     def reference_at(self, t) -> np.ndarray:
         """Return (phi_r, theta_r, psi_r) in rad: shape (3,) for scalar t, (..., 3) for arrays."""
@@ -309,6 +370,8 @@ def parse_scenario(document, source: str = '<memory>') -> Scenario:
         noise=_parse_noise(document.get('noise'), fields),
         disturbance=_parse_disturbance(document.get('disturbance'), fields),
         plant_overrides=_parse_overrides(document.get('plant_overrides'), fields),
+        plant_changes=_parse_plant_changes(document.get('plant_changes'), fields),
+        family=_parse_family(document.get('family'), fields),
         controllers=_parse_controllers(document['controllers'], fields),
         source=source,
     )
@@ -389,6 +452,77 @@ def _parse_overrides(block, fields) -> Mapping[str, float]:
     overrides = {name: fields.number(value, f'plant_overrides.{name}', positive=True)
                  for name, value in block.items()}
     return MappingProxyType(overrides)
+
+
+def _parse_inertia_scale(block, where: str, fields) -> Mapping[str, float]:
+    fields.check_mapping(block, where, (), INERTIA_NAMES)
+    return MappingProxyType({name: fields.number(value, f'{where}.{name}', positive=True)
+                             for name, value in block.items()})
+
+
+def _parse_plant_changes(block, fields) -> Tuple[PlantChange, ...]:
+    if block is None:
+        return ()
+    if not isinstance(block, list):
+        fields.fail('plant_changes', f'expected a list of changes, got {block!r}')
+    changes = []
+    for index, item in enumerate(block):
+        where = f'plant_changes[{index}]'
+        fields.check_mapping(item, where, ('time_s', 'inertia_scale'), ())
+        changes.append(PlantChange(
+            fields.number(item['time_s'], f'{where}.time_s', positive=True),
+            _parse_inertia_scale(item['inertia_scale'], f'{where}.inertia_scale', fields)))
+    times = [change.time_s for change in changes]
+    if times != sorted(set(times)):
+        fields.fail('plant_changes', f'times must be strictly increasing, got {times}')
+    return tuple(changes)
+
+
+def _parse_family(block, fields) -> Optional[FamilySpec]:
+    if block is None:
+        return None
+    fields.check_mapping(block, 'family', ('scales', 'axes', 'variants'), ())
+    scales = fields.numbers(block['scales'], 'family.scales', non_negative=True)
+    if not scales or min(scales) <= 0.0:
+        fields.fail('family.scales', f'needs at least one scale, each > 0, got {list(scales)}')
+    axes = block['axes']
+    if not isinstance(axes, list) or not axes or any(axis not in INERTIA_NAMES for axis in axes):
+        fields.fail('family.axes', f'expected a list of {INERTIA_NAMES}, got {axes!r}')
+    variants = block['variants']
+    if not isinstance(variants, Mapping) or not variants:
+        fields.fail('family.variants', f'expected a mapping of names to blocks, got {variants!r}')
+    parsed = []
+    for name, variant in variants.items():
+        where = f'family.variants.{fields.name(name, "family.variants")}'
+        variant = {} if variant is None else variant
+        fields.check_mapping(variant, where, (), ('noise', 'disturbance'))
+        parsed.append((name, _parse_noise(variant.get('noise'), fields),
+                       _parse_disturbance(variant.get('disturbance'), fields)))
+    return FamilySpec(tuple(scales), tuple(axes), tuple(parsed))
+
+
+def expand_family(scenario: Scenario, params: QuadrotorParams):
+    """
+    Return the runs of a scenario's family as (variant, scale, scenario) triples.
+
+    Each is the scenario with its plant's inertia on the family's axes scaled from the
+    nominal ``params`` (with the scenario's own overrides), and the variant's noise and
+    disturbance; it is named ``<name>_<variant>_<scale in %>``.
+    """
+    if scenario.family is None:
+        raise ValueError(f'{scenario.source}: scenario {scenario.name!r} has no family block')
+    plant = params.replace(**scenario.plant_overrides)
+    runs = []
+    for variant, noise, disturbance in scenario.family.variants:
+        for scale in scenario.family.scales:
+            overrides = dict(scenario.plant_overrides)
+            overrides.update({axis: getattr(plant, axis) * scale
+                              for axis in scenario.family.axes})
+            runs.append((variant, scale, replace(
+                scenario, name=f'{scenario.name}_{variant}_{round(100 * scale):03d}',
+                noise=noise, disturbance=disturbance, family=None,
+                plant_overrides=MappingProxyType(overrides))))
+    return runs
 
 
 def _parse_controllers(block, fields) -> Tuple[str, ...]:

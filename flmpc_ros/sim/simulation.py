@@ -10,9 +10,12 @@ Timing of a run (``run_closed_loop``):
   measurement noise, drawn once per control step) and the reference at that instant;
 - its torque is held over the whole Ts (zero-order hold); a fresh disturbance torque
   is drawn every plant step and added to it before the plant sees it;
-- each ``controller.step`` call is timed with ``time.perf_counter``.
+- each ``controller.step`` call is timed with ``time.perf_counter``;
+- the scenario's ``plant_changes`` (a payload) take effect at the first control step at
+  or after their time: the plant goes on from its state with the new inertia.
 
-The controller is ``reset()`` before the run, so a run never depends on a previous one.
+The controller is ``reset()`` (and its model-error estimate, if it has one, returned to
+the nominal model) before the run, so a run never depends on a previous one.
 """
 
 from dataclasses import dataclass, fields
@@ -40,7 +43,9 @@ class Trace:
     (K, 3), ``measured`` (K, 6) what the controller saw, ``torque_command`` (K, 3),
     ``step_time_s`` (wall time of each ``step`` call), ``qp_time_s`` (the controller's
     own QP time), ``iterations``, ``status`` (text), ``fallback`` and ``guard_active``
-    (bool), ``cost``. ``failures`` is how many fallbacks the controller counted in the run.
+    (bool), ``cost``, ``plant_inertia`` (K, 3) the plant's true inertia, ``estimated_inertia``
+    (K, 3) the controller's estimate after the step (its nominal model without an
+    estimator). ``failures`` is how many fallbacks the controller counted in the run.
     """
 
     scenario: str
@@ -64,6 +69,8 @@ class Trace:
     guard_active: np.ndarray
     cost: np.ndarray
     failures: int = 0
+    plant_inertia: np.ndarray = None
+    estimated_inertia: np.ndarray = None
 
     def array_fields(self):
         """Return the names of the fields that hold arrays."""
@@ -96,18 +103,27 @@ def run_closed_loop(scenario, controller, plant_params, ts: float) -> Trace:
     steps_per_ts = plant_steps_per_control_step(scenario.plant_rate_hz, ts)
     n_control = control_step_count(scenario.duration_s, ts)
     dt = ts / steps_per_ts
-    plant = QuadrotorPlant(plant_params.replace(**scenario.plant_overrides),
-                           x0=scenario.initial_state, max_substep=dt)
+    schedule = scenario.plant_schedule(plant_params)
+    plant = QuadrotorPlant(schedule.params, x0=scenario.initial_state, max_substep=dt)
     recorder = _Recorder(scenario, ts, steps_per_ts, n_control)
     noise = scenario.make_noise()
     disturbance = scenario.make_disturbance()
     controller.reset()
+    estimator = getattr(controller, 'estimator', None)
+    if estimator is not None:
+        controller.reset_estimator()
     failures_before = controller.failures
     name = getattr(controller, 'name', type(controller).__name__)
     recorder.state[0] = plant.state
     for k in range(n_control):
+        changed = schedule.due(k * ts)
+        if changed is not None:  # a payload: the same motion goes on with the new inertia
+            plant = QuadrotorPlant(changed, x0=plant.state, max_substep=dt)
+        recorder.plant_inertia[k] = plant.params.inertia
         try:
             torque = _control_step(k, recorder, controller, noise)
+            recorder.estimated_inertia[k] = plant_params.inertia if estimator is None \
+                else estimator.inertia
             _hold_torque(k, recorder, plant, torque, disturbance, dt)
         except ValueError as error:
             raise ValueError(f'{scenario.name} / {name}: at t={k * ts:.3f} s: {error}') \
@@ -165,6 +181,8 @@ class _Recorder:
         self.fallback = np.zeros(n_control, dtype=bool)
         self.guard_active = np.zeros(n_control, dtype=bool)
         self.cost = np.zeros(n_control)
+        self.plant_inertia = np.zeros((n_control, 3))
+        self.estimated_inertia = np.zeros((n_control, 3))
 
     def record_control(self, k, measured, torque, info):
         """Store what control step k saw and returned."""
@@ -190,4 +208,5 @@ class _Recorder:
             step_time_s=self.step_time_s, qp_time_s=self.qp_time_s,
             iterations=self.iterations, status=np.array(self.status, dtype=object),
             fallback=self.fallback, guard_active=self.guard_active, cost=self.cost,
-            failures=int(failures))
+            failures=int(failures), plant_inertia=self.plant_inertia,
+            estimated_inertia=self.estimated_inertia)

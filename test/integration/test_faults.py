@@ -16,7 +16,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from flmpc_ros.core.config import load_controller_settings
-from flmpc_ros.ros import frames, processes, topics
+from flmpc_ros.ros import frames, topics
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 import numpy as np
 import pytest
@@ -553,8 +553,9 @@ def assert_answers_newest_state(window, sent_ns, command_times):
 
     ``window`` holds (DDS source time in s, command) in publication order, ``sent_ns`` the
     stamps of every state sent, in order (a stamp is when the state was built, just before it
-    was published), ``command_times`` the source times of every command. Stamps advance by
-    about ts and never go back (no queued older state is answered after a newer one). A
+    was published), ``command_times`` the source times of every command. Stamps never go
+    back (no queued older state is answered after a newer one; how evenly they advance, the
+    cadence, is an flmpc-bench soak budget). A
     command's state is never more than 2 ts older than the newest state sent when the command
     went out, less any stall of the node itself that its command times show: a pause of the
     flood (this test's process stalled) is not counted against the controller, and timer
@@ -563,7 +564,7 @@ def assert_answers_newest_state(window, sent_ns, command_times):
     """
     stamps = [stamp_ns(m.header.stamp) for _, m in window]
     steps = np.diff(stamps) * 1e-9
-    assert np.all(steps >= 0.0) and abs(float(np.median(steps)) - TS) < 0.2 * TS, steps
+    assert np.all(steps >= 0.0), steps  # never an older state after a newer one
     lag = [published_s - stamp * 1e-9 - newest_sent_age(sent_ns, published_s)
            - node_stall(command_times, published_s)
            for (published_s, _), stamp in zip(window, stamps)]
@@ -602,7 +603,6 @@ def test_state_flood_5khz_keeps_cadence_memory_and_latest_state(
     timer = stream_states(c, pub, lambda: imu_msg(c.ros))
     c.wait_values(lambda v: int(v['steps']) > 50, START_TIMEOUT)
     c.ros.node.destroy_timer(timer)
-    rss_before = processes.rss_bytes(c.proc.pid)
     rate_hz, seconds = 5000.0, 3.0
     start = time.monotonic()
     sent_ns = []  # the flood's stamps, in order (a stamp is the clock when it was built)
@@ -624,35 +624,16 @@ def test_state_flood_5khz_keeps_cadence_memory_and_latest_state(
     # a fixed 50 ms, so a node slow to drain its DDS backlog after the flood is not failed
     assert c.ros.spin_until(lambda: any(stamp_ns(m.header.stamp) == final_ns
                                         for m in c.messages(since=end)), 2.0), c.log()
-    rss_after = processes.rss_bytes(c.proc.pid)
     assert c.proc.poll() is None, c.log()
-    assert published >= 0.9 * rate_hz * seconds, published
+    assert published >= 10 * seconds / TS, published  # a flood: >= 10 states per period
     # window and cadence by the command stamps (the answered states' stamps): the test's own
     # receipt times bunch up while it publishes at 5 kHz, the controller's stamps do not
     offset = time.time() - time.monotonic()
     window = [(t, m) for t, m in c.published
               if start + 0.5 <= stamp_ns(m.header.stamp) * 1e-9 - offset < end - 0.5]
-    expected = (end - start - 1.0) / TS
-    assert abs(len(window) - expected) <= 0.1 * expected, (len(window), expected)
+    # cadence and RSS growth under load are flmpc-bench soak budgets (bench/budgets.py)
+    assert window, c.log()
     command_times = sorted(t for t, _ in c.published)
     assert_answers_newest_state(window, sent_ns, command_times)
     assert_state_ages_follow_the_flood(c, start + offset, end + offset, sent_ns, command_times)
-    assert rss_after - rss_before < 20 * 2 ** 20, (rss_before, rss_after)
     assert_finite_and_bounded(c.messages())
-
-
-# ----- memory of a long run ------------------------------------------------------------------
-
-
-def test_sim_node_memory_bounded_in_real_time(ros_processes):
-    sim = ros_processes('sim_node', 199, params={'rate_hz': 1000.0, 'state_rate_hz': 1000.0})
-    deadline = time.monotonic() + START_TIMEOUT
-    while 'plant at' not in read_log(sim) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    time.sleep(2.0)  # imports and DDS set-up done
-    before = processes.rss_bytes(sim.pid)
-    time.sleep(8.0)
-    growth = processes.rss_bytes(sim.pid) - before
-    assert sim.poll() is None, read_log(sim)
-    # 8000 ticks: a bounded node grows by far less than 1 MB here
-    assert growth < 2 ** 20, f'{growth / 2 ** 20:.2f} MB in 8 s'

@@ -81,6 +81,13 @@ class AttitudeController(ABC):
     def reset(self):
         """Forget v[k-1], z[k-1], integrators and warm starts."""
 
+    def estimator_report(self) -> dict:
+        """Return the model-error estimate and its state (docs/estimator.md); none here."""
+        return {'estimator': 'none'}
+
+    def reset_estimator(self):
+        """Return the model-error estimate to the nominal model (nothing to do here)."""
+
     def _prepare(self, state, reference):
         x, ref = check_state_and_reference(state, reference)
         if self._yaw_wrap:

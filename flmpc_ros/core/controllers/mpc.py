@@ -23,6 +23,7 @@ from flmpc_ros.core.controllers.kernels import (
     box_qp_kernel, condense_kernel, flmpc_qp_kernel, step_outputs_kernel)
 from flmpc_ros.core.controllers.qp import (
     DenseActiveSetQP, INFINITY, osqp_settings, PersistentQP, QPResult)
+from flmpc_ros.core.estimator import InertiaEstimator, rate_bounds_with_margin
 from flmpc_ros.core.feedback import FeedbackLinearization
 from flmpc_ros.core.model import affine_model_kernel, dynamics_coefficients
 from flmpc_ros.core.prediction import hover_linearization, incremental_prediction
@@ -40,10 +41,19 @@ class IncrementalMPC(AttitudeController):
 
     weight_prefix = ''
     rate_rows = np.array([3, 4, 5])  # where the body rates sit in the predicted state
+    uses_estimator = False  # whether the model follows the online estimate (docs/estimator.md)
 
     def __init__(self, settings, quad):
         super().__init__(settings, quad)
         self.ts = settings['ts']
+        # the online estimate of 1/I (None: the nominal model, the paper's law unchanged);
+        # a relaxed twin shares its parent's and does not learn (see _relaxed_twin)
+        self.estimator = InertiaEstimator(settings, quad) \
+            if settings['estimator'] != 'none' and self.uses_estimator else None
+        self._learns = True
+        self.manual_margin = settings['rate_margin']
+        self.estimator_time_s = 0.0  # the last step's time in the estimator
+        self._identity_m, self._no_input = np.eye(3), np.zeros(3)
         self.np_ = settings['prediction_horizon']
         self.nc = settings['control_horizon']
         self.soft = settings['rate_constraint'] == 'soft'
@@ -145,7 +155,75 @@ class IncrementalMPC(AttitudeController):
         """
         if self.soft:
             return None
-        return type(self)(self.settings.replace(rate_constraint='soft'), self.quad)
+        twin = type(self)(self.settings.replace(rate_constraint='soft'), self.quad)
+        if self.estimator is not None:  # one estimate, learnt by the parent only
+            twin.estimator, twin._learns, twin._parent = self.estimator, False, self
+        return twin
+
+    def _limits_and_bounds(self, inputs_min, inputs_max):
+        """
+        Return the bounds: U or u limits, and rate limits backed off by ``rate_margin``.
+
+        Keeps the configured limits (4, 3) in ``_limits``, which the estimator writes the
+        bounds from. Without a margin the rate rows hold the configured bounds themselves.
+        """
+        self._limits = np.array([self.torque_min, self.torque_max, self.rate_min,
+                                 self.rate_max])
+        rate_lo, rate_hi = self.rate_min, self.rate_max
+        if np.any(self.manual_margin > 0.0):
+            rate_lo, rate_hi = rate_bounds_with_margin(rate_lo, rate_hi, self.manual_margin)
+        return np.array([inputs_min, inputs_max, rate_lo, rate_hi])
+
+    # ----- the model-error estimate -------------------------------------------------------
+
+    def _use_estimate(self, x, correct_input: bool = True):
+        """Learn from this state's rates (the parent), then use the estimate in the model."""
+        begin = time.perf_counter()
+        correct = correct_input and self.prev_input is not None and self._scale_inputs
+        if self._learns:
+            coupling = self.estimator.step_into(
+                x, self._limits, self._scale_inputs, self._bounds, self._model_inertia,
+                self._previous_m(), self.prev_input if correct else self._no_input, correct)
+        else:  # a relaxed twin: the model its parent uses this step, nothing learnt
+            self._model_inertia[:] = self._parent._model_inertia
+            self._bounds[:] = self._parent._bounds
+            coupling = None
+        self._model_changed(coupling)
+        self.estimator_time_s = time.perf_counter() - begin
+
+    def _previous_m(self):
+        return self._identity_m  # v is the torque: nothing to restate
+
+    def _model_changed(self, coupling):
+        """Pass the estimated inertia (in ``_model_inertia``) to what is not updated in place."""
+
+    def _hold(self, torque):
+        if self.estimator is not None and self._learns:
+            self.estimator.hold(torque)
+
+    def estimator_report(self) -> dict:
+        """Return the estimate, its uncertainty, convergence, samples and the margin in use."""
+        if self.estimator is None:
+            return {'estimator': 'none' if self.uses_estimator else f'not used by {self.name}',
+                    'rate_margin': self.margin.tolist()}
+        report = self.estimator.report()
+        report['step_time_s'] = self.estimator_time_s
+        return report
+
+    def reset_estimator(self):
+        """Return the estimate to the nominal model (its prior) and use it from now on."""
+        if self.estimator is None:
+            return
+        self.estimator.reset()
+        self._use_estimate(np.zeros(6), correct_input=False)  # no sample pending: no update
+        self.estimator.forget_sample()
+
+    @property
+    def margin(self) -> np.ndarray:
+        """Return the back-off of the rate bounds in use, rad/s per axis."""
+        if not hasattr(self, '_limits'):  # a subclass with bounds of its own
+            return np.zeros(3)
+        return self.rate_max - self._bounds[3]
 
     # ----- the step -----------------------------------------------------------------------
 
@@ -155,10 +233,15 @@ class IncrementalMPC(AttitudeController):
         self.plan = np.zeros(self.n_dv)
         self._yaw_unwrapped = None
         self._guard_active = False  # FLMPC's theta guard, set by each step's _linearize
+        if self.estimator is not None and self._learns:
+            # a restart (a gap in the states): keep what was learnt, never pair across it
+            self.estimator.forget_sample()
 
     def step(self, state, reference):
         start = time.perf_counter()
         x, ref = self._prepare(state, reference)
+        if self.estimator is not None:
+            self._use_estimate(x)
         current, desired = self._linearize(x, ref)
         first_step = self.prev_state is None
         if first_step:  # as if one period of zero torque had led here; the kernel sets v[k-1]
@@ -175,7 +258,9 @@ class IncrementalMPC(AttitudeController):
             plan, status = result.x[:self.n_dv], result.status
         elif data_sane and self.relaxed is not None:
             self.failures += 1
-            return self._solve_relaxed(x, ref, result, start)
+            torque, info = self._solve_relaxed(x, ref, result, start)
+            self._hold(torque)
+            return torque, info
         else:
             self.failures += 1
             plan = self.shifted_plan()
@@ -199,6 +284,7 @@ class IncrementalMPC(AttitudeController):
             self.prev_state, self.plan = current, plan
         else:
             self.reset()  # the memory is unusable: start afresh from the next state
+        self._hold(torque)
         info.step_time_s = time.perf_counter() - start
         return torque, info
 
@@ -217,7 +303,7 @@ class IncrementalMPC(AttitudeController):
         # x and ref are prepared (yaw unwrapped): the twin's _prepare leaves them as they are
         twin._yaw_unwrapped = self._yaw_unwrapped
         twin.prev_state, twin.prev_input, twin.plan = self.prev_state, self.prev_input, self.plan
-        torque, info = twin.step(x, ref)
+        torque, info = twin.step(x, ref)  # with an estimator: the model this step already uses
         self.prev_state, self.prev_input, self.plan = twin.prev_state, twin.prev_input, twin.plan
         if self.prev_state is None:  # the twin reset its memory
             self.reset()
@@ -259,6 +345,20 @@ class IncrementalMPC(AttitudeController):
         shifted[-3:] = 0.0
         return shifted
 
+    def seed(self, state, applied_torque):
+        """
+        Set the memory as if ``applied_torque`` had been held over the period up to ``state``.
+
+        For an open-loop replay (flmpc-replay): the next ``step(state, ...)`` then builds on
+        the input the vehicle really received (v[k-1] or U[k-1]), not on its own output.
+        """
+        current = self._linearize(self._prepare(state, np.zeros(3))[0], np.zeros(3))[0]
+        held = self._input_of_torque(current, np.asarray(applied_torque, dtype=float))
+        self.prev_state, self.prev_input = self._ad_inverse @ (current - self._bd @ held), held
+
+    def _input_of_torque(self, current, torque):
+        return torque  # the input is the torque itself
+
 
 class FLMPC(IncrementalMPC):
     """The paper's feedback-linearization MPC: a linear MPC on v, mapped to torque."""
@@ -266,6 +366,7 @@ class FLMPC(IncrementalMPC):
     name = 'flmpc'
     weight_prefix = 'flmpc'
     rate_rows = np.array([1, 3, 5])  # Euler-angle rates in z
+    uses_estimator = True  # in U = I M^-1 (v - N), N's coupling and u_lim = U_lim / I
 
     def __init__(self, settings, quad):
         self.fl = FeedbackLinearization(quad, settings['fl_gains'],
@@ -278,7 +379,9 @@ class FLMPC(IncrementalMPC):
         self._setpoint_form = (True, self.fl.theta_guard)  # the predicted state is z
         self.u_min = self.torque_min / quad.inertia
         self.u_max = self.torque_max / quad.inertia
-        self._bounds = np.array([self.u_min, self.u_max, self.rate_min, self.rate_max])
+        self._bounds = self._limits_and_bounds(self.u_min, self.u_max)
+        # the estimate enters U = I M^-1 (v - N), the coupling in N and u_lim = U_lim / I
+        self._model_inertia, self._scale_inputs = self._inertia, True
         a, b = target_system(settings['fl_gains'])
         ad, bd = zoh(a, b, self.ts)
         self._set_prediction_model(*incremental_prediction(ad, bd, self.np_, self.nc))
@@ -302,6 +405,18 @@ class FLMPC(IncrementalMPC):
 
     def _zero_torque_input(self, current):
         return self.fl.maps(current)[0]  # v = N + M U / I at U = 0 (as the kernel writes it)
+
+    def _input_of_torque(self, current, torque):
+        return self.fl.virtual_input(current, torque)  # v = N + M U / I
+
+    def _previous_m(self):
+        return self._horizon_maps[1][0]  # M at z[k-1], from the last step's kernel
+
+    def _model_changed(self, coupling):
+        if coupling is None:  # a relaxed twin: its parent's
+            coupling = self._parent.fl.coupling
+        self.fl.inertia, self.fl.coupling = self._inertia, coupling
+        self._fl_terms = (self.fl.theta_guard, self.fl.gains, coupling)
 
     def _linearize(self, x, ref):
         z = self.fl.to_z(x)  # refuses what the guard mode refuses, with a ValueError
@@ -337,10 +452,12 @@ class LMPC(IncrementalMPC):
 
     name = 'lmpc'
     weight_prefix = 'lmpc'
+    uses_estimator = False  # its fixed hover model is the point of LMPC (docs/estimator.md)
 
     def __init__(self, settings, quad):
         super().__init__(settings, quad)
-        self._bounds = np.array([self.torque_min, self.torque_max, self.rate_min, self.rate_max])
+        self._bounds = self._limits_and_bounds(self.torque_min, self.torque_max)
+        self._model_inertia, self._scale_inputs = quad.inertia, False
         self._identity_maps = (np.zeros((1, 3)), np.eye(3)[None], np.eye(3)[None], np.ones(3))
         self._setpoint_form = (False, 0.0)  # the predicted state is x itself
         self._build_model()
@@ -383,6 +500,10 @@ class AMPC(LMPC):
 
     name = 'ampc'
     weight_prefix = 'ampc'
+    uses_estimator = True  # re-linearized at every step: with the estimated inertia
+
+    def _model_changed(self, coupling):
+        self._coefficients = dynamics_coefficients(self._model_inertia)
 
     def _build_model(self):
         self.augmented = np.zeros((10, 10))

@@ -64,12 +64,15 @@ import math
 import os
 import select
 import signal
+import socket
 import sys
 import threading
 import time
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 os.environ['MAVLINK20'] = '1'
+if __name__ == '__main__':  # its own process: spare loading pymavlink's default dialect
+    os.environ['MAVLINK_DIALECT'] = 'common'
 
 from flmpc_ros.core.model import euler_to_rotation, rotation_to_euler  # noqa: E402
 from flmpc_ros.ros import frames  # noqa: E402
@@ -157,7 +160,8 @@ class AutopilotPeer:
                  guided_mode: str = 'GUIDED_NOGPS', x0: Optional[Sequence[float]] = None,
                  rate_max: float = 1.5, physics_hz: float = 1000.0, record: bool = False,
                  system: int = 1, component: int = 1,
-                 ack_results: Optional[Dict[int, int]] = None):
+                 ack_results: Optional[Dict[int, int]] = None,
+                 on_event: Optional[Callable[[str], None]] = None):
         if autopilot not in AUTOPILOTS:
             raise ValueError(f'autopilot must be one of {AUTOPILOTS}, got {autopilot!r}')
         if rate_loop not in RATE_LOOPS:
@@ -193,6 +197,8 @@ class AutopilotPeer:
         self.physics_dt = 1.0 / physics_hz
         self.mode = START_MODE[autopilot]
         self.mode_changes: List[Tuple[float, str]] = []
+        self._on_event = on_event   # called with 'mode <MODE>' and 'flying' (see _announce)
+        self._flying_announced = False
         self._stream_since: Optional[float] = None
         self._last_proof = -math.inf
         self._last_mode_request = -math.inf
@@ -295,7 +301,8 @@ class AutopilotPeer:
             due = self._next_send.setdefault(name, now)
             if now < due:
                 continue
-            self._next_send[name] = max(due + 1.0 / rate, now)
+            # a late loop catches up at most one period: the mean rate is kept
+            self._next_send[name] = max(due + 1.0 / rate, now - 1.0 / rate)
             self._send(self._encode(name), now, name)
         if self.autopilot == 'px4' and \
                 now - self._last_timesync_request >= TIMESYNC_REQUEST_PERIOD_S:
@@ -444,9 +451,16 @@ class AutopilotPeer:
             return
         self.mode = mode
         self.mode_changes.append((now, mode))
+        self._flying_announced = False
+        self._announce(f'mode {mode}')
         if not self.in_offboard:
             self._hold_level()
         self._send(self.heartbeat(), now)  # PX4 and ArduPilot announce a new mode at once
+
+    def _announce(self, event: str) -> None:
+        """Tell ``on_event`` of a mode change, and of the first setpoint flown in a mode."""
+        if self._on_event is not None:
+            self._on_event(event)
 
     def _modes(self, now: float) -> None:
         if self.autopilot == 'px4':
@@ -496,6 +510,9 @@ class AutopilotPeer:
             return
         attitude, rates = parsed
         self.vehicle.command(rates_frd=rates, attitude_euler=attitude)
+        if not self._flying_announced:
+            self._flying_announced = True
+            self._announce('flying')
         self.flying = {'source': 'link', 'received': now, 'type_mask': int(msg.type_mask),
                        'q_wxyz': tuple(msg.q) if attitude is not None else None,
                        'rates_frd': rates, 'thrust': float(msg.thrust),
@@ -558,6 +575,14 @@ class AutopilotPeer:
     def send_times(self, name: str) -> List[float]:
         with self._lock:
             return list(self.sent_at.get(name, []))
+
+    def tcp_nodelay(self) -> Optional[bool]:
+        """Say whether the accepted TCP socket has TCP_NODELAY (None: no TCP client)."""
+        with self._lock:
+            client = getattr(self._transport, 'client', None)
+            if client is None:
+                return None
+            return bool(client.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY))
 
     def recording(self) -> np.ndarray:
         """Return the recorded (t, phi, theta, psi, p, q, r) rows (monotonic t, s)."""
@@ -641,7 +666,8 @@ def main(argv=None) -> int:
         latency_s=args.latency_ms * 1e-3, jitter_s=jitter_ms * 1e-3, loss=args.loss,
         seed=args.seed, engage=args.engage, offboard_loss_s=args.offboard_loss_s,
         guided_timeout_s=args.guided_timeout_s, guided_mode=args.guided_mode, x0=args.x0,
-        rate_max=args.rate_max, physics_hz=args.physics_hz, record=bool(args.record))
+        rate_max=args.rate_max, physics_hz=args.physics_hz, record=bool(args.record),
+        on_event=lambda event: print(f'autopilot_peer {event}', flush=True))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -6,6 +6,7 @@ matrices T = NED<-ENU and F = FLU<-FRD (R_ned_frd = T R_enu_flu F), and the
 messages are packed and parsed by pymavlink, so that a CRC or field error shows.
 """
 
+import dataclasses
 import math
 
 from msg_bridge import encode
@@ -182,7 +183,8 @@ def test_set_attitude_target_decodes_with_valid_crc_and_right_fields():
     assert (parsed.get_srcSystem(), parsed.get_srcComponent()) == (1, 191)
     assert (parsed.target_system, parsed.target_component) == (1, 1)
     assert parsed.time_boot_ms == 123456 and parsed.type_mask == 0
-    assert np.allclose(parsed.q, fields.q_wxyz, atol=1e-7)
+    # the wire quaternion against the independent T R F conversion, to float32 rounding
+    assert np.allclose(parsed.q, _expected_mavlink_q(q_ros), atol=1e-7)
     assert np.allclose([parsed.body_roll_rate, parsed.body_pitch_rate, parsed.body_yaw_rate],
                        (0.4, -0.5, 0.6), atol=1e-6)
     assert parsed.thrust == pytest.approx(0.55)
@@ -241,10 +243,17 @@ def test_non_finite_thrust_refused(raw, scaling):
      'rates_flu': (math.nan, 0.0, 0.0)},
     {'mask_mode': 'attitude', 'q_ros_xyzw': (0.0, 0.0, 0.0, 1.0), 'thrust': math.nan},
     {'mask_mode': 'attitude', 'q_ros_xyzw': (0.0, 0.0, 0.0, 1.0), 'thrust': 1.5},
+    {'mask_mode': 'attitude', 'q_ros_xyzw': (0.0, 0.0, 0.0, 1.0), 'thrust': -0.1},
 ])
 def test_nothing_non_finite_or_invalid_is_encoded(kwargs):
     with pytest.raises((ValueError, TypeError)):
         encode.attitude_target_fields(**kwargs)
+
+
+@pytest.mark.parametrize('thrust', [0.0, 1.0])
+def test_thrust_bounds_are_inclusive(thrust):
+    fields = encode.attitude_target_fields('attitude', (0.0, 0.0, 0.0, 1.0), thrust=thrust)
+    assert fields.thrust == thrust
 
 
 def test_slightly_non_unit_quaternion_is_normalized():
@@ -259,6 +268,9 @@ def test_heartbeat_is_an_onboard_controller():
     _, parsed = _roundtrip(encode.heartbeat_message(mav), mav)
     assert parsed.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER == 18
     assert parsed.autopilot == mavlink.MAV_AUTOPILOT_INVALID == 8
+    # no mode claimed: an onboard controller has neither base nor custom mode
+    assert (parsed.base_mode, parsed.custom_mode) == (0, 0)
+    assert parsed.system_status == mavlink.MAV_STATE_ACTIVE
 
 
 def test_message_interval_command():
@@ -268,6 +280,37 @@ def test_message_interval_command():
     assert parsed.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL == 511
     assert (parsed.target_system, parsed.target_component, parsed.confirmation) == (1, 1, 2)
     assert parsed.param1 == 31 and parsed.param2 == pytest.approx(20000.0)
+    # param3-6 unused, param7 0: the response goes where the flight stack sends it by default
+    assert (parsed.param3, parsed.param4, parsed.param5, parsed.param6, parsed.param7) \
+        == (0.0, 0.0, 0.0, 0.0, 0.0)
     for bad in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(ValueError):
             encode.message_interval_command(mav, 1, 1, 31, bad)
+
+
+@pytest.mark.parametrize('rate_hz, interval_us', [(1.0, 1e6), (3.0, 333333.0), (250.0, 4000.0)])
+def test_message_interval_is_one_second_over_the_rate(rate_hz, interval_us):
+    mav = _mav()
+    _, parsed = _roundtrip(encode.message_interval_command(mav, 1, 1, 31, rate_hz), mav)
+    assert parsed.param2 == interval_us
+    assert parsed.confirmation == 0  # the first request of a stream
+
+
+@pytest.mark.parametrize('confirmation, sent', [(0, 0), (254, 254), (255, 255), (300, 255)])
+def test_confirmation_counter_saturates_at_255(confirmation, sent):
+    mav = _mav()
+    msg = encode.message_interval_command(mav, 1, 1, 31, 50.0, confirmation=confirmation)
+    assert _roundtrip(msg, mav)[1].confirmation == sent
+
+
+def test_decoded_values_are_immutable():
+    fields = encode.attitude_target_fields('attitude', (0.0, 0.0, 0.0, 1.0))
+    assert fields.thrust == 0.5  # the default thrust: hover of the default thrust_scaling
+    mav = _mav()
+    report = mav.attitude_quaternion_encode(0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    reading = encode.imu_from_attitude_quaternion(_roundtrip(report, mav)[1])
+    target = mav.attitude_target_encode(0, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.5)
+    echo = encode.echo_from_attitude_target(_roundtrip(target, mav)[1])
+    for value, name in ((fields, 'thrust'), (reading, 'orientation_xyzw'), (echo, 'thrust')):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(value, name, None)

@@ -14,7 +14,8 @@ import time
 from flmpc_ros.core.config import read_parameter_file, Settings
 from msg_bridge import link as link_module
 from msg_bridge.link import (
-    is_autopilot_heartbeat, LinkSettings, load_signing_key, MavlinkLink, StreamSpec)
+    is_autopilot_heartbeat, LinkLatencyEstimator, LinkSettings, load_signing_key, MavlinkLink,
+    StreamSpec)
 from pymavlink.dialects.v20 import common as mavlink
 import pytest
 
@@ -97,6 +98,91 @@ def _make_link(**overrides):
     link = MavlinkLink(settings, clock=clock, connect=connect)
     link.service()
     return link, clock, connections
+
+
+# ----- TIMESYNC: the link latency ----------------------------------------------------------
+
+def _timesync(tc1, ts1, system=1, component=1):
+    return _from(system, component, mavlink.MAVLink(None).timesync_encode(tc1, ts1))
+
+
+def test_latency_is_half_the_median_round_trip_of_matched_replies():
+    estimator = LinkLatencyEstimator(window=5, max_age_s=5.0)
+    assert estimator.one_way_s(0.0) is None
+    round_trips = [0.100, 0.104, 0.096, 0.300, 0.102]  # one late answer (a retransmission)
+    for k, round_trip in enumerate(round_trips):
+        sent = 10.0 + k
+        ts1 = estimator.request(sent)
+        assert ts1 == round(sent * 1e9)  # the request's own clock, in ns
+        assert estimator.reply(ts1, sent + round_trip) == pytest.approx(round_trip)
+    # sorted: 0.096 0.100 0.102 0.104 0.300 -> median 0.102, the outlier has no weight
+    assert estimator.round_trip_s(15.0) == pytest.approx(0.102)
+    assert estimator.one_way_s(15.0) == pytest.approx(0.051)
+    assert estimator.reply(123, 15.0) is None  # never sent
+    assert estimator.reply(round(10.0 * 1e9), 15.0) is None  # answered already
+    assert (estimator.requests, estimator.replies, estimator.unmatched) == (5, 5, 2)
+    ts1 = estimator.request(15.0)
+    estimator.reply(ts1, 15.2)  # window of 5: the first (0.100) drops out for 0.2
+    # sorted: 0.096 0.102 0.104 0.200 0.300
+    assert estimator.round_trip_s(15.2) == pytest.approx(0.104)
+
+
+def test_latency_estimate_expires_and_old_requests_are_forgotten():
+    estimator = LinkLatencyEstimator(window=15, max_age_s=2.0)
+    ts1 = estimator.request(1.0)
+    assert estimator.reply(ts1, 1.04) == pytest.approx(0.04)
+    assert estimator.one_way_s(3.0) == pytest.approx(0.02)
+    assert estimator.one_way_s(3.1) is None  # no answer for more than max_age_s
+    stale = estimator.request(4.0)
+    estimator.request(6.5)  # forgets the request of 4.0
+    assert estimator.reply(stale, 6.6) is None
+    estimator.reset()
+    assert estimator.samples == 0 and estimator.one_way_s(6.6) is None
+
+
+def test_link_sends_timesync_measures_and_answers_the_autopilot():
+    link, clock, (conn,) = _make_link(timesync_period_s=0.2)
+    link.service()
+    assert not [m for m in conn.sent() if m.get_type() == 'TIMESYNC']  # not before ready
+    conn.inbox = [_heartbeat()]
+    link.poll()
+    link.service()
+    requests = [m for m in conn.sent() if m.get_type() == 'TIMESYNC']
+    assert len(requests) == 1 and requests[0].tc1 == 0
+    assert requests[0].ts1 == round(clock.now * 1e9)
+    clock.now += 0.1
+    link.service()  # within the period: no second request
+    assert len([m for m in conn.sent() if m.get_type() == 'TIMESYNC']) == 1
+    clock.now += 0.03  # the answer comes 0.13 s after the request
+    conn.inbox = [_timesync(555, requests[0].ts1, system=9),  # not the target: filtered
+                  _timesync(777, requests[0].ts1)]
+    link.poll()
+    assert link.latency.one_way_s(clock.now) == pytest.approx(0.065)
+    # the autopilot's own request: answered with our clock and its ts1
+    conn.inbox = [_timesync(0, 424242)]
+    link.poll()
+    answer = [m for m in conn.sent() if m.get_type() == 'TIMESYNC'][-1]
+    assert answer.ts1 == 424242 and answer.tc1 == round(clock.now * 1e9)
+    stats = link.stats()
+    assert (stats['timesync_requests'], stats['timesync_replies'],
+            stats['timesync_answered']) == (1, 1, 1)
+    clock.now += 0.2
+    link.service()
+    assert len([m for m in conn.sent() if m.get_type() == 'TIMESYNC' and m.tc1 == 0]) == 2
+
+
+def test_no_timesync_when_off_and_bridge_falls_back():
+    from msg_bridge.bridge import link_latency
+    link, clock, (conn,) = _make_link()
+    conn.inbox = [_heartbeat()]
+    link.poll()
+    for _ in range(3):
+        link.service()
+        clock.now += 1.0
+    assert not [m for m in conn.sent() if m.get_type() == 'TIMESYNC']
+    assert link_latency(link.latency.one_way_s(clock.now), 0.02) == (0.02, 'parameter')
+    assert link_latency(0.031, 0.02) == (0.031, 'timesync')
+    assert link_latency(float('nan'), 0.02) == (0.02, 'parameter')
 
 
 # ----- heartbeats and target adoption ------------------------------------------------------

@@ -281,6 +281,7 @@ BAD_QUATERNIONS = {
     'nan': (math.nan, 0.0, 0.0, 1.0),
     'inf': (0.0, math.inf, 0.0, 1.0),
     'three entries': (0.0, 0.0, 1.0),
+    'five entries': (0.0, 0.0, 0.0, 1.0, 0.0),
 }
 QUATERNION_INPUTS = {
     'checked_quaternion_xyzw': frames.checked_quaternion_xyzw,
@@ -308,8 +309,81 @@ def test_bad_vectors_raise_value_error(bad):
         frames.checked_vector(bad, 'test vector')
 
 
+def test_numbers_in_a_nested_array_are_taken_as_a_flat_vector():
+    # a (1, 4) quaternion or (1, 3) rates, as numpy code may hand them over
+    q = np.array([[0.0, 0.0, math.sin(0.2), math.cos(0.2)]])
+    state = frames.ros_imu_to_core_state(q, np.array([[0.1, 0.2, 0.3]]))
+    np.testing.assert_allclose(state, frames.ros_imu_to_core_state(q[0], (0.1, 0.2, 0.3)),
+                               atol=TOL)
+    np.testing.assert_allclose(state[3:], [0.1, -0.2, -0.3], atol=TOL)
+
+
 def test_nearly_unit_quaternion_is_normalised():
     q = frames.checked_quaternion_xyzw((0.0, 0.0, 0.0, 1.005))
     np.testing.assert_allclose(q, [0.0, 0.0, 0.0, 1.0], atol=TOL)
     np.testing.assert_allclose(frames.ros_quaternion_to_core_euler((0.0, 0.0, 0.0, 1.005)),
                                [0.0, 0.0, math.pi / 2], atol=TOL)
+
+
+# ----- gimbal lock (pitch +-90 deg) ----------------------------------------------------------
+# Roll and yaw are not separable at pitch +-90 deg: the conversions return roll 0 and the
+# combined angle in yaw. Compared as rotation matrices, which are unique, not as angles.
+
+GIMBAL_LOCK_EULER = [
+    pytest.param(np.array([roll, sign * (math.pi / 2 - offset), yaw]),
+                 id=f'roll{roll:+}-pitch{sign * 90:+.0f}deg-less{offset:g}rad-yaw{yaw:+}')
+    for sign in (1.0, -1.0)
+    for offset in (0.0, 1e-12, 1e-6)
+    for roll, yaw in ((0.3, 1.0), (0.0, 0.5), (-2.9, 3.1), (1.7, -2.2))]
+
+
+@pytest.mark.parametrize('euler', GIMBAL_LOCK_EULER)
+def test_core_euler_through_ros_quaternion_keeps_the_attitude_at_gimbal_lock(euler):
+    q = frames.core_euler_to_ros_quaternion(euler)
+    euler_back = frames.ros_quaternion_to_core_euler(q)
+    np.testing.assert_allclose(zyx_matrix(euler_back), zyx_matrix(euler), atol=1e-9)
+    state = frames.ros_imu_to_core_state(q, (0.0, 0.0, 0.0))
+    np.testing.assert_allclose(zyx_matrix(state[:3]), zyx_matrix(euler), atol=1e-9)
+
+
+@pytest.mark.parametrize('euler', GIMBAL_LOCK_EULER)
+def test_ros_rpy_keeps_the_attitude_at_gimbal_lock(euler):
+    # as REP 103 roll/pitch/yaw: ENU/FLU pitch +-90 deg is also NED/FRD pitch -+90 deg
+    core = frames.ros_rpy_to_core_euler(euler)
+    np.testing.assert_allclose(zyx_matrix(core), ned_frd_from_enu_flu(zyx_matrix(euler)),
+                               atol=1e-9)
+    rpy = frames.core_euler_to_ros_rpy(euler)
+    np.testing.assert_allclose(zyx_matrix(rpy), enu_flu_from_ned_frd(zyx_matrix(euler)),
+                               atol=1e-9)
+    np.testing.assert_allclose(zyx_matrix(frames.rotation_to_euler(
+        frames.euler_to_rotation(euler))), zyx_matrix(euler), atol=1e-9)
+
+
+@pytest.mark.parametrize('euler', GIMBAL_LOCK_EULER)
+def test_mavlink_quaternion_keeps_the_attitude_at_gimbal_lock(euler):
+    q_mav = frames.core_euler_to_mavlink_quaternion(euler)
+    np.testing.assert_allclose(mavlink_matrix(q_mav), zyx_matrix(euler), atol=1e-9)
+    np.testing.assert_allclose(zyx_matrix(frames.mavlink_quaternion_to_core_euler(q_mav)),
+                               zyx_matrix(euler), atol=1e-9)
+    q_ros = frames.mavlink_quaternion_to_ros(q_mav)
+    np.testing.assert_allclose(zyx_matrix(frames.ros_quaternion_to_core_euler(q_ros)),
+                               zyx_matrix(euler), atol=1e-9)
+    np.testing.assert_allclose(mavlink_matrix(frames.ros_quaternion_to_mavlink(q_ros)),
+                               zyx_matrix(euler), atol=1e-9)
+
+
+@pytest.mark.parametrize('sign', [1.0, -1.0])
+@pytest.mark.parametrize('roll, yaw', [(0.3, 1.0), (0.0, 0.5), (-2.9, 3.1)])
+def test_exact_gimbal_lock_gives_roll_zero_and_the_combined_yaw(sign, roll, yaw):
+    # Rz(yaw) Ry(+-90) Rx(roll) = Rz(yaw -+ roll) Ry(+-90): yaw carries yaw - roll at +90 deg
+    # and yaw + roll at -90 deg
+    euler = (roll, sign * math.pi / 2, yaw)
+    combined = yaw - sign * roll
+    expected = (0.0, sign * math.pi / 2, combined)
+    np.testing.assert_allclose(zyx_matrix(expected), zyx_matrix(euler), atol=1e-12)
+    for extracted in (frames.ros_quaternion_to_core_euler(
+                          frames.core_euler_to_ros_quaternion(euler)),
+                      frames.rotation_to_euler(frames.euler_to_rotation(euler))):
+        assert abs(extracted[0]) <= 1e-12
+        assert abs(extracted[1] - sign * math.pi / 2) <= 1e-12
+        assert_angles_close(extracted[2], combined, atol=1e-9)

@@ -1,8 +1,17 @@
 """
 The paper's three cases on the nonlinear plant: the acceptance bounds of the core.
 
-Each bound is taken from the paper (Table 2 and Section 4.2) or from the physical
-bounds, never from this package's own output.
+Two kinds of check, kept apart:
+
+- against the paper: each bound is taken from the paper (Table 2 and Section 4.2) or from
+  the physical bounds. These are loose (settling within 1.25 x the paper's) and would
+  not notice most changes of the controller;
+- against this package's own documented case-2 figures (README, "Result" table, from
+  ``flmpc-reproduce --case 2``): two-sided bands of +-5 % around each settling time and
+  each overshoot that is not zero, and a small absolute cap on those that are. They are
+  regression bands, so a change that moves the response (a sign of N, a weight, the
+  linearization point of LMPC/AMPC) fails here even when the paper's bounds still pass.
+  The runs are deterministic (no noise in case 2).
 """
 
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
@@ -14,6 +23,14 @@ import pytest
 
 PAPER_SETTLING_S = {'roll': 0.83, 'pitch': 0.95, 'yaw': 2.07}  # Table 2, FLMPC
 AXES = ('roll', 'pitch', 'yaw')
+# README "Result" table (flmpc-reproduce --case 2): settling (s) and overshoot (%) per axis
+DOCUMENTED_CASE2 = {
+    'flmpc': {'settling_time_s': (0.67, 0.88, 2.42), 'overshoot_pct': (0.00, 0.00, 0.00)},
+    'lmpc': {'settling_time_s': (2.16, 1.08, 1.83), 'overshoot_pct': (40.61, 0.00, 0.00)},
+    'ampc': {'settling_time_s': (2.86, 0.86, 2.72), 'overshoot_pct': (37.51, 0.06, 0.00)},
+}
+BAND = 0.05  # +-5 % around a documented figure
+ZERO_OVERSHOOT_CAP_PCT = 0.5  # a documented 0.00 (or 0.06) % overshoot stays below this
 
 
 def metrics_for(case, name, **overrides):
@@ -29,6 +46,49 @@ def metrics_for(case, name, **overrides):
 def case2_flmpc():
     """Case 2, FLMPC, paper weights, exact constraints."""
     return metrics_for(2, 'flmpc', constraint_mode='exact')
+
+
+@pytest.fixture(scope='module')
+def case2_lmpc():
+    """Case 2, LMPC (linearized at hover), shipped settings."""
+    return metrics_for(2, 'lmpc')
+
+
+@pytest.fixture(scope='module')
+def case2_ampc():
+    """Case 2, AMPC (re-linearized every step), shipped settings."""
+    return metrics_for(2, 'ampc')
+
+
+def assert_within_documented_band(metrics, name):
+    """Settling and overshoot of each axis within the bands around DOCUMENTED_CASE2."""
+    documented = DOCUMENTED_CASE2[name]
+    for index, axis in enumerate(AXES):
+        settling = documented['settling_time_s'][index]
+        assert metrics['settling_time_s'][axis] == pytest.approx(settling, rel=BAND), \
+            (name, axis, 'settling', metrics['settling_time_s'][axis])
+        overshoot = documented['overshoot_pct'][index]
+        if overshoot >= 1.0:
+            assert metrics['overshoot_pct'][axis] == pytest.approx(overshoot, rel=BAND), \
+                (name, axis, 'overshoot', metrics['overshoot_pct'][axis])
+        else:
+            assert metrics['overshoot_pct'][axis] <= ZERO_OVERSHOOT_CAP_PCT, \
+                (name, axis, 'overshoot', metrics['overshoot_pct'][axis])
+
+
+def test_case2_flmpc_within_documented_band(case2_flmpc):
+    """FLMPC case 2: 0.67 / 0.88 / 2.42 s, no overshoot (README), each within +-5 %."""
+    assert_within_documented_band(case2_flmpc, 'flmpc')
+
+
+def test_case2_lmpc_within_documented_band(case2_lmpc):
+    """LMPC case 2: 2.16 / 1.08 / 1.83 s and the 40.6 % roll overshoot (README)."""
+    assert_within_documented_band(case2_lmpc, 'lmpc')
+
+
+def test_case2_ampc_within_documented_band(case2_ampc):
+    """AMPC case 2: 2.86 / 0.86 / 2.72 s and the 37.5 % roll overshoot (README)."""
+    assert_within_documented_band(case2_ampc, 'ampc')
 
 
 def test_case2_flmpc_settles_within_125_percent_of_paper(case2_flmpc):
@@ -47,10 +107,9 @@ def test_case2_flmpc_overshoot_and_bounds(case2_flmpc):
     assert max(case2_flmpc['max_abs_torque_nm']) <= 1.0 * 1.01
 
 
-def test_case2_lmpc_pitch_shows_coupling(case2_flmpc):
+def test_case2_lmpc_pitch_shows_coupling(case2_flmpc, case2_lmpc):
     """LMPC, linearized at hover, settles its pitch later than FLMPC (paper: 2.7 vs 0.95 s)."""
-    lmpc = metrics_for(2, 'lmpc')
-    assert lmpc['settling_time_s']['pitch'] > case2_flmpc['settling_time_s']['pitch']
+    assert case2_lmpc['settling_time_s']['pitch'] > case2_flmpc['settling_time_s']['pitch']
 
 
 def test_case3_flmpc_rejects_noise():

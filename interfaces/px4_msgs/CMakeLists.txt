@@ -1,0 +1,22 @@
+cmake_minimum_required(VERSION 3.8)
+project(px4_msgs)
+
+# A stand-in for PX4's px4_msgs (release v1.15): only the messages px4_dds_bridge uses.
+# Built by scripts/build_interfaces.sh; see interfaces/README.md.
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  msg/OffboardControlMode.msg
+  msg/VehicleAngularVelocity.msg
+  msg/VehicleAttitude.msg
+  msg/VehicleAttitudeSetpoint.msg
+  msg/VehicleCommand.msg
+  msg/VehicleRatesSetpoint.msg
+  msg/VehicleStatus.msg
+  msg/VehicleThrustSetpoint.msg
+  msg/VehicleTorqueSetpoint.msg
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()

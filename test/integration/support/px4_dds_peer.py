@@ -1,0 +1,305 @@
+"""
+A PX4-like uXRCE-DDS peer for the tests: PX4's /fmu topics over real DDS, no PX4 binary.
+
+It plays what PX4's uxrce_dds_client and commander do for ``px4_dds_bridge``:
+
+- subscribes ``/fmu/in/offboard_control_mode``, ``vehicle_torque_setpoint``,
+  ``vehicle_thrust_setpoint``, ``vehicle_rates_setpoint``, ``vehicle_attitude_setpoint``
+  and ``vehicle_command`` with PX4's QoS (best effort, volatile);
+- publishes ``/fmu/out/vehicle_attitude`` and ``vehicle_angular_velocity`` at
+  ``--publish-hz`` (250 Hz) and ``vehicle_status`` at 5 Hz, best effort + transient local,
+  stamped in its own microsecond clock (time since it started, plus ``--boot-offset-s``:
+  a clock that is not the bridge's);
+- PX4's offboard rule: VEHICLE_CMD_DO_SET_MODE to offboard (custom main mode 6) is taken
+  only while OffboardControlMode streams (one within ``--offboard-loss-s``, COM_OF_LOSS_T);
+  arming (VEHICLE_CMD_COMPONENT_ARM_DISARM) likewise only with the stream; when the
+  stream stops for ``--offboard-loss-s`` in offboard, it falls back to Hold
+  (NAVIGATION_STATE_AUTO_LOITER) and counts it;
+- flies the nonlinear plant (``flmpc_ros.core.model.QuadrotorPlant``, quadrotor.yaml's
+  inertia, RK4 at ``--physics-hz``, in step with the wall clock) from the normalized
+  torque times ``--torque-max``, only when armed, in offboard, with the stream's
+  thrust_and_torque flag set and a torque setpoint within ``--offboard-loss-s``
+  (zero torque otherwise). Outside offboard the state is held (the peer has no
+  attitude or rate loop of its own; body_rate and attitude setpoints are counted only).
+
+``--lockstep-dt DT`` (s; 0: real time) makes it a lockstep peer once in offboard: it
+publishes one state, waits for the torque whose ``timestamp_sample`` names that state
+(the bridge's promise), then integrates DT with it and publishes the next state. The
+plant's time then no longer depends on how fast this machine runs (a state unanswered
+for 0.1 s is sent again under a new sample, the plant unmoved).
+
+``--record FILE`` writes, on exit (SIGINT/SIGTERM), the plant's trace from the moment it
+entered offboard: t (s), state (phi, theta, psi, p, q, r; NED/FRD), torque (N*m, FRD)
+and the counts, as npz. Run::
+
+    python test/integration/support/px4_dds_peer.py --record /tmp/peer.npz
+"""
+
+import argparse
+import json
+import signal
+import sys
+import time
+
+from flmpc_ros.core.config import load_quadrotor_params
+from flmpc_ros.core.model import QuadrotorPlant
+from flmpc_ros.ros import frames
+from flmpc_ros.ros import topics
+import numpy as np
+from px4_msgs.msg import OffboardControlMode, VehicleAngularVelocity, VehicleAttitude
+from px4_msgs.msg import VehicleAttitudeSetpoint, VehicleCommand, VehicleRatesSetpoint
+from px4_msgs.msg import VehicleStatus, VehicleThrustSetpoint, VehicleTorqueSetpoint
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+
+OFFBOARD_MAIN_MODE = 6
+STATUS_PERIOD_S = 0.2
+
+
+class Px4DdsPeer:
+    """The peer's state machine and plant; ``node`` carries its DDS endpoints."""
+
+    def __init__(self, node, options):
+        self.node = node
+        self.options = options
+        self.torque_max = np.asarray(options.torque_max, dtype=float)
+        self.plant = QuadrotorPlant(load_quadrotor_params(),
+                                    np.asarray(options.initial_state, dtype=float))
+        self.dt = 1.0 / options.physics_hz
+        self.start = time.monotonic()
+        self.nav_state = VehicleStatus.NAVIGATION_STATE_POSCTL
+        self.armed = False
+        self.mode_msg = None
+        self.mode_at = -np.inf
+        self.torque_frd = np.zeros(3)
+        self.torque_at = -np.inf
+        self.engaged_at = None
+        self.steps_done = 0
+        self.trace_t, self.trace_state, self.trace_torque = [], [], []
+        self.lockstep = options.lockstep_dt > 0.0
+        self.last_sample_us = -1
+        self.last_sample_at = -np.inf
+        self.counts = dict.fromkeys((
+            'offboard_control_mode', 'torque_setpoints', 'thrust_setpoints', 'rates_setpoints',
+            'attitude_setpoints', 'commands', 'offboard_rejected', 'arm_rejected',
+            'offboard_lost', 'bad_torque_setpoints', 'lockstep_steps', 'lockstep_resends',
+            'unanswered_torques'), 0)
+        self._endpoints()
+
+    # ----- DDS ----------------------------------------------------------------------------
+
+    def _name(self, topic):
+        return topics.px4_topic(topic, self.options.namespace)
+
+    def _endpoints(self):
+        node = self.node
+        subscriptions = (
+            (OffboardControlMode, topics.PX4_OFFBOARD_CONTROL_MODE, self._on_mode),
+            (VehicleTorqueSetpoint, topics.PX4_TORQUE_SETPOINT, self._on_torque),
+            (VehicleThrustSetpoint, topics.PX4_THRUST_SETPOINT, self._counter('thrust')),
+            (VehicleRatesSetpoint, topics.PX4_RATES_SETPOINT, self._counter('rates')),
+            (VehicleAttitudeSetpoint, topics.PX4_ATTITUDE_SETPOINT, self._counter('attitude')),
+            (VehicleCommand, topics.PX4_VEHICLE_COMMAND, self._on_command))
+        for msg_type, topic, callback in subscriptions:
+            node.create_subscription(msg_type, self._name(topic), callback,
+                                     topics.px4_peer_qos(topic))
+        self.attitude_pub = node.create_publisher(
+            VehicleAttitude, self._name(topics.PX4_VEHICLE_ATTITUDE),
+            topics.px4_peer_qos(topics.PX4_VEHICLE_ATTITUDE))
+        self.rates_pub = node.create_publisher(
+            VehicleAngularVelocity, self._name(topics.PX4_ANGULAR_VELOCITY),
+            topics.px4_peer_qos(topics.PX4_ANGULAR_VELOCITY))
+        self.status_pub = node.create_publisher(
+            VehicleStatus, self._name(topics.PX4_VEHICLE_STATUS),
+            topics.px4_peer_qos(topics.PX4_VEHICLE_STATUS))
+        node.create_timer(1.0 / self.options.publish_hz, self._on_tick)
+        node.create_timer(STATUS_PERIOD_S, self._publish_status)
+
+    def now_us(self, now=None) -> int:
+        """Return the peer's PX4 clock (us)."""
+        now = time.monotonic() if now is None else now
+        return int(round((now - self.start + self.options.boot_offset_s) * 1e6))
+
+    def _counter(self, kind):
+        def count(_msg):
+            self.counts[f'{kind}_setpoints'] += 1
+        return count
+
+    # ----- offboard rule ------------------------------------------------------------------
+
+    def stream_alive(self, now) -> bool:
+        """Say whether OffboardControlMode came within the loss timeout."""
+        return now - self.mode_at <= self.options.offboard_loss_s
+
+    def _on_mode(self, msg):
+        self.counts['offboard_control_mode'] += 1
+        self.mode_msg, self.mode_at = msg, time.monotonic()
+
+    def _on_torque(self, msg):
+        self.counts['torque_setpoints'] += 1
+        xyz = np.asarray(msg.xyz, dtype=float)
+        if xyz.shape != (3,) or not np.all(np.isfinite(xyz)) or np.any(np.abs(xyz) > 1.0):
+            self.counts['bad_torque_setpoints'] += 1
+            return
+        self.torque_frd, self.torque_at = xyz * self.torque_max, time.monotonic()
+        if self.lockstep and self.engaged_at is not None:
+            if int(msg.timestamp_sample) != self.last_sample_us:
+                self.counts['unanswered_torques'] += 1   # answers an older state
+                return
+            self._lockstep_step()
+
+    def _on_command(self, msg):
+        self.counts['commands'] += 1
+        now = time.monotonic()
+        if msg.command == VehicleCommand.VEHICLE_CMD_DO_SET_MODE:
+            if int(round(msg.param2)) == OFFBOARD_MAIN_MODE:
+                if self.stream_alive(now):
+                    self._engage(now)
+                else:
+                    self.counts['offboard_rejected'] += 1
+        elif msg.command == VehicleCommand.VEHICLE_CMD_COMPONENT_ARM_DISARM:
+            if msg.param1 == 1.0:
+                if self.stream_alive(now) or self.nav_state != \
+                        VehicleStatus.NAVIGATION_STATE_OFFBOARD:
+                    self.armed = True
+                else:
+                    self.counts['arm_rejected'] += 1
+            else:
+                self.armed = False
+
+    def _engage(self, now):
+        self.nav_state = VehicleStatus.NAVIGATION_STATE_OFFBOARD
+        if self.engaged_at is None:
+            self.engaged_at = now
+            self.steps_done = 0
+            self.record(0.0)
+
+    def flying(self, now) -> bool:
+        """Say whether the plant follows the torque setpoints now."""
+        return (self.armed and self.nav_state == VehicleStatus.NAVIGATION_STATE_OFFBOARD
+                and self.mode_msg is not None and bool(self.mode_msg.thrust_and_torque))
+
+    # ----- plant and telemetry ------------------------------------------------------------
+
+    def record(self, t):
+        self.trace_t.append(t)
+        self.trace_state.append(self.plant.state)
+        self.trace_torque.append(self.applied_torque(time.monotonic()))
+
+    def applied_torque(self, now):
+        if not self.flying(now) or now - self.torque_at > self.options.offboard_loss_s:
+            return np.zeros(3)
+        return self.torque_frd.copy()
+
+    def _lockstep_step(self):
+        now = time.monotonic()
+        if not self.flying(now):   # not armed yet: the plant's time does not start
+            return
+        torque = self.torque_frd.copy()
+        count = max(1, int(round(self.options.lockstep_dt * self.options.physics_hz)))
+        dt = self.options.lockstep_dt / count
+        states = self.plant.step_many(torque, dt, count)
+        start = len(self.trace_t)
+        self.trace_t.extend(self.trace_t[start - 1] + np.arange(1, count + 1) * dt)
+        self.trace_state.extend(states)
+        self.trace_torque.extend([torque] * count)
+        self.counts['lockstep_steps'] += 1
+        self._publish_state(now)
+
+    def _on_tick(self):
+        now = time.monotonic()
+        if self.nav_state == VehicleStatus.NAVIGATION_STATE_OFFBOARD and \
+                not self.stream_alive(now):
+            self.nav_state = VehicleStatus.NAVIGATION_STATE_AUTO_LOITER
+            self.counts['offboard_lost'] += 1
+        if self.lockstep and self.engaged_at is not None:
+            if now - self.last_sample_at > 0.1:
+                self.counts['lockstep_resends'] += 1
+                self._publish_state(now)
+            return
+        if self.engaged_at is not None:
+            count = int((now - self.engaged_at) / self.dt) - self.steps_done
+            if count > 0:
+                flying = self.flying(now)
+                torque = self.applied_torque(now)
+                states = self.plant.step_many(torque, self.dt, count) if flying else \
+                    np.repeat(self.plant.state[None, :], count, axis=0)
+                self.trace_t.extend((self.steps_done + np.arange(1, count + 1)) * self.dt)
+                self.trace_state.extend(states)
+                self.trace_torque.extend([torque] * count)
+                self.steps_done += count
+        self._publish_state(now)
+
+    def _publish_state(self, now):
+        state = self.plant.state
+        stamp = max(self.now_us(now), self.last_sample_us + 1)
+        self.last_sample_us, self.last_sample_at = stamp, now
+        q = frames.core_euler_to_mavlink_quaternion(state[0:3])
+        self.attitude_pub.publish(VehicleAttitude(
+            timestamp=stamp, timestamp_sample=stamp, q=[float(v) for v in q],
+            delta_q_reset=[0.0, 0.0, 0.0, 0.0], quat_reset_counter=0))
+        self.rates_pub.publish(VehicleAngularVelocity(
+            timestamp=stamp, timestamp_sample=stamp, xyz=[float(v) for v in state[3:6]],
+            xyz_derivative=[0.0, 0.0, 0.0]))
+
+    def _publish_status(self):
+        armed = VehicleStatus.ARMING_STATE_ARMED if self.armed else \
+            VehicleStatus.ARMING_STATE_DISARMED
+        self.status_pub.publish(VehicleStatus(
+            timestamp=self.now_us(), nav_state=self.nav_state, nav_state_user_intention=(
+                self.nav_state), arming_state=armed, system_id=1, component_id=1,
+            vehicle_type=VehicleStatus.VEHICLE_TYPE_ROTARY_WING, pre_flight_checks_pass=True))
+
+    def save(self, path):
+        np.savez(path, t=np.asarray(self.trace_t), state=np.asarray(self.trace_state),
+                 torque=np.asarray(self.trace_torque),
+                 counts=json.dumps(self.counts), nav_state=self.nav_state, armed=self.armed)
+
+
+def parse(argv):
+    """Parse the peer's command line."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--namespace', default='', help="PX4_UXRCE_DDS_NS ('' or px4_1)")
+    parser.add_argument('--torque-max', type=float, nargs=3, default=(1.0, 1.0, 1.0),
+                        help="N*m that PX4's normalized +-1 stands for, per axis")
+    parser.add_argument('--physics-hz', type=float, default=1000.0)
+    parser.add_argument('--publish-hz', type=float, default=250.0)
+    parser.add_argument('--offboard-loss-s', type=float, default=0.5,
+                        help='COM_OF_LOSS_T: no OffboardControlMode this long ends offboard')
+    parser.add_argument('--boot-offset-s', type=float, default=12.5,
+                        help="the peer's clock at its start (s): not the bridge's clock")
+    parser.add_argument('--initial-state', type=float, nargs=6, default=(0.0,) * 6)
+    parser.add_argument('--lockstep-dt', type=float, default=0.0,
+                        help='s per answered torque once in offboard; 0: real time')
+    parser.add_argument('--record', default='', help='npz trace written on exit')
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    """Run the peer until SIGINT or SIGTERM."""
+    options = parse(sys.argv[1:] if argv is None else argv)
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(True))
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = rclpy.create_node('px4_dds_peer', context=context)
+    peer = Px4DdsPeer(node, options)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        while not stop:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        if options.record:
+            peer.save(options.record)
+        print(json.dumps({'counts': peer.counts, 'nav_state': int(peer.nav_state),
+                          'armed': peer.armed}), flush=True)
+        executor.shutdown()
+        node.destroy_node()
+        context.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

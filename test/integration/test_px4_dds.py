@@ -1,0 +1,304 @@
+"""
+px4_dds_bridge over real DDS against a PX4-like peer (support/px4_dds_peer.py): no PX4.
+
+The closed loop is controller -> px4_dds_bridge -> peer (nonlinear plant from the
+normalized torque) -> bridge -> controller, the processes of ``wiring.px4_dds`` rendered
+with ``wiring.command_lines``. Its independent reference is the in-process lockstep run
+of the same controller (flmpc-reproduce's functions). The 1.10x settling bound is
+checked with the peer in lockstep (deterministic); the real-time run is measured and
+printed only, as it depends on the machine's speed. Each test uses its own
+ROS_DOMAIN_ID (90-94).
+"""
+
+import json
+import math
+import os
+from pathlib import Path
+import signal
+import sys
+import time
+from types import SimpleNamespace
+
+from diagnostic_msgs.msg import DiagnosticArray
+from flmpc_ros.core.config import config_dir, read_parameter_file
+from flmpc_ros.ros import processes, topics, wiring
+from flmpc_ros.sim import metrics, reproduce
+from flmpc_ros.sim.scenario import load_scenario, resolve_scenario
+from geometry_msgs.msg import WrenchStamped
+import numpy as np
+import pytest
+from std_srvs.srv import Trigger
+from support.ros_helpers import read_log, RosClient
+
+px4_msgs = pytest.importorskip('px4_msgs.msg')
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+PEER = Path(__file__).parent / 'support' / 'px4_dds_peer.py'
+AXES = ('roll', 'pitch', 'yaw')
+SETTLING_RATIO = 1.10
+START_TIMEOUT_S = 60.0
+LOCKSTEP_TIMEOUT_S = 300.0
+
+
+def start_peer(domain_id, record: Path, *options):
+    return processes.start_process(
+        [sys.executable, str(PEER), '--record', str(record), *options], domain_id)
+
+
+def start_specs(specs, domain_id, params_dir: Path) -> dict:
+    lib = Path(processes.installed_executable('px4_dds_bridge')).parent
+    lines = wiring.command_lines(specs, lib, params_dir)
+    return {name: processes.start_process(line, domain_id) for name, line in lines.items()}
+
+
+def logs(procs) -> str:
+    return ''.join(f'\n--- {name}\n{read_log(proc)[-3000:]}' for name, proc in procs.items())
+
+
+def bridge_report(ros: RosClient, timeout: float, predicate=lambda values: True):
+    """Return the px4_dds_bridge diagnostics values once ``predicate`` holds (None: never)."""
+    found = []
+
+    def take(msg):
+        for status in msg.status:
+            if status.name.startswith('px4_dds_bridge'):
+                values = {kv.key: kv.value for kv in status.values}
+                if predicate(values):
+                    found.append(values)
+
+    sub = ros.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, take, 10)
+    ros.spin_until(lambda: bool(found), timeout)
+    ros.node.destroy_subscription(sub)
+    return found[-1] if found else None
+
+
+def call_trigger(ros: RosClient, name: str, timeout: float = 10.0):
+    client = ros.node.create_client(Trigger, name)
+    assert client.wait_for_service(timeout_sec=timeout), f'no service {name}'
+    future = client.call_async(Trigger.Request())
+    ros.spin_until(future.done, timeout)
+    return future.result()
+
+
+def lockstep_reference(tmp_path: Path) -> dict:
+    """Case 2 of FLMPC in process (the lockstep reference): its metrics."""
+    args = reproduce.build_parser().parse_args(
+        ['--case', '2', '--controllers', 'flmpc', '--out', str(tmp_path), '--no-plots'])
+    settings, quad, plan = reproduce.prepare(args)
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    results, failed = reproduce.run_plan(plan, settings, quad, tmp_path, plots=False)
+    assert not failed
+    (runs,) = results.values()
+    return runs['flmpc']['metrics']
+
+
+def peer_metrics(record: Path) -> dict:
+    """Return the case-2 metrics of the peer's plant trace (flmpc_ros.sim.metrics)."""
+    data = np.load(record)
+    scenario = load_scenario(resolve_scenario('case2'))
+    keep = data['t'] <= scenario.duration_s + 1e-9
+    t, state, torque = data['t'][keep], data['state'][keep], data['torque'][keep]
+    reference = np.array([scenario.reference_at(v) for v in t])
+    trace = SimpleNamespace(t=t, state=state, torque=torque, reference=reference,
+                            fallback=np.zeros(len(t), dtype=bool), step_time_s=np.zeros(0))
+    flmpc = read_parameter_file(config_dir() / 'flmpc.yaml')
+    assert t[-1] >= scenario.duration_s - 0.01, f'trace ends at {t[-1]} s'
+    return metrics.compute_metrics(trace, scenario, flmpc['torque_max'], flmpc['rate_max'])
+
+
+def fly_case2(tmp: Path, domain_id: int, peer_options=(), controller=None,
+              lockstep_dt: float = 0.0) -> dict:
+    """Fly case 2 through the peer, then kill the controller; return what was seen."""
+    record = tmp / 'peer.npz'
+    peer = start_peer(domain_id, record, *peer_options)
+    procs = {'peer': peer}
+    result = {'record': record}
+    try:
+        with RosClient(domain_id) as ros:
+            mode_times = []
+            ros.node.create_subscription(
+                px4_msgs.OffboardControlMode,
+                topics.px4_topic(topics.PX4_OFFBOARD_CONTROL_MODE),
+                lambda msg: mode_times.append(time.monotonic()),
+                topics.px4_peer_qos(topics.PX4_OFFBOARD_CONTROL_MODE))
+            torque_times = []
+            ros.node.create_subscription(WrenchStamped, topics.TORQUE_COMMAND,
+                                         lambda msg: torque_times.append(time.monotonic()),
+                                         topics.qos(topics.TORQUE_COMMAND))
+            statuses = []
+            ros.node.create_subscription(
+                px4_msgs.VehicleStatus, topics.px4_topic(topics.PX4_VEHICLE_STATUS),
+                lambda msg: statuses.append((time.monotonic(), msg.nav_state)),
+                topics.px4_qos(topics.PX4_VEHICLE_STATUS))
+            specs = wiring.updated(wiring.px4_dds(scenario='case2'),
+                                   {'controller': controller or {}})
+            procs.update(start_specs(specs, domain_id, tmp))
+            streaming = bridge_report(ros, START_TIMEOUT_S,
+                                      lambda values: values['streaming'] == 'True')
+            assert streaming is not None, logs(procs)
+            answer = call_trigger(ros, topics.PX4_ARM_OFFBOARD)
+            assert answer.success, answer.message
+            engaged = bridge_report(ros, 10.0, lambda v: v['offboard_active'] == 'True')
+            assert engaged is not None, logs(procs)
+            duration = load_scenario(resolve_scenario('case2')).duration_s
+            if lockstep_dt:   # one peer sample per plant step (and a few resends)
+                samples = ros.collect(topics.px4_topic(topics.PX4_VEHICLE_ATTITUDE),
+                                      px4_msgs.VehicleAttitude,
+                                      topics.px4_qos(topics.PX4_VEHICLE_ATTITUDE))
+                ros.spin_until(lambda: len(samples) >= 1.2 * duration / lockstep_dt,
+                               LOCKSTEP_TIMEOUT_S)
+            else:
+                ros.spin_for(duration + 1.0)
+            result['before_kill'] = bridge_report(ros, 3.0)
+            timeout = read_parameter_file(config_dir() / 'px4_dds_bridge.yaml')[
+                'setpoint_timeout']
+            killed_at = time.monotonic()
+            os.killpg(procs['controller'].pid, signal.SIGKILL)
+            ros.spin_for(1.5)
+            result.update(mode_times=mode_times, killed_at=killed_at, torque_times=torque_times,
+                          setpoint_timeout=timeout, statuses=statuses,
+                          after_kill=bridge_report(ros, 3.0))
+    finally:
+        processes.stop_processes(list(procs.values()))
+    result['peer_log'] = read_log(peer)
+    result['logs'] = logs(procs)
+    (tmp / 'run.log').write_text(json.dumps(result.get('before_kill'), indent=1)
+                                 + result['logs'] + result['peer_log'])
+    return result
+
+
+@pytest.fixture(name='flown', scope='module')
+def flown_fixture(tmp_path_factory):
+    """Case 2 with the peer in real time (its plant follows the wall clock)."""
+    return fly_case2(tmp_path_factory.mktemp('px4_dds_loop'), 92)
+
+
+@pytest.fixture(name='flown_lockstep', scope='module')
+def flown_lockstep_fixture(tmp_path_factory):
+    """Case 2 with the peer in lockstep (one ts per answered torque), the controller per state.
+
+    Delay compensation is off: in lockstep the plant waits for the torque.
+    """
+    ts = read_parameter_file(config_dir() / 'flmpc.yaml')['ts']
+    return fly_case2(tmp_path_factory.mktemp('px4_dds_lockstep'), 94,
+                     ('--lockstep-dt', str(ts)),
+                     {'loop_mode': 'per_state', 'delay_compensation': False}, ts)
+
+
+def settling_report(flown, tmp_path):
+    """Return {axis: (through the peer, in-process lockstep)} settling times and metrics."""
+    ours = peer_metrics(flown['record'])
+    reference = lockstep_reference(tmp_path)
+    report = {axis: (ours['settling_time_s'][axis], reference['settling_time_s'][axis])
+              for axis in AXES}
+    print('settling (peer, lockstep) s:', json.dumps(report),
+          'violations:', ours['constraint_violations'])
+    return report, ours
+
+
+def test_case2_through_the_lockstep_peer_settles_as_in_lockstep(flown_lockstep, tmp_path):
+    report, ours = settling_report(flown_lockstep, tmp_path)
+    for axis, (mine, theirs) in report.items():
+        assert mine is not None and theirs is not None, (axis, report)
+        assert mine <= SETTLING_RATIO * theirs, (axis, report)
+    assert ours['constraint_violations'] == 0, ours
+
+
+def test_case2_through_the_real_time_peer(flown, tmp_path):
+    """
+    Measure case 2 with the peer's plant on the wall clock (docs/px4_dds.md has figures).
+
+    How well it settles depends on how fast this machine runs the three processes, so
+    it is measured and printed here, not asserted (wall-clock performance is
+    flmpc-bench's): the loop must run to the end of the scenario.
+    """
+    report, _ = settling_report(flown, tmp_path)   # peer_metrics checks the trace's length
+    assert set(report) == set(AXES)
+
+
+def test_stream_stops_within_setpoint_timeout_of_killing_the_controller(flown):
+    last_torque = max(flown['torque_times'])
+    assert last_torque - flown['killed_at'] < 0.1     # SIGKILL: no output after it
+    last_mode = max(flown['mode_times'])
+    # stale after setpoint_timeout from the last torque, plus one stream period
+    stream_period = 1.0 / read_parameter_file(config_dir() / 'px4_dds_bridge.yaml')[
+        'stream_rate_hz']
+    stopped_after = last_mode - last_torque
+    print(f'stream stopped {stopped_after:.3f} s after the last torque')
+    assert stopped_after <= flown['setpoint_timeout'] + stream_period, stopped_after
+    assert flown['after_kill']['streaming'] == 'False'
+    assert flown['after_kill']['not_streaming_reason'] == 'torque setpoint stale'
+    # and the peer, as PX4 would, fell out of offboard once the stream stopped
+    final = [nav for t, nav in flown['statuses'] if t > flown['killed_at'] + 1.0]
+    assert final and final[-1] != px4_msgs.VehicleStatus.NAVIGATION_STATE_OFFBOARD
+
+
+def test_clean_inputs_gave_no_rejections(flown):
+    values = flown['before_kill']
+    for key in ('rejected_setpoints', 'rejected_attitude', 'rejected_angular_velocity',
+                'not_sent_invalid'):
+        assert values[key] == '0', (key, values)
+    counts = json.loads(flown['peer_log'].strip().splitlines()[-1])['counts']
+    assert counts['bad_torque_setpoints'] == 0 and counts['torque_setpoints'] > 0
+
+
+def test_garbage_is_dropped_and_counted_and_no_offboard_without_the_stream(tmp_path):
+    """Namespaced PX4 (px4_1): no controller, so no stream; garbage in on every input."""
+    domain_id = 93
+    peer = start_peer(domain_id, tmp_path / 'peer.npz', '--namespace', 'px4_1')
+    specs = (wiring.px4_dds(px4_namespace='px4_1')[1],)
+    procs = {'peer': peer, **start_specs(specs, domain_id, tmp_path)}
+    ns = 'px4_1'
+    try:
+        with RosClient(domain_id) as ros:
+            report = bridge_report(ros, START_TIMEOUT_S,
+                                   lambda v: int(v['imu_published']) > 0)
+            assert report is not None, logs(procs)
+            assert report['not_streaming_reason'] == 'torque setpoint stale'
+            answer = call_trigger(ros, topics.PX4_ARM_OFFBOARD)
+            assert not answer.success and 'not streaming' in answer.message
+            # PX4's own rule, in the peer: a direct mode command without the stream
+            command_pub = ros.publisher(topics.px4_topic(topics.PX4_VEHICLE_COMMAND, ns),
+                                        px4_msgs.VehicleCommand,
+                                        topics.px4_qos(topics.PX4_VEHICLE_COMMAND))
+            attitude_pub = ros.publisher(topics.px4_topic(topics.PX4_VEHICLE_ATTITUDE, ns),
+                                         px4_msgs.VehicleAttitude,
+                                         topics.px4_qos(topics.PX4_VEHICLE_ATTITUDE))
+            rates_pub = ros.publisher(topics.px4_topic(topics.PX4_ANGULAR_VELOCITY, ns),
+                                      px4_msgs.VehicleAngularVelocity,
+                                      topics.px4_qos(topics.PX4_ANGULAR_VELOCITY))
+            torque_pub = ros.publisher(topics.TORQUE_COMMAND, WrenchStamped,
+                                       topics.qos(topics.TORQUE_COMMAND))
+            for publisher in (command_pub, attitude_pub, rates_pub, torque_pub):
+                assert ros.wait_for_subscribers(publisher, 10.0)
+            for _ in range(5):   # best effort on PX4's side: a just-matched reader may miss one
+                command_pub.publish(px4_msgs.VehicleCommand(
+                    command=px4_msgs.VehicleCommand.VEHICLE_CMD_DO_SET_MODE, param1=1.0,
+                    param2=6.0, target_system=1, target_component=1, from_external=True))
+                ros.spin_for(0.1)
+            latest = ros.wait_for_message(
+                topics.px4_topic(topics.PX4_ANGULAR_VELOCITY, ns),
+                px4_msgs.VehicleAngularVelocity, topics.px4_qos(topics.PX4_ANGULAR_VELOCITY),
+                10.0)
+            stale_us = int(latest.timestamp) - 1_000_000   # 1 s old in PX4's clock
+            for q in ([math.nan, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]):
+                attitude_pub.publish(px4_msgs.VehicleAttitude(
+                    timestamp=int(latest.timestamp), timestamp_sample=int(latest.timestamp),
+                    q=q))
+            rates_pub.publish(px4_msgs.VehicleAngularVelocity(
+                timestamp=stale_us, timestamp_sample=stale_us, xyz=[0.0, 0.0, 0.0]))
+            bad = WrenchStamped()
+            bad.wrench.torque.x = math.nan
+            torque_pub.publish(bad)
+            report = bridge_report(ros, 10.0, lambda v: int(v['rejected_attitude']) >= 2
+                                   and int(v['stale_px4_samples']) >= 1
+                                   and int(v['rejected_setpoints']) >= 1)
+            assert report is not None, logs(procs)
+            assert report['streaming'] == 'False' and report['offboard_active'] == 'False'
+    finally:
+        processes.stop_processes(list(procs.values()))
+    counts = json.loads(read_log(peer).strip().splitlines()[-1])
+    assert counts['counts']['offboard_rejected'] >= 1, counts
+    assert counts['nav_state'] != px4_msgs.VehicleStatus.NAVIGATION_STATE_OFFBOARD
+    assert counts['counts']['torque_setpoints'] == 0   # nothing, not even the NaN, went out
