@@ -31,6 +31,7 @@ import sys
 
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.core.controllers import make_controller
+from flmpc_ros.ros import wiring
 from flmpc_ros.sim.autopilot import AutopilotVehicle, DelayLine, run_autopilot_loop
 from flmpc_ros.sim.metrics import AXES, step_response, wrap_angle
 from flmpc_ros.sim.scenario import builtin_scenario_path, load_scenario
@@ -50,7 +51,8 @@ RATE_TOLERANCE = 0.01       # acceptance: no sample more than 1 % over the rate 
 LOCKSTEP_SETTLING_S = (0.67, 0.88, 2.42)
 # the new scheme's settings beside config/flmpc.yaml: the rate bounds backed off by 10 %,
 # room for a rate loop that overshoots its own setpoint (px4_pid's integrator)
-AUTOPILOT_RATE_MARGIN = 0.15  # rad/s
+# the back-off the SITL wiring gives flmpc_rate (rad/s, one per axis; they are equal)
+AUTOPILOT_RATE_MARGIN = wiring.AUTOPILOT_RATE_MARGIN[0]
 
 
 def autopilot_settings(rate_margin: float = AUTOPILOT_RATE_MARGIN, settings=None):

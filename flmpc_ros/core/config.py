@@ -21,7 +21,10 @@ from typing import Any, Mapping, Optional, Sequence
 import numpy as np
 import yaml
 
-CONTROLLER_NAMES = ('flmpc', 'lmpc', 'ampc', 'cascaded', 'flmpc_rate')
+# the controllers whose torque drives the plant (the paper's cases, sim_node), and
+# flmpc_rate, whose body-rate targets drive an autopilot's rate loop (SET_ATTITUDE_TARGET)
+TORQUE_CONTROLLER_NAMES = ('flmpc', 'lmpc', 'ampc', 'cascaded')
+CONTROLLER_NAMES = TORQUE_CONTROLLER_NAMES + ('flmpc_rate',)
 
 
 @dataclass(frozen=True)

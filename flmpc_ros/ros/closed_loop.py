@@ -66,7 +66,7 @@ import signal
 import sys
 import time
 
-from flmpc_ros.core.config import CONTROLLER_NAMES, load_controller_settings
+from flmpc_ros.core.config import load_controller_settings, TORQUE_CONTROLLER_NAMES
 from flmpc_ros.ros import frames, processes, topics, wiring
 from flmpc_ros.ros.bag import BagTap, BagWriter, declared_qos, summary_lines
 from flmpc_ros.ros.messages import NS_PER_S, stamp_ns
@@ -97,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--scenario', default='case2', metavar='NAME|FILE',
                         help='shipped scenario (case1, case2, case3) or a scenario file '
                              '(default: case2)')
-    parser.add_argument('--controller', default='flmpc', choices=CONTROLLER_NAMES,
+    parser.add_argument('--controller', default='flmpc', choices=TORQUE_CONTROLLER_NAMES,
                         help='controller_type of the controller node (default: flmpc)')
     parser.add_argument('--domain-id', type=int, metavar='N',
                         help='ROS_DOMAIN_ID of every process (default: $ROS_DOMAIN_ID, else 0)')

@@ -30,7 +30,8 @@ import shlex
 from types import MappingProxyType
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
-from flmpc_ros.core.config import config_dir, CONTROLLER_NAMES, read_parameter_file
+from flmpc_ros.core.config import (
+    config_dir, CONTROLLER_NAMES, read_parameter_file, TORQUE_CONTROLLER_NAMES)
 from flmpc_ros.ros import topics
 import yaml
 
@@ -43,6 +44,9 @@ LOOP_MODES = ('per_state', 'timer')
 # the controller whose model is the plant SET_ATTITUDE_TARGET drives: kinematics, the
 # autopilot's rate loop and the link's delay
 AUTOPILOT_CONTROLLER = 'flmpc_rate'
+# its rate bounds backed off by a tenth: an autopilot's real rate loop (a PID on the
+# airframe) overshoots the first-order lag it is modelled by (docs/autopilot_controller.md)
+AUTOPILOT_RATE_MARGIN = (0.15, 0.15, 0.15)
 
 
 @dataclass(frozen=True)
@@ -75,7 +79,8 @@ class LaunchArgument:
 CLOSED_LOOP_ARGUMENTS = (
     LaunchArgument('scenario', 'case2',
                    'shipped scenario name (case1, case2, case3, ...) or a scenario file'),
-    LaunchArgument('controller', 'flmpc', 'controller_type', CONTROLLER_NAMES),
+    LaunchArgument('controller', 'flmpc', 'controller_type (a torque-level one: sim_node '
+                   'integrates the torque)', TORQUE_CONTROLLER_NAMES),
     LaunchArgument('lockstep', 'false',
                    'true: sim_node owns /clock and steps on each torque command'),
     LaunchArgument('namespace', '', 'namespace of the loop, e.g. /uav1 (default: none)'),
@@ -135,9 +140,9 @@ def closed_loop(scenario='case2', controller='flmpc', lockstep=False, namespace=
     differs from the launch file's.
     """
     from flmpc_ros.sim.scenario import load_scenario, resolve_scenario
-    if controller not in CONTROLLER_NAMES:
-        raise ValueError(f'unknown controller {controller!r}; expected one of '
-                         f'{", ".join(CONTROLLER_NAMES)}')
+    if controller not in TORQUE_CONTROLLER_NAMES:
+        raise ValueError(f'controller {controller!r} does not drive a torque plant; expected '
+                         f'one of {", ".join(TORQUE_CONTROLLER_NAMES)}')
     path = resolve_scenario(scenario).resolve()
     loaded = load_scenario(path)
     ts = float(read_parameter_file(config_dir() / 'flmpc.yaml')['ts'])
@@ -209,7 +214,9 @@ def sitl(autopilot='px4', connection='', mask_mode='attitude_rates',
         (controller_params or 'flmpc.yaml', 'quadrotor.yaml', 'controller_node.yaml'),
         MappingProxyType({'controller_type': controller, 'state_input': 'imu',
                           'loop_mode': loop_mode,
-                          'delay_compensation': controller == AUTOPILOT_CONTROLLER}),
+                          'delay_compensation': controller == AUTOPILOT_CONTROLLER,
+                          **({'rate_margin': AUTOPILOT_RATE_MARGIN}
+                             if controller == AUTOPILOT_CONTROLLER else {})}),
         # the controller closes its loop on the autopilot's attitude
         remappings=((topics.STATE_IMU, topics.AUTOPILOT_IMU),),
         prefix=fifo_prefix(controller_fifo_priority), namespace=namespace)

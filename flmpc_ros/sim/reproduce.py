@@ -24,7 +24,8 @@ import platform
 import sys
 import time
 
-from flmpc_ros.core.config import CONTROLLER_NAMES, load_controller_settings, load_quadrotor_params
+from flmpc_ros.core.config import (
+    load_controller_settings, load_quadrotor_params, TORQUE_CONTROLLER_NAMES)
 from flmpc_ros.sim.metrics import compute_metrics
 from flmpc_ros.sim.scenario import builtin_scenario_path, load_scenario
 from flmpc_ros.sim.simulation import plant_steps_per_control_step, run_closed_loop
@@ -60,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='scenario YAML file (repeatable)')
     parser.add_argument('--controllers', nargs='+', metavar='NAME',
                         help='controllers to run (default: the list in the scenario); '
-                             f'any of {", ".join(CONTROLLER_NAMES)}')
+                             f'any of {", ".join(TORQUE_CONTROLLER_NAMES)}')
     parser.add_argument('--config', metavar='FILE',
                         help='controller parameter file (ROS 2 format), over config/flmpc.yaml')
     parser.add_argument('--quadrotor', metavar='FILE',
@@ -146,9 +147,9 @@ def check_controllers(names, settings, quad):
     """Check every name is known and buildable with these settings."""
     make_controller = _controller_factory()
     for name in names:
-        if name not in CONTROLLER_NAMES:
+        if name not in TORQUE_CONTROLLER_NAMES:
             raise InputError(f'unknown controller {name!r}; expected any of '
-                             f'{", ".join(CONTROLLER_NAMES)}')
+                             f'{", ".join(TORQUE_CONTROLLER_NAMES)}')
         make_controller(name, settings.replace(controller_type=name), quad)
 
 

@@ -46,7 +46,7 @@ import re
 from types import MappingProxyType
 from typing import Any, Mapping, Optional, Tuple
 
-from flmpc_ros.core.config import config_dir, CONTROLLER_NAMES
+from flmpc_ros.core.config import config_dir, TORQUE_CONTROLLER_NAMES
 from flmpc_ros.core.model import QuadrotorParams, STATE_SIZE
 import numpy as np
 import yaml
@@ -529,9 +529,9 @@ def _parse_controllers(block, fields) -> Tuple[str, ...]:
     if not isinstance(block, list) or not block:
         fields.fail('controllers', f'expected a non-empty list of names, got {block!r}')
     for index, name in enumerate(block):
-        if name not in CONTROLLER_NAMES:
+        if name not in TORQUE_CONTROLLER_NAMES:
             fields.fail(f'controllers[{index}]',
-                        f'unknown controller {name!r}; expected one of {CONTROLLER_NAMES}')
+                        f'unknown controller {name!r}; expected one of {TORQUE_CONTROLLER_NAMES}')
     if len(set(block)) != len(block):
         fields.fail('controllers', f'lists a controller twice: {block}')
     return tuple(block)

@@ -176,7 +176,8 @@ def flown_fixture(tmp_path_factory):
 
 @pytest.fixture(name='flown_lockstep', scope='module')
 def flown_lockstep_fixture(tmp_path_factory):
-    """Case 2 with the peer in lockstep (one ts per answered torque), the controller per state.
+    """
+    Fly case 2 with the peer in lockstep (one ts per answered torque), a step per state.
 
     Delay compensation is off: in lockstep the plant waits for the torque.
     """

@@ -22,7 +22,9 @@ def test_node_specs_put_the_cell_on_the_sitl_wiring():
     controller, bridge = sitl.node_specs('flmpc_rate', cell, 'udpin:127.0.0.1:5555', 'rates')
     assert controller.overrides['controller_type'] == 'flmpc_rate'
     assert controller.overrides['rate_loop_tau_s'] == pytest.approx(0.03)
-    assert controller.overrides['link_delay_s'] == pytest.approx(0.1)  # the round trip
+    # the link's latency is the bridge's measurement, passed on by the node: no stand-in
+    assert 'link_delay_s' not in controller.overrides
+    assert controller.overrides['delay_compensation'] is True
     assert controller.overrides['loop_mode'] == 'timer'
     assert (topics.STATE_IMU, topics.AUTOPILOT_IMU) in controller.remappings
     assert bridge.overrides['connection'] == 'udpin:127.0.0.1:5555'
@@ -32,6 +34,8 @@ def test_node_specs_put_the_cell_on_the_sitl_wiring():
     old, bridge = sitl.node_specs('flmpc', sitl.Cell('ideal', 0.0, 50.0, 'tcp'), 'tcp:x:1',
                                   'attitude_rates')
     assert 'rate_loop_tau_s' not in old.overrides and bridge.overrides['autopilot'] == 'ardupilot'
+    assert old.overrides['controller_type'] == 'flmpc'
+    assert old.overrides['delay_compensation'] is False  # the torque model is not the plant
 
 
 def test_peer_command_carries_the_cell():

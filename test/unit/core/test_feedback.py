@@ -17,7 +17,7 @@ GAINS = np.array([1.414, 1.414, 1.414])
 
 
 def _target_matrices(gains):
-    """Return A and B of z_i'' = -z_i - k_i z_i' + v_i, typed here from the paper (docs/controller.md)."""
+    """Return A and B of z_i'' = -z_i - k_i z_i' + v_i, typed from the paper's linearized axes."""
     a = np.zeros((6, 6))
     b = np.zeros((6, 3))
     for i, k in enumerate(gains):

@@ -9,7 +9,7 @@ ValueError naming both the file and the offending field.
 import copy
 import math
 
-from flmpc_ros.core.config import CONTROLLER_NAMES
+from flmpc_ros.core.config import TORQUE_CONTROLLER_NAMES
 from flmpc_ros.sim.scenario import AXES, builtin_scenario_path, load_scenario, parse_scenario
 import numpy as np
 import pytest
@@ -302,7 +302,7 @@ def test_builtin_scenario_path():
 def test_shipped_cases_load(case):
     scenario = load_scenario(builtin_scenario_path(case))
     assert scenario.name == f'case{case}'
-    assert scenario.controllers == CONTROLLER_NAMES
+    assert scenario.controllers == TORQUE_CONTROLLER_NAMES
     assert scenario.initial_state == (0.0,) * 6
     assert scenario.plant_rate_hz >= 1000.0
     assert scenario.description
