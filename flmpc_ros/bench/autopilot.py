@@ -47,7 +47,7 @@ DURATION_S = 5.0
 FINAL_BAND_RAD = 0.02       # acceptance: every run ends this close to the setpoint
 DIVERGED_RAD = 0.1          # a run that ends further off than this has diverged
 RATE_TOLERANCE = 0.01       # acceptance: no sample more than 1 % over the rate bound
-# case 2 in lockstep, torque-level FLMPC (README, "paper cases"); acceptance: 1.5 x these
+# case 2 in lockstep, torque-level FLMPC (README, the result table); acceptance: 1.5 x these
 LOCKSTEP_SETTLING_S = (0.67, 0.88, 2.42)
 # the new scheme's settings beside config/flmpc.yaml: the rate bounds backed off by 10 %,
 # room for a rate loop that overshoots its own setpoint (px4_pid's integrator)

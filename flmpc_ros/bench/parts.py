@@ -8,8 +8,8 @@ An MPC step (``IncrementalMPC.step``) is five pieces: the input checks
 re-linearization), the QP build (one compiled kernel), the solver (its ``update`` and
 ``solve``) and the outputs (one compiled kernel); the rest is the step's own
 bookkeeping (the fallback rule, StepInfo). The states of a closed-loop case-2 FLMPC
-run are replayed and each piece is timed around its call (the timing wrappers add
-about 0.1 us each; they count in "rest", not in the pieces).
+run are replayed and each piece is timed around its call (the timing wrappers' own
+cost counts in "rest", not in the pieces).
 
 For the two kernels, the cost of calling them from Python is measured apart: the
 same arguments are handed to a compiled function that does nothing. What is left is

@@ -230,7 +230,7 @@ class ControllerNode(Node):
         self._state_subs, self._setpoint_sub = [], None
         self._loop_timer = self._diagnostics_timer = None
         # Collect before subscribing (run_node's collection then finds next to nothing): a
-        # full pass over start-up's ~10^5 objects takes 70-90 ms here, and states queued
+        # full pass over start-up's ~10^5 objects takes tens of milliseconds, and states queued
         # meanwhile would reach the callbacks older than state_timeout_s, counted as rejected.
         settle_garbage_collector()
         self._wire(state=True, setpoint=True, loop=True, diagnostics=True)
@@ -550,7 +550,7 @@ class ControllerNode(Node):
         Publish, and count and log a publish that blocked the loop for more than Ts.
 
         Fast DDS 2.14 can hold a lock the publish needs while its discovery thread waits
-        up to 1 s on the shared-memory port of a peer that died (README, Reliability).
+        up to 1 s on the shared-memory port of a peer that died (docs/reliability.md).
         Every publish of this node runs on the loop's one thread, so each is timed.
         """
         started = time.perf_counter()

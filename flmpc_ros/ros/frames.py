@@ -11,8 +11,8 @@ R_ned_frd = T · R_enu_flu · F, with T = NED<-ENU (swap x/y, flip z) and F = FL
 +90 deg and NED yaw 0. Body vectors (rates, torques) go FLU <-> FRD as (x, -y, -z).
 
 The controller's hot path (a state in, an attitude target out, at up to 250 Hz) uses
-closed forms on plain floats: scipy's Rotation costs 40-60 us per conversion through its
-array-API dispatch, about a third of a control step. The quaternion frame change is the
+closed forms on plain floats: scipy's Rotation pays its array-API dispatch on every call,
+a large share of a control step (docs/performance.md). The quaternion frame change is the
 fixed linear map ``ATTITUDE_FRAME_MAP`` (quat(T R F) = M quat(R), as quaternion products
 are bilinear), computed once from scipy's own composition; quaternion -> Euler is
 ``model.quaternion_to_euler`` (exact at pitch +-90 deg, where roll is 0 and yaw carries

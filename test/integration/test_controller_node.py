@@ -485,7 +485,7 @@ def test_watchdog_judges_the_stamp_not_only_the_arrival(ros_processes, ros_clien
     by its stamp too, one to three ticks answer it (none if it arrives stale, and then it is
     refused and counted). 80 ms, not 90: a 10 ms window is one tick period, so a state
     accepted on arrival could go stale before the next tick and be neither answered nor
-    refused (once in CI). A state stamped 1 s ago is refused and counted, the last good
+    refused. A state stamped 1 s ago is refused and counted, the last good
     state kept.
     """
     s = Session(ros_processes, ros_client_factory, 130, loop_mode='timer')
@@ -542,7 +542,7 @@ def test_malformed_inputs_rejected_and_counted(ros_processes, ros_client_factory
 
     # one at a time, each counted before the next (and built when sent, so none is stale):
     # the node's state reader keeps 5 samples (sensor-data QoS) beside the 100 Hz stream,
-    # and a burst of five could lose one before the node took it (once in CI)
+    # and a burst of five could lose one before the node took it
     for make_msg, reason in bad_states:
         before = rejected(latest_status(s.reports), reason)
         state_pub.publish(make_msg())

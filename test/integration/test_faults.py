@@ -265,7 +265,7 @@ def test_solver_failure_injected_counted_bounded_and_recovers(ros_processes, ros
     # no delay compensation: it predicts the held state forward with the last (saturated)
     # torque, past the hard rate bounds, so some QPs are infeasible without any injection;
     # state_timeout_s 0.5: a pause of this process's state stream must not trip the watchdog
-    # (its safe output would pass for a step that was not solved; once in CI at 0.1 s)
+    # (its safe output would pass for a step that was not solved)
     c = Controller(ros_processes, ros_client_factory, 181, delay_compensation=False,
                    state_timeout_s=0.5)
     pub = c.state_publisher()
@@ -435,7 +435,7 @@ def test_sim_node_killed_and_restarted_five_times(ros_processes, ros_client_fact
         assert first_seen is not None, f'cycle {cycle}: no safe output after the kill'
         # Fast DDS 2.14 at times holds the publish for up to 1 s after a peer dies (its
         # discovery thread waits on the dead peer's shared-memory port under a lock the
-        # publish needs: README, Reliability); the controller measures and logs that.
+        # publish needs: docs/reliability.md); the controller measures and logs that.
         stalled = publish_stall_seconds(log, killed, trips[0])
         safe_after.append((trips[0] - killed, first_seen - killed, stalled))
         # published times are DDS source timestamps: what arrived, arrived with its real time
