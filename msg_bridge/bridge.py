@@ -23,6 +23,7 @@ requests, signing) is ``msg_bridge.link``, every message field and frame change 
 
 from dataclasses import dataclass
 import math
+import statistics
 import sys
 import time
 from typing import Optional
@@ -35,7 +36,8 @@ from flmpc_ros.ros.node_runner import run_node
 from flmpc_ros.ros.params import declare_schema
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
 from msg_bridge import encode
-from msg_bridge.link import LinkSettings, load_signing_key, MavlinkLink, RateMeter, StreamSpec
+from msg_bridge.link import (EchoRoundTrip, LinkSettings, load_signing_key, MavlinkLink,
+                             RateMeter, StreamSpec)
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float32
@@ -246,6 +248,10 @@ class MavlinkBridge(Node):
             'rejected_telemetry', 'thrust_clamped', 'not_sent_invalid', 'latency_published'),
             0)
         self.sent_meter = RateMeter(time.monotonic())
+        self.echo_round_trip = EchoRoundTrip()
+        self._echo_sends_attitude = encode.uses_attitude(self.settings['mask_mode'])
+        # the setpoint's age when each message left, over one diagnostics period
+        self._sent_ages = []
         self.streaming = False
         self.not_streaming_reason = 'starting'
         self._last_quaternion_at = -math.inf
@@ -330,8 +336,11 @@ class MavlinkBridge(Node):
             return
         message = self._setpoint_message()
         if message is not None and self.link.send(message):
+            now = time.monotonic()
             self.counts['sent'] += 1
             self.sent_meter.count('SET_ATTITUDE_TARGET')
+            self._sent_ages.append(self.setpoints.age(now))
+            self.echo_round_trip.sent(self._echoed_fields(message), now)
 
     def _stream_blocker(self) -> str:
         if not self.link.ready:
@@ -383,7 +392,14 @@ class MavlinkBridge(Node):
     def _on_highres_imu(self, msg) -> None:
         self._accel = Stamped(encode.acceleration_from_highres_imu(msg), time.monotonic())
 
+    def _echoed_fields(self, msg):
+        """Return the fields an echo is matched on: those the mask sends."""
+        if self._echo_sends_attitude:
+            return tuple(msg.q)
+        return msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate
+
     def _on_attitude_target_echo(self, msg) -> None:
+        self.echo_round_trip.echo(self._echoed_fields(msg), time.monotonic())
         echo = encode.echo_from_attitude_target(msg)
         if echo.orientation_xyzw is None:
             return
@@ -447,7 +463,9 @@ class MavlinkBridge(Node):
         if link.flight_mode not in OFFBOARD_MODES[autopilot]:
             modes = ' or '.join(OFFBOARD_MODES[autopilot])
             return DiagnosticStatus.WARN, f'streaming; mode {link.flight_mode}, not {modes}'
-        return DiagnosticStatus.OK, f'streaming in {link.flight_mode}'
+        if not link.armed:
+            return DiagnosticStatus.WARN, f'streaming in {link.flight_mode}; disarmed'
+        return DiagnosticStatus.OK, f'streaming in {link.flight_mode}, armed'
 
     def _diagnostic_values(self) -> dict:
         now = time.monotonic()
@@ -457,15 +475,30 @@ class MavlinkBridge(Node):
         requests = stats.pop('stream_requests')
         latency, source = self.link_latency(now)
         round_trip = link.latency.round_trip_s(now)
+        sent_ages, self._sent_ages = self._sent_ages, []
+        echo_round_trips = self.echo_round_trip.round_trips()
+        autopilot = self.settings['autopilot']
         values = {
             'connection': link.settings.connection,
             'connected': link.connected,
             'target': '' if link.target is None else '%d/%d' % link.target,
             'flight_mode': link.flight_mode,
+            'armed': 'unknown' if link.armed is None else link.armed,
+            'accepting_mode': link.flight_mode in OFFBOARD_MODES[autopilot],
+            'accepting_modes': ' '.join(OFFBOARD_MODES[autopilot]),
             'heartbeat_age_s': 'none' if age is None else f'{age:.3f}',
             'streaming': self.streaming,
             'not_streaming_reason': self.not_streaming_reason,
             'setpoint_age_s': f'{self.setpoints.age(now):.3f}',
+            'setpoint_age_at_send_s': f'{sent_ages[-1]:.4f}' if sent_ages else 'none',
+            'setpoint_age_at_send_max_s': f'{max(sent_ages):.4f}' if sent_ages else 'none',
+            'echo_round_trip_s': (f'{statistics.median(echo_round_trips):.4f}'
+                                  if echo_round_trips else 'none'),
+            'echo_round_trip_max_s': (f'{max(echo_round_trips):.4f}'
+                                      if echo_round_trips else 'none'),
+            'echo_matched': self.echo_round_trip.matched,
+            'echo_ambiguous': self.echo_round_trip.ambiguous,
+            'echo_unmatched': self.echo_round_trip.unmatched,
             'link_latency_s': f'{latency:.4f}',
             'link_latency_source': source,
             'link_round_trip_s': 'none' if round_trip is None else f'{round_trip:.4f}',

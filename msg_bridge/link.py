@@ -12,10 +12,12 @@ told otherwise) and does, for the bridge node:
   gimbal, a camera or an ADS-B receiver, and not MAV_AUTOPILOT_INVALID). Settings
   can fix either id; 0 means "adopt". The bridge's own system id is the target's
   unless ``source_system`` is set;
-- heartbeat tracking (age, flight mode, autopilot type) and a 1 Hz HEARTBEAT of its
+- heartbeat tracking (age, flight mode, armed state, autopilot type) and a 1 Hz HEARTBEAT of its
   own, as MAV_TYPE_ONBOARD_CONTROLLER / MAV_AUTOPILOT_INVALID;
 - message-interval requests (MAV_CMD_SET_MESSAGE_INTERVAL), sent one at a time so
   that each COMMAND_ACK answers a known request, retried until acknowledged;
+- the stream's round trip through the autopilot from its ATTITUDE_TARGET echo
+  (``EchoRoundTrip``), where the echo is requested;
 - TIMESYNC: requests every ``timesync_period_s``, whose answers give the link's round
   trip (``LinkLatencyEstimator``: the one-way latency is half the median of the last
   round trips); the autopilot's own requests are answered, as MAVROS does;
@@ -34,6 +36,8 @@ import hashlib
 import os
 from pathlib import Path
 import socket
+import statistics
+import struct
 import time
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
@@ -214,10 +218,7 @@ class LinkLatencyEstimator:
         """Return the median round trip (s), or None without a recent answer."""
         if self._last_reply is None or now - self._last_reply > self.max_age_s:
             return None
-        ordered = sorted(self._round_trips)
-        middle = len(ordered) // 2
-        return ordered[middle] if len(ordered) % 2 else 0.5 * (ordered[middle - 1]
-                                                               + ordered[middle])
+        return statistics.median(self._round_trips)
 
     def one_way_s(self, now: float) -> Optional[float]:
         """Return half the median round trip (s), or None without a recent answer."""
@@ -227,6 +228,72 @@ class LinkLatencyEstimator:
     @property
     def samples(self) -> int:
         return len(self._round_trips)
+
+
+def _float32(values) -> Tuple[float, ...]:
+    """Round the values as MAVLink carries them (float32): a sent field equals its echo."""
+    layout = '<%df' % len(values)
+    return struct.unpack(layout, struct.pack(layout, *values))
+
+
+class EchoRoundTrip:
+    """
+    The round trip of the stream through the autopilot, from its ATTITUDE_TARGET echo.
+
+    ``sent(key, now)`` remembers a SET_ATTITUDE_TARGET's commanded fields (the quaternion
+    when the mask sends the attitude, else the body rates); ``echo(key, now)`` takes an
+    ATTITUDE_TARGET's same fields and matches them to the latest message sent with equal
+    fields (within ``tolerance``, as an autopilot may re-normalize the quaternion). The
+    round trip is from that message's send to the echo's arrival, so it holds both link
+    directions and the wait for the autopilot's next echo (up to one echo period).
+
+    An echo is only timed when the matched message began a run of equal ones: for a
+    held setpoint, sent again and again, the echo cannot tell which copy it answers, and
+    timing it from the latest would understate the round trip (counted as ambiguous).
+    An echo that matches nothing sent in the last ``max_age_s`` (the autopilot shaped its
+    own target, as ArduPilot does, or the mask's fields are not echoed) is unmatched.
+    """
+
+    def __init__(self, window: int = TIMESYNC_WINDOW, max_age_s: float = 2.0,
+                 tolerance: float = 1e-5):
+        self.max_age_s = max_age_s
+        self.tolerance = tolerance
+        self._sent = deque(maxlen=1024)  # (send time, fields, begins a run of equal fields)
+        self._round_trips = deque(maxlen=window)
+        self.matched = self.ambiguous = self.unmatched = 0
+
+    def reset(self) -> None:
+        self._sent.clear()
+        self._round_trips.clear()
+
+    def _equal(self, a, b) -> bool:
+        return len(a) == len(b) and all(abs(x - y) <= self.tolerance for x, y in zip(a, b))
+
+    def sent(self, fields, now: float) -> None:
+        fields = _float32(fields)
+        begins_run = not self._sent or not self._equal(self._sent[-1][1], fields)
+        self._sent.append((now, fields, begins_run))
+
+    def echo(self, fields, now: float) -> Optional[float]:
+        """Take an echo's fields received at ``now``; return its round trip or None."""
+        while self._sent and now - self._sent[0][0] > self.max_age_s:
+            self._sent.popleft()
+        fields = _float32(fields)
+        for sent_at, sent_fields, begins_run in reversed(self._sent):
+            if self._equal(sent_fields, fields):
+                if not begins_run:
+                    self.ambiguous += 1
+                    return None
+                round_trip = now - sent_at
+                self._round_trips.append(round_trip)
+                self.matched += 1
+                return round_trip
+        self.unmatched += 1
+        return None
+
+    def round_trips(self) -> List[float]:
+        """Return the last ``window`` timed round trips (s), oldest first."""
+        return list(self._round_trips)
 
 
 class _TcpLink(mavutil.mavtcp):
@@ -313,6 +380,7 @@ class MavlinkLink:
             (self.settings.target_system, self.settings.target_component) if fixed else None)
         self.last_heartbeat: Optional[float] = None
         self.flight_mode = ''
+        self.armed: Optional[bool] = None
         self.autopilot_type: Optional[int] = None
         self.vehicle_type: Optional[int] = None
         self._connected_at = self._clock()
@@ -489,6 +557,7 @@ class MavlinkLink:
         self._backoff = 0.0
         self.autopilot_type = msg.autopilot
         self.vehicle_type = msg.type
+        self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         try:
             self.flight_mode = mavutil.mode_string_v10(msg)
         except Exception:  # noqa: BLE001 - unknown mode maps are not an error

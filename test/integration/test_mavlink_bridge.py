@@ -11,7 +11,7 @@ import math
 import socket
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from flmpc_ros.ros import frames, topics
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
 import numpy as np
@@ -21,6 +21,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float32
+from support.autopilot_peer import AutopilotPeer
 from support.mavlink_peer import MavlinkPeer, signing_timestamp
 from support.ros_helpers import read_log, ros_processes_fixture, RosClient  # noqa: F401
 
@@ -177,7 +178,81 @@ def test_udp_px4_fields_rate_heartbeat_requests_and_echo(ros_processes):
         assert int(last['sent']) > 100 and last['target'] == '1/1'
         assert last['stream_request.ATTITUDE_QUATERNION'] == 'accepted'
         assert float(last['heartbeat_age_s']) < 1.5
-        assert last['_message'] == 'streaming in OFFBOARD'
+        assert last['_message'] == 'streaming in OFFBOARD, armed'
+
+
+# ----- the link's diagnostics: mode, armed, setpoint age, echo round trip ----------------
+
+ECHO_LATENCY_S = 0.025   # the peer's one-way latency, each direction
+ECHO_RATE_HZ = 50.0      # ATTITUDE_TARGET requested at this rate
+
+
+def test_link_diagnostics_report_mode_armed_setpoint_age_and_echo_round_trip(ros_processes):
+    """
+    The bridge's /diagnostics against an autopilot with 25 ms of latency each way.
+
+    PX4 grants OFFBOARD after 1 s of stream: before that the report says the mode does not
+    accept the stream, after it says it does. A yaw setpoint that changes every 10 ms lets
+    each ATTITUDE_TARGET echo be matched to the message it answers: the echo round trip is
+    the two latencies plus the wait for the next echo (up to 1/50 s) and the bridge's
+    polling, and never less than the TIMESYNC round trip of the same link. The setpoint's
+    age when sent is under the stream's period plus the source's. The RC pilot's disarm
+    and switch to Position mode show in the next report, as a warning.
+    """
+    port = free_port()
+    with AutopilotPeer('px4', 'udp', port=port, rate_loop='ideal', latency_s=ECHO_LATENCY_S,
+                       jitter_s=0.0) as peer, RosClient(173) as ros:
+        proc = start_bridge(ros_processes, 173, f'udpin:{LOCALHOST}:{port}',
+                            target_echo_rate_hz=ECHO_RATE_HZ, timesync_rate_hz=10.0)
+        diagnostics = bridge_diagnostics(ros)
+        source = SetpointSource(ros)
+        yaw = [0.0]
+
+        def turn():  # a new attitude every 10 ms, so that every echo can be told apart
+            yaw[0] += 1e-3
+            source.q = (0.0, 0.0, math.sin(yaw[0] / 2.0), math.cos(yaw[0] / 2.0))
+
+        ros.node.create_timer(0.01, turn)
+        wait_streaming(ros, peer, proc)
+        assert ros.spin_until(lambda: any(d.get('flight_mode') == 'POSCTL' for d in diagnostics),
+                              5.0), f'no report before OFFBOARD; log:\n{read_log(proc)}'
+        refused = next(d for d in diagnostics if d.get('flight_mode') == 'POSCTL')
+        assert refused['accepting_mode'] == 'False' and refused['accepting_modes'] == 'OFFBOARD'
+        assert refused['_level'] == DiagnosticStatus.WARN
+
+        def settled(d):
+            return d.get('accepting_mode') == 'True' and d.get('echo_round_trip_s') != 'none' \
+                and d.get('link_round_trip_s') != 'none' and int(d['echo_matched']) >= 50
+        assert ros.spin_until(lambda: any(settled(d) for d in diagnostics), 10.0), \
+            f'no settled report: {diagnostics[-1:]}; log:\n{read_log(proc)}'
+        first = next(d for d in diagnostics if settled(d))
+        ros.spin_for(1.5)
+        last = diagnostics[-1]
+        assert settled(last) and last['_level'] == DiagnosticStatus.OK
+        assert last['_message'] == 'streaming in OFFBOARD, armed' and last['armed'] == 'True'
+        echo_rtt, timesync_rtt = float(last['echo_round_trip_s']), float(last['link_round_trip_s'])
+        assert 2 * ECHO_LATENCY_S <= timesync_rtt < 2 * ECHO_LATENCY_S + 0.03
+        assert timesync_rtt - 0.005 <= echo_rtt <= timesync_rtt + 1.0 / ECHO_RATE_HZ + 0.03
+        assert 2 * ECHO_LATENCY_S <= float(last['echo_round_trip_max_s']) < 0.3
+        # in OFFBOARD the echo is the setpoint the peer flies: few fail to match a sent one
+        # (before it, in POSCTL, the peer echoes its own level-hold target: unmatched)
+        matched, unmatched = (int(last[k]) - int(first[k])
+                              for k in ('echo_matched', 'echo_unmatched'))
+        assert matched >= 50 and unmatched <= 0.1 * matched
+        age, age_max = (float(last[k]) for k in ('setpoint_age_at_send_s',
+                                                 'setpoint_age_at_send_max_s'))
+        assert 0.0 <= age <= age_max <= SETPOINT_TIMEOUT_S  # older ones are never sent
+
+        peer.pilot(armed=False)
+        assert ros.spin_until(lambda: diagnostics[-1].get('armed') == 'False', 3.0)
+        disarmed = diagnostics[-1]
+        assert disarmed['_level'] == DiagnosticStatus.WARN and 'disarmed' in disarmed['_message']
+        peer.pilot(mode='POSCTL', armed=True)
+        assert ros.spin_until(lambda: diagnostics[-1].get('flight_mode') == 'POSCTL', 3.0)
+        report = diagnostics[-1]
+        assert report['accepting_mode'] == 'False' and report['armed'] == 'True'
+        assert report['_level'] == DiagnosticStatus.WARN
+        assert 'mode POSCTL, not OFFBOARD' in report['_message']
 
 
 def _xyzw(q):

@@ -22,8 +22,9 @@ The link, in both directions (``flmpc_ros.sim.autopilot.DelayLine``, ordered):
 What it does as the autopilot it plays (PX4: mavlink_receiver.cpp and Commander;
 ArduPilot Copter: GCS_Mavlink.cpp and mode_guided.cpp):
 
-- HEARTBEAT at 1 Hz: MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4 / ARDUPILOTMEGA, armed,
-  base mode and custom mode of the current flight mode (PX4: main mode << 16 |
+- HEARTBEAT at 1 Hz: MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4 / ARDUPILOTMEGA, armed
+  (MAV_MODE_FLAG_SAFETY_ARMED) unless ``pilot(armed=False)`` disarmed it, base mode and
+  custom mode of the current flight mode (PX4: main mode << 16 |
   sub mode << 24; ArduPilot: the mode number);
 - ATTITUDE_QUATERNION, ATTITUDE and HIGHRES_IMU at the telemetry rate, ATTITUDE_TARGET
   (the setpoint it is flying) when asked; MAV_CMD_SET_MESSAGE_INTERVAL answered with
@@ -33,7 +34,9 @@ ArduPilot Copter: GCS_Mavlink.cpp and mode_guided.cpp):
   request's ts1, as both autopilots do; PX4 also sends its own requests (1 Hz here);
 - MAV_CMD_DO_SET_MODE (param2: PX4 main mode / ArduPilot mode number) answered by
   COMMAND_ACK; with ``engage='auto'`` an operator asks for the offboard mode whenever
-  the autopilot is not in it (as MAVROS' offboard examples keep doing).
+  the autopilot is not in it (as MAVROS' offboard examples keep doing);
+  ``pilot(mode=..., armed=...)`` is the RC pilot: a mode switch or a disarm, announced
+  by a HEARTBEAT at once.
 
 SET_ATTITUDE_TARGET, PX4:
 
@@ -196,6 +199,7 @@ class AutopilotPeer:
         self.guided_mode = guided_mode
         self.physics_dt = 1.0 / physics_hz
         self.mode = START_MODE[autopilot]
+        self.armed = True
         self.mode_changes: List[Tuple[float, str]] = []
         self._on_event = on_event   # called with 'mode <MODE>' and 'flying' (see _announce)
         self._flying_announced = False
@@ -337,7 +341,9 @@ class AutopilotPeer:
 
     def heartbeat(self):
         """Encode this autopilot's HEARTBEAT in its current mode."""
-        armed = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        armed = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.armed:
+            armed |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         if self.autopilot == 'px4':
             # PX4's get_mavlink_mode_state(): offboard counts as auto + guided + stabilised
             flags = mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
@@ -456,6 +462,19 @@ class AutopilotPeer:
         if not self.in_offboard:
             self._hold_level()
         self._send(self.heartbeat(), now)  # PX4 and ArduPilot announce a new mode at once
+
+    def pilot(self, mode: Optional[str] = None, armed: Optional[bool] = None) -> None:
+        """Act as the RC pilot: switch to ``mode`` and/or arm or disarm, at once."""
+        with self._lock:
+            now = time.monotonic()
+            if mode is not None:
+                if mode not in (PX4_MODES if self.autopilot == 'px4' else ARDUPILOT_MODES):
+                    raise ValueError(f'{self.autopilot} has no mode {mode!r}')
+                self.engage = 'command'   # the operator no longer asks for offboard
+                self._set_mode(mode, now)
+            if armed is not None and armed != self.armed:
+                self.armed = armed
+                self._send(self.heartbeat(), now)
 
     def _announce(self, event: str) -> None:
         """Tell ``on_event`` of a mode change, and of the first setpoint flown in a mode."""

@@ -14,8 +14,9 @@ import time
 from flmpc_ros.core.config import read_parameter_file, Settings
 from msg_bridge import link as link_module
 from msg_bridge.link import (
-    is_autopilot_heartbeat, LinkLatencyEstimator, LinkSettings, load_signing_key, MavlinkLink,
-    StreamSpec)
+    EchoRoundTrip, is_autopilot_heartbeat, LinkLatencyEstimator, LinkSettings, load_signing_key,
+    MavlinkLink, StreamSpec)
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 import pytest
 
@@ -69,10 +70,13 @@ def _from(system, component, msg):
 
 
 def _heartbeat(system=1, component=1, mav_type=mavlink.MAV_TYPE_QUADROTOR,
-               autopilot=mavlink.MAV_AUTOPILOT_PX4, custom_mode=6 << 16):
+               autopilot=mavlink.MAV_AUTOPILOT_PX4, custom_mode=6 << 16, armed=False):
     mav = mavlink.MAVLink(None)
+    base_mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if armed:
+        base_mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     return _from(system, component, mav.heartbeat_encode(
-        mav_type, autopilot, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, 4))
+        mav_type, autopilot, base_mode, custom_mode, 4))
 
 
 def _attitude(system=1, component=1):
@@ -186,6 +190,55 @@ def test_no_timesync_when_off_and_bridge_falls_back():
 
 
 # ----- heartbeats and target adoption ------------------------------------------------------
+
+# ----- the stream's round trip from the ATTITUDE_TARGET echo -------------------------------
+
+def _through_float32(values):
+    return tuple(float(v) for v in np.asarray(values, dtype=np.float32))
+
+
+def test_echo_round_trip_times_the_message_it_answers():
+    echo = EchoRoundTrip(max_age_s=2.0)
+    sent = [(0.1 * k, (0.01 * k, -0.2, 0.3 + 1e-9 * k)) for k in range(10)]  # 10 Hz, all new
+    for at, rates in sent:
+        echo.sent(rates, at)
+    # the autopilot echoes message 6 (sent at 0.6 s) at 0.93 s: through float32 as on the wire
+    assert echo.echo(_through_float32(sent[6][1]), 0.93) == pytest.approx(0.33)
+    # a re-normalized quaternion still matches (within the tolerance), another does not
+    q = np.array([0.9, 0.1, -0.2, 0.3])
+    echo.sent(tuple(q), 1.0)
+    assert echo.echo(tuple(q / np.linalg.norm(q) * (1 + 2e-6)), 1.05) is None  # not equal
+    assert echo.unmatched == 1
+    echo.sent(tuple(q / np.linalg.norm(q)), 1.1)
+    assert echo.echo(_through_float32(q / np.linalg.norm(q)), 1.15) == pytest.approx(0.05)
+    assert echo.matched == 2 and echo.round_trips() == pytest.approx([0.33, 0.05])
+
+
+def test_echo_of_a_held_setpoint_is_not_timed_and_old_sends_are_forgotten():
+    echo = EchoRoundTrip(max_age_s=1.0)
+    for k in range(5):                      # the same setpoint, five times
+        echo.sent((0.0, 0.0, 0.5), 0.02 * k)
+    # which copy is answered cannot be told: timing it from the last would understate
+    assert echo.echo((0.0, 0.0, 0.5), 0.12) is None
+    assert echo.ambiguous == 1 and echo.matched == 0
+    echo.sent((0.1, 0.0, 0.5), 0.2)         # a new value begins a run: timed
+    assert echo.echo((0.1, 0.0, 0.5), 0.26) == pytest.approx(0.06)
+    # 1 s later the sends are forgotten: an echo of them is unmatched, never a huge round trip
+    assert echo.echo((0.1, 0.0, 0.5), 1.5) is None
+    assert echo.unmatched == 1
+    assert echo.echo((float('nan'),) * 3, 1.6) is None and echo.unmatched == 2
+
+
+def test_armed_state_from_the_heartbeat():
+    link, _, (conn,) = _make_link()
+    assert link.armed is None               # nothing heard yet
+    conn.inbox = [_heartbeat(armed=False)]
+    link.poll()
+    assert link.armed is False
+    conn.inbox = [_heartbeat(armed=True)]
+    link.poll()
+    assert link.armed is True and link.flight_mode == 'OFFBOARD'
+
 
 def test_autopilot_heartbeat_recognised():
     assert is_autopilot_heartbeat(_heartbeat())
