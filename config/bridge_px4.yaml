@@ -34,3 +34,4 @@
     fallback_link_latency_s: 0.01        # s, [0.0, 1.0]: one-way latency published while no TIMESYNC answer arrives
     frame_id: base_link                  # -, frame_id of autopilot/imu (body FLU)
     reliable_state: false                # -, reliable QoS on autopilot/imu; false: sensor-data QoS
+    managed: false                       # -, a lifecycle node: link opened on configure, stream and topics only while active

@@ -1,7 +1,7 @@
 # The controller node's own parameters; the control settings are config/flmpc.yaml.
 # `ros2 run flmpc_ros controller --ros-args --params-file config/flmpc.yaml
 # --params-file config/controller_node.yaml`. Every value is a ROS 2 parameter of the node,
-# changeable at run time; units and valid ranges are given per line, and
+# changeable at run time but `managed`; units and valid ranges are given per line, and
 # flmpc_ros/ros/controller_node.py NODE_SCHEMA validates every value. The node reads its
 # defaults from this file.
 # Precedence: every section of the shipped files is /**, and the launch files and
@@ -19,3 +19,4 @@
     actuation_delay_s: 0.0        # s, [0, 0.1]: extra delay after publishing until the torque acts
     estimator_reset: false        # -, set true to return the online model estimate (estimator: rls) to the nominal model
     statistics_window: 1000       # steps, [10, 1e6]: rolling step-time and latency statistics
+    managed: false                # -, a lifecycle node: unconfigured at start, publishes only while active (start-up only)

@@ -13,6 +13,12 @@ requests, signing) is ``msg_bridge.link``, every message field and frame change 
 - Out to the autopilot: SET_ATTITUDE_TARGET at ``rate_hz`` while the setpoints are
   fresher than ``setpoint_timeout``; nothing otherwise, so that the autopilot's own
   offboard-loss failsafe acts instead of a stale command being repeated.
+- ``managed: true`` makes it a lifecycle node (``flmpc_ros.ros.lifecycle``): configure
+  opens the link (heartbeats, stream requests, TIMESYNC, telemetry read but not
+  published); only while active are the stream sent and the topics published;
+  deactivate stops the stream at once, so that the autopilot's offboard-loss failsafe
+  acts; cleanup closes the link. ``managed: false`` (the default) starts active, with no
+  lifecycle services.
 - Out to ROS: ``autopilot/imu`` (sensor_msgs/Imu, REP 103) from ATTITUDE_QUATERNION
   (ATTITUDE when no quaternion arrives; specific force from HIGHRES_IMU when fresh),
   ``autopilot/attitude_target`` (the ATTITUDE_TARGET echo), ``autopilot/link_latency``
@@ -30,7 +36,7 @@ from typing import Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from flmpc_ros.core.config import config_dir, ParamSpec, read_parameter_file, Settings
-from flmpc_ros.ros import topics
+from flmpc_ros.ros import lifecycle, topics
 from flmpc_ros.ros.messages import quaternion_xyzw, vector_xyz
 from flmpc_ros.ros.node_runner import run_node
 from flmpc_ros.ros.params import declare_schema
@@ -38,6 +44,7 @@ from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
 from msg_bridge import encode
 from msg_bridge.link import (EchoRoundTrip, LinkSettings, load_signing_key, MavlinkLink,
                              RateMeter, StreamSpec)
+from rclpy.lifecycle import LifecycleNodeMixin
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float32
@@ -108,6 +115,9 @@ BRIDGE_SCHEMA = (
     ParamSpec('frame_id', 'str', '-', 'frame_id of the Imu messages (body FLU)'),
     ParamSpec('reliable_state', 'bool', '-',
               'reliable QoS on autopilot/imu (lockstep); false: sensor-data QoS'),
+    ParamSpec('managed', 'bool', '-',
+              'a lifecycle node: the link opens on configure, the stream and the topics run '
+              'only while active'),
 )
 
 
@@ -235,13 +245,15 @@ def _set_quaternion(target, xyzw) -> None:
     target.x, target.y, target.z, target.w = (float(v) for v in xyzw)
 
 
-class MavlinkBridge(Node):
+class MavlinkBridge(LifecycleNodeMixin, Node):
     """ROS 2 adapter around ``MavlinkLink``; see the module docstring."""
 
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
+        Node.__init__(self, NODE_NAME, **kwargs)
         self.settings = self._declare_parameters()
-        self.link = MavlinkLink(link_settings(self.settings))
+        self.managed = self.settings['managed']
+        self.active = not self.managed  # unmanaged: streams from the start, as always
+        self.link: Optional[MavlinkLink] = None  # opened on configure (unmanaged: now)
         self.setpoints = SetpointCache(self.settings)
         self.counts = dict.fromkeys((
             'sent', 'imu_published', 'echo_published', 'rejected_setpoints',
@@ -256,10 +268,65 @@ class MavlinkBridge(Node):
         self.not_streaming_reason = 'starting'
         self._last_quaternion_at = -math.inf
         self._accel: Optional[Stamped] = None
-        self._make_interfaces()
-        self.get_logger().info(
-            f"{self.settings['autopilot']} on {self.link.settings.connection}, "
-            f"{self.settings['mask_mode']} at {self.settings['rate_hz']:g} Hz")
+        self._entities = []  # what configure created: (destroy, entity)
+        summary = (f"{self.settings['autopilot']} on {link_settings(self.settings).connection}, "
+                   f"{self.settings['mask_mode']} at {self.settings['rate_hz']:g} Hz")
+        if self.managed:
+            lifecycle.make_managed(self)
+            self.get_logger().info(f'{summary}; managed: unconfigured until configured')
+        else:
+            self._configure()
+            self.get_logger().info(summary)
+
+    # ----- lifecycle (managed: true) ------------------------------------------------------
+
+    def on_configure(self, state):
+        """Open the link (heartbeats, stream requests, TIMESYNC) and create the topics."""
+        self._configure()
+        return super().on_configure(state)
+
+    def on_activate(self, state):
+        result = super().on_activate(state)  # the publishers first
+        if result == lifecycle.SUCCESS:
+            self.active = True
+            self.get_logger().info('activated: streaming while the setpoints are fresh')
+        return result
+
+    def on_deactivate(self, state):
+        """Stop the stream at once: the autopilot's own offboard-loss failsafe takes over."""
+        self._stop_stream()
+        self.get_logger().info('deactivated: stream stopped')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state):
+        self._tear_down()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state):
+        self._tear_down()
+        return super().on_shutdown(state)
+
+    def on_error(self, state):
+        """Close what a failed transition opened and go back to unconfigured."""
+        self.get_logger().error(f'lifecycle transition failed from {state.label}: '
+                                'back to unconfigured')
+        self._tear_down()
+        return lifecycle.SUCCESS
+
+    def _stop_stream(self) -> None:
+        self.active = False
+        self.streaming = False
+        self.not_streaming_reason = 'inactive (lifecycle)'
+
+    def _tear_down(self) -> None:
+        """Destroy what configure created and close the link."""
+        self._stop_stream()
+        for destroy, entity in reversed(self._entities):
+            destroy(entity)
+        self._entities = []
+        if self.link is not None:
+            self.link.close()
+        self.link = None
 
     # ----- set-up -------------------------------------------------------------------------
 
@@ -272,30 +339,52 @@ class MavlinkBridge(Node):
         values['autopilot'] = autopilot
         return Settings(BRIDGE_SCHEMA, values, check_bridge_settings)
 
-    def _make_interfaces(self) -> None:
+    def _configure(self) -> None:
+        """Open the link and create every publisher, subscription and timer."""
+        self.link = MavlinkLink(link_settings(self.settings))
+        # managed: lifecycle publishers, which drop everything while the node is inactive
+        if self.managed:
+            def publisher(*args):
+                return self._keep(self.destroy_lifecycle_publisher,
+                                  self.create_lifecycle_publisher(*args))
+        else:
+            publisher = self.create_publisher
+
+        def subscription(*args):
+            return self._keep(self.destroy_subscription, self.create_subscription(*args))
+
+        def timer(*args):
+            return self._keep(self.destroy_timer, self.create_timer(*args))
+
         reliable = self.settings['reliable_state']
-        self.imu_pub = self.create_publisher(
+        self.imu_pub = publisher(
             Imu, topics.AUTOPILOT_IMU, topics.qos(topics.AUTOPILOT_IMU, reliable_state=reliable))
-        self.echo_pub = self.create_publisher(
+        self.echo_pub = publisher(
             QuaternionStamped, topics.AUTOPILOT_TARGET_ECHO,
             topics.qos(topics.AUTOPILOT_TARGET_ECHO))
-        self.diagnostics_pub = self.create_publisher(
+        self.diagnostics_pub = publisher(
             DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
-        self.latency_pub = self.create_publisher(
+        self.latency_pub = publisher(
             Float32, topics.AUTOPILOT_LINK_LATENCY, topics.qos(topics.AUTOPILOT_LINK_LATENCY))
-        self.create_subscription(QuaternionStamped, topics.ATTITUDE_TARGET,
-                                 self._on_attitude_target, topics.qos(topics.ATTITUDE_TARGET))
-        self.create_subscription(Vector3Stamped, topics.RATE_TARGET,
-                                 self._on_rate_target, topics.qos(topics.RATE_TARGET))
+        subscription(QuaternionStamped, topics.ATTITUDE_TARGET, self._on_attitude_target,
+                     topics.qos(topics.ATTITUDE_TARGET))
+        subscription(Vector3Stamped, topics.RATE_TARGET, self._on_rate_target,
+                     topics.qos(topics.RATE_TARGET))
         if self.settings['thrust_source'] == 'topic':
-            self.create_subscription(Float32, topics.THRUST_COMMAND,
-                                     self._on_thrust, topics.qos(topics.THRUST_COMMAND))
-        self.create_timer(1.0 / self.settings['poll_rate_hz'], self._on_poll)
-        self.create_timer(1.0 / self.settings['rate_hz'], self._on_stream)
-        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+            subscription(Float32, topics.THRUST_COMMAND, self._on_thrust,
+                         topics.qos(topics.THRUST_COMMAND))
+        timer(1.0 / self.settings['poll_rate_hz'], self._on_poll)
+        timer(1.0 / self.settings['rate_hz'], self._on_stream)
+        timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         timesync_hz = self.settings['timesync_rate_hz']
-        self.create_timer(1.0 / timesync_hz if timesync_hz > 0.0 else LINK_LATENCY_PERIOD_S,
-                          self._publish_link_latency)
+        timer(1.0 / timesync_hz if timesync_hz > 0.0 else LINK_LATENCY_PERIOD_S,
+              self._publish_link_latency)
+
+    def _keep(self, destroy, entity):
+        """Remember ``entity`` for the tear-down of a managed node; return it."""
+        if self.managed:
+            self._entities.append((destroy, entity))
+        return entity
 
     # ----- setpoints from the controller --------------------------------------------------
 
@@ -343,6 +432,8 @@ class MavlinkBridge(Node):
             self.echo_round_trip.sent(self._echoed_fields(message), now)
 
     def _stream_blocker(self) -> str:
+        if not self.active:
+            return 'inactive (lifecycle)'
         if not self.link.ready:
             return 'no autopilot heartbeat'
         return self.setpoints.stale_reason(time.monotonic())
@@ -523,7 +614,8 @@ class MavlinkBridge(Node):
         self.diagnostics_pub.publish(report)
 
     def destroy_node(self):
-        self.link.close()
+        if self.link is not None:
+            self.link.close()
         return super().destroy_node()
 
 

@@ -29,6 +29,12 @@ Behaviour in brief:
   ``states_reused`` instead, or its age would pass for latency.
 - Malformed inputs are dropped and counted per reason; nothing non-finite is
   ever published.
+- ``managed: true`` makes it a lifecycle node (``flmpc_ros.ros.lifecycle``): it starts
+  unconfigured; configure builds the controller and warms it on a hover state; only
+  while active does it step and publish (lifecycle publishers drop the rest); activate
+  starts the loop afresh; deactivate sends zero torque and stops the loop at once; a
+  failed transition ends in unconfigured. ``managed: false`` (the default) starts active,
+  with no lifecycle services.
 - Parameter changes are validated as a whole set and applied without restart
   (the controller is rebuilt, subscriptions and timers recreated as needed).
   ROS's SetParameters service applies its parameters one at a time; change
@@ -51,13 +57,14 @@ from flmpc_ros.core.config import (
     ParamSpec, quadrotor_params, QUADROTOR_SCHEMA, Settings)
 from flmpc_ros.core.controllers import make_controller
 from flmpc_ros.core.delay import predict_state_through, torques_in_effect
-from flmpc_ros.ros import frames, topics, watchdog
+from flmpc_ros.ros import frames, lifecycle, topics, watchdog
 from flmpc_ros.ros.messages import NS_PER_S, quaternion_xyzw, receipt_ns, stamp_ns, vector_xyz
 from flmpc_ros.ros.node_runner import run_node, settle_garbage_collector
 from flmpc_ros.ros.params import constraint_text, declare_schema, schema_changes
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.lifecycle import LifecycleNodeMixin
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import Imu
@@ -66,6 +73,8 @@ from std_msgs.msg import Float32
 NODE_NAME = 'controller'
 LINK_LATENCY_MAX_S = 1.0  # a longer one-way latency is a wrong estimate, not a link
 COMMAND_HISTORY = 256  # torques kept for delay compensation (a 0.1 s window at 1 kHz fits)
+WARM_UP_STEPS = 20  # configure's steps on a hover state: solver set-up and compiled kernels
+WARM_UP_REFERENCE = (0.1, -0.1, 0.2)  # rad: a step the bounds act on, so every path runs
 
 NODE_SCHEMA = (
     ParamSpec('state_input', 'str', '-',
@@ -99,6 +108,9 @@ NODE_SCHEMA = (
     ParamSpec('statistics_window', 'int', 'steps',
               'steps in the rolling step-time and latency statistics; a change restarts them',
               10, 1000000),
+    ParamSpec('managed', 'bool', '-',
+              'a lifecycle node: start unconfigured, publish only while active (read at '
+              'start-up only)'),
 )
 NODE_DEFAULTS = load_node_defaults('controller_node.yaml', '/**/controller', NODE_SCHEMA)
 
@@ -197,11 +209,11 @@ def _rejection_kind(numbers) -> str:
     return 'non_finite' if not np.all(np.isfinite(numbers)) else 'bad_quaternion'
 
 
-class ControllerNode(Node):
+class ControllerNode(LifecycleNodeMixin, Node):
     """ROS 2 adapter for one ``AttitudeController``; see the module docstring."""
 
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
+        Node.__init__(self, NODE_NAME, **kwargs)
         controller_values = declare_schema(
             self, CONTROLLER_SCHEMA, load_controller_settings().raw())
         # the model the controller predicts: config/quadrotor.yaml's names, so that a
@@ -214,7 +226,9 @@ class ControllerNode(Node):
         self._node_settings = Settings(NODE_SCHEMA, node_values)
         self._quad = quadrotor_params(self._model_settings)
         self._commands = deque(maxlen=COMMAND_HISTORY)  # (node clock ns, torque FRD) sent
-        self._controller = self._build(self._settings)
+        self._managed = self._option('managed')
+        self._active = not self._managed  # unmanaged: active from the start, as always
+        self._controller = None  # built on configure (unmanaged: now)
         self._failures_before = 0  # solver failures of controllers replaced at runtime
         self._stats = StepStats(self._option('statistics_window'))
         self._problems_reported = self._stats.problems()
@@ -226,21 +240,120 @@ class ControllerNode(Node):
         self._reference_source = 'none'
         self._pending = None
         self._link_latency_s = None  # the bridge's measured one-way latency (flmpc_rate)
-        self._make_publishers()
-        self._state_subs, self._setpoint_sub = [], None
+        self._publishers = []
+        self._state_subs, self._setpoint_sub, self._latency_sub = [], None, None
         self._loop_timer = self._diagnostics_timer = None
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        summary = (f"{self._settings['controller_type']} at ts={self._settings['ts']} s, "
+                   f"state_input={self._option('state_input')}, "
+                   f"loop_mode={self._option('loop_mode')}")
+        if self._managed:
+            lifecycle.make_managed(self)
+            self.get_logger().info(f'{summary}; managed: unconfigured until configured')
+        else:
+            self._configure()
+            self.get_logger().info(summary)
+
+    # ----- lifecycle (managed: true) ------------------------------------------------------
+
+    def on_configure(self, state):
+        """Build and warm the controller, create the publishers, subscriptions, timers."""
+        self._configure()
+        self._warm_up()
+        return super().on_configure(state)
+
+    def on_activate(self, state):
+        """Start the loop afresh: the controller's memory is the warm-up's or older."""
+        result = super().on_activate(state)  # the publishers first
+        if result != lifecycle.SUCCESS:
+            return result
+        self._controller.reset()
+        self._commands.clear()
+        self._safe_since = None
+        self._active = True
+        for timer in (self._loop_timer, self._diagnostics_timer):
+            timer.reset()
+        self.get_logger().info('activated: control loop running')
+        return result
+
+    def on_deactivate(self, state):
+        """Stop the loop at once, the safe output (zero torque) the last thing sent."""
+        self._publish_safe('deactivated', self.get_clock().now().to_msg())
+        self._stop_loop()
+        self.get_logger().info('deactivated: zero torque sent, loop stopped')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state):
+        self._tear_down()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state):
+        if self._active:
+            self._publish_safe('shutdown', self.get_clock().now().to_msg())
+        self._tear_down()
+        return super().on_shutdown(state)
+
+    def on_error(self, state):
+        """Drop what a failed transition built and go back to unconfigured."""
+        self.get_logger().error(f'lifecycle transition failed from {state.label}: '
+                                'back to unconfigured')
+        self._tear_down()
+        return lifecycle.SUCCESS
+
+    def _stop_loop(self):
+        self._active = False
+        for timer in (self._loop_timer, self._diagnostics_timer):
+            if timer is not None:
+                timer.cancel()
+
+    def _tear_down(self):
+        """Destroy what configure built (the inverse of ``_configure``)."""
+        self._stop_loop()
+        for timer in (self._loop_timer, self._diagnostics_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self._loop_timer = self._diagnostics_timer = None
+        for subscription in [*self._state_subs, self._setpoint_sub, self._latency_sub]:
+            if subscription is not None:
+                self.destroy_subscription(subscription)
+        self._state_subs, self._setpoint_sub, self._latency_sub = [], None, None
+        for publisher in self._publishers:
+            self.destroy_lifecycle_publisher(publisher)
+        self._publishers = []
+        if self._controller is not None:
+            self._failures_before += self._controller.failures
+        self._controller = None
+        self._state, self._parts, self._fresh_parts = None, {}, set()
+
+    def _warm_up(self):
+        """Step the new controller on a hover state, so its first real step is not slow."""
+        times_ms = []
+        for _ in range(WARM_UP_STEPS):
+            started = time.perf_counter()
+            self._controller.step(np.zeros(6), np.asarray(WARM_UP_REFERENCE))
+            times_ms.append(1e3 * (time.perf_counter() - started))
+        self._controller.reset()
+        if hasattr(self._controller, 'reset_estimator'):
+            self._controller.reset_estimator()
+        self.get_logger().info(
+            f'configured: controller warmed in {WARM_UP_STEPS} steps '
+            f'(first {times_ms[0]:.2f} ms, last {times_ms[-1]:.3f} ms)')
+
+    # ----- set-up -------------------------------------------------------------------------
+
+    def _configure(self):
+        """Build the controller and every publisher, subscription and timer."""
+        self._controller = self._build(self._settings)
+        self._make_publishers()
         # Collect before subscribing (run_node's collection then finds next to nothing): a
         # full pass over start-up's ~10^5 objects takes tens of milliseconds, and states queued
         # meanwhile would reach the callbacks older than state_timeout_s, counted as rejected.
         settle_garbage_collector()
         self._wire(state=True, setpoint=True, loop=True, diagnostics=True)
-        self.create_subscription(Float32, topics.AUTOPILOT_LINK_LATENCY, self._on_link_latency,
-                                 topics.qos(topics.AUTOPILOT_LINK_LATENCY))
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.add_post_set_parameters_callback(self._after_set_parameters)
-        self.get_logger().info(
-            f"{self._settings['controller_type']} at ts={self._settings['ts']} s, "
-            f"state_input={self._option('state_input')}, loop_mode={self._option('loop_mode')}")
+        self._latency_sub = self.create_subscription(
+            Float32, topics.AUTOPILOT_LINK_LATENCY, self._on_link_latency,
+            topics.qos(topics.AUTOPILOT_LINK_LATENCY))
 
     # ----- set-up -------------------------------------------------------------------------
 
@@ -251,14 +364,19 @@ class ControllerNode(Node):
         return make_controller(settings['controller_type'], settings, quad or self._quad)
 
     def _make_publishers(self):
-        self._torque_pub = self.create_publisher(
+        # managed: lifecycle publishers, which drop everything while the node is inactive
+        create = self.create_lifecycle_publisher if self._managed else self.create_publisher
+        self._torque_pub = create(
             WrenchStamped, topics.TORQUE_COMMAND, topics.qos(topics.TORQUE_COMMAND))
-        self._attitude_pub = self.create_publisher(
+        self._attitude_pub = create(
             QuaternionStamped, topics.ATTITUDE_TARGET, topics.qos(topics.ATTITUDE_TARGET))
-        self._rate_pub = self.create_publisher(
+        self._rate_pub = create(
             Vector3Stamped, topics.RATE_TARGET, topics.qos(topics.RATE_TARGET))
-        self._diagnostics_pub = self.create_publisher(
+        self._diagnostics_pub = create(
             DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
+        if self._managed:
+            self._publishers = [self._torque_pub, self._attitude_pub, self._rate_pub,
+                                self._diagnostics_pub]
 
     def _wire(self, state=False, setpoint=False, loop=False, diagnostics=False):
         """(Re)create the subscriptions and timers whose parameters changed."""
@@ -273,11 +391,15 @@ class ControllerNode(Node):
                 self.destroy_timer(self._loop_timer)
             # per_state mode still needs the timer: it is the watchdog there
             self._loop_timer = self.create_timer(self._settings['ts'], self._on_tick)
+            if not self._active:  # managed and inactive: activate starts it
+                self._loop_timer.cancel()
         if diagnostics:
             if self._diagnostics_timer is not None:
                 self.destroy_timer(self._diagnostics_timer)
             self._diagnostics_timer = self.create_timer(
                 self._option('diagnostics_period_s'), self._publish_diagnostics)
+            if not self._active:
+                self._diagnostics_timer.cancel()
 
     def _subscribe_state(self):
         for subscription in self._state_subs:
@@ -396,7 +518,7 @@ class ControllerNode(Node):
         if self._reference is None:
             self._reference = np.array([0.0, 0.0, state.value[2]])
             self._reference_source = 'hold level at first yaw'
-        if complete and self._option('loop_mode') == 'per_state':
+        if complete and self._active and self._option('loop_mode') == 'per_state':
             self._step()
 
     def _on_setpoint_euler(self, msg: Vector3Stamped):
@@ -606,6 +728,9 @@ class ControllerNode(Node):
         node_changes = schema_changes(parameters, NODE_SCHEMA)
         if not controller_changes and not model_changes and not node_changes:
             return SetParametersResult(successful=True)
+        if node_changes.get('managed', self._managed) != self._managed:
+            return SetParametersResult(
+                successful=False, reason='managed is read at start-up: restart the node')
         try:
             settings = self._settings.updated(controller_changes)
             model_settings = self._model_settings.updated(model_changes)
@@ -631,12 +756,13 @@ class ControllerNode(Node):
         old, old_node = self._settings, self._node_settings
         self._settings, self._node_settings = settings, node_settings
         self._model_settings, self._quad = model_settings, quadrotor_params(model_settings)
-        if controller is not None:
+        configured = self._controller is not None  # managed and unconfigured: not yet
+        if controller is not None and configured:
             self._failures_before += self._controller.failures
             self._controller = controller
         if old_node['statistics_window'] != node_settings['statistics_window']:
             self._stats.restart_windows(node_settings['statistics_window'])
-        if any(p.name == 'estimator_reset' and p.value for p in parameters):
+        if configured and any(p.name == 'estimator_reset' and p.value for p in parameters):
             # every set to true resets, also when it already was true
             self._controller.reset_estimator()
             self.get_logger().info('online model estimate reset to the nominal model')
@@ -644,10 +770,11 @@ class ControllerNode(Node):
         def changed(*names):
             return any(old_node[n] != node_settings[n] for n in names)
 
-        self._wire(state=changed('state_input', 'reliable_state'),
-                   setpoint=changed('setpoint_input'),
-                   loop=old['ts'] != settings['ts'],
-                   diagnostics=changed('diagnostics_period_s'))
+        if configured:  # else configure wires them all from the new values
+            self._wire(state=changed('state_input', 'reliable_state'),
+                       setpoint=changed('setpoint_input'),
+                       loop=old['ts'] != settings['ts'],
+                       diagnostics=changed('diagnostics_period_s'))
         self.get_logger().info('parameters updated: ' + ', '.join(p.name for p in parameters))
 
     # ----- diagnostics --------------------------------------------------------------------

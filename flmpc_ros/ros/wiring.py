@@ -12,7 +12,11 @@ into something that runs:
   the nodes without ros2 launch.
 
 The two agree by construction, and ``test/unit/ros/test_wiring.py`` renders both and
-compares them.
+compares them. A managed spec (``managed``, the launch argument ``managed:=true``) is a
+lifecycle node: the launch files make it a ``launch_ros.actions.LifecycleNode``,
+configure it at start and activate it once configured (``autostart:=false`` leaves
+that to a lifecycle manager); its command line starts it unconfigured, for
+``ros2 lifecycle set`` or any other lifecycle client to bring up.
 
 Parameter precedence (docs/configuration.md). rcl merges a node's parameter files
 per node-name key and applies the keys in the order each *first appeared*, a later
@@ -60,6 +64,7 @@ class NodeSpec:
     remappings: Tuple[Tuple[str, str], ...] = ()
     prefix: Tuple[str, ...] = ()    # argv before the executable, e.g. chrt -f 50
     namespace: str = ''             # '' or '/a/b'
+    managed: bool = False           # a lifecycle node (its `managed` parameter is true)
 
     def with_overrides(self, extra: Mapping[str, Any]) -> 'NodeSpec':
         """Return this spec with ``extra`` overrides added (they win over the existing)."""
@@ -76,6 +81,14 @@ class LaunchArgument:
     choices: Optional[Tuple[str, ...]] = None
 
 
+MANAGED_ARGUMENTS = (
+    LaunchArgument('managed', 'false',
+                   'true: the controller (and the bridge) are lifecycle nodes that start '
+                   'unconfigured and publish only while active'),
+    LaunchArgument('autostart', 'true',
+                   'with managed: configure each managed node at start and activate it once '
+                   'configured; false: leave them to a lifecycle manager'),
+)
 CLOSED_LOOP_ARGUMENTS = (
     LaunchArgument('scenario', 'case2',
                    'shipped scenario name (case1, case2, case3, ...) or a scenario file'),
@@ -87,6 +100,7 @@ CLOSED_LOOP_ARGUMENTS = (
     LaunchArgument('controller_fifo_priority', '0',
                    'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an '
                    'rtprio limit); 0: the normal scheduler'),
+    *MANAGED_ARGUMENTS,
 )
 SITL_ARGUMENTS = (
     LaunchArgument('autopilot', 'px4', 'which autopilot runs', AUTOPILOTS),
@@ -107,6 +121,7 @@ SITL_ARGUMENTS = (
     LaunchArgument('controller_fifo_priority', '0',
                    'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an '
                    'rtprio limit); 0: the normal scheduler'),
+    *MANAGED_ARGUMENTS,
 )
 
 
@@ -130,14 +145,14 @@ def fifo_prefix(priority) -> Tuple[str, ...]:
 
 def closed_loop(scenario='case2', controller='flmpc', lockstep=False, namespace='',
                 controller_fifo_priority=0, recorder=False,
-                stop_at_end=False) -> Tuple[NodeSpec, ...]:
+                stop_at_end=False, managed=False) -> Tuple[NodeSpec, ...]:
     """
     Return sim_node, controller and reference of the simulated closed loop.
 
     ``recorder``: one more process (flmpc-closed-loop's) subscribes to the state and
     the setpoint, so the start gates wait for one more reader. ``stop_at_end``: sim_node
     exits at the scenario's end. These two are the only ways the main job's loop
-    differs from the launch file's.
+    differs from the launch file's. ``managed``: the controller is a lifecycle node.
     """
     from flmpc_ros.sim.scenario import load_scenario, resolve_scenario
     if controller not in TORQUE_CONTROLLER_NAMES:
@@ -167,8 +182,9 @@ def closed_loop(scenario='case2', controller='flmpc', lockstep=False, namespace=
                  MappingProxyType({
                      'controller_type': controller, 'use_sim_time': lockstep,
                      'loop_mode': 'per_state' if lockstep else 'timer',
-                     'reliable_state': lockstep}),
-                 prefix=fifo_prefix(controller_fifo_priority), **common),
+                     'reliable_state': lockstep, **_managed_override(managed)}),
+                 prefix=fifo_prefix(controller_fifo_priority), managed=bool(managed),
+                 **common),
         NodeSpec('reference', 'reference', ('reference.yaml',), MappingProxyType({
             'scenario': str(path), 'use_sim_time': lockstep,
             # hold the first setpoint until its readers hear it: the controller, sim_node
@@ -177,23 +193,30 @@ def closed_loop(scenario='case2', controller='flmpc', lockstep=False, namespace=
     )
 
 
+def _managed_override(managed) -> Dict[str, bool]:
+    """Return a managed node's override (none for an unmanaged one: the files say false)."""
+    return {'managed': True} if managed else {}
+
+
 def mavlink_bridge(autopilot='px4', connection='', mask_mode='attitude_rates',
-                   namespace='') -> NodeSpec:
+                   namespace='', managed=False) -> NodeSpec:
     """Return the MAVLink bridge for ``autopilot`` (its config/bridge_<autopilot>.yaml)."""
     if autopilot not in AUTOPILOTS:
         raise ValueError(f'autopilot must be one of {", ".join(AUTOPILOTS)}, got {autopilot!r}')
     if mask_mode not in MASK_MODES:
         raise ValueError(f'mask_mode must be one of {", ".join(MASK_MODES)}, got {mask_mode!r}')
-    overrides = {'autopilot': autopilot, 'mask_mode': mask_mode}
+    overrides = {'autopilot': autopilot, 'mask_mode': mask_mode, **_managed_override(managed)}
     if connection:
         overrides['connection'] = connection
     return NodeSpec('mavlink_bridge', 'mavlink_bridge', (f'bridge_{autopilot}.yaml',),
-                    MappingProxyType(overrides), namespace=normalize_namespace(namespace))
+                    MappingProxyType(overrides), namespace=normalize_namespace(namespace),
+                    managed=bool(managed))
 
 
 def sitl(autopilot='px4', connection='', mask_mode='attitude_rates',
          controller_params='flmpc.yaml', loop_mode='per_state', namespace='',
-         controller_fifo_priority=0, controller=AUTOPILOT_CONTROLLER) -> Tuple[NodeSpec, ...]:
+         controller_fifo_priority=0, controller=AUTOPILOT_CONTROLLER,
+         managed=False) -> Tuple[NodeSpec, ...]:
     """
     Return the controller and the MAVLink bridge that fly a PX4 or ArduPilot.
 
@@ -201,7 +224,7 @@ def sitl(autopilot='px4', connection='', mask_mode='attitude_rates',
     autopilot presents and compensates the state's age and the link's delay itself; a
     torque-level controller (flmpc, ...) sends its next-step targets, with the node's
     torque-model delay compensation off, since the autopilot, not a torque, drives the
-    vehicle.
+    vehicle. ``managed``: both are lifecycle nodes.
     """
     if loop_mode not in LOOP_MODES:
         raise ValueError(f'loop_mode must be one of {", ".join(LOOP_MODES)}, got {loop_mode!r}')
@@ -216,11 +239,13 @@ def sitl(autopilot='px4', connection='', mask_mode='attitude_rates',
                           'loop_mode': loop_mode,
                           'delay_compensation': controller == AUTOPILOT_CONTROLLER,
                           **({'rate_margin': AUTOPILOT_RATE_MARGIN}
-                             if controller == AUTOPILOT_CONTROLLER else {})}),
+                             if controller == AUTOPILOT_CONTROLLER else {}),
+                          **_managed_override(managed)}),
         # the controller closes its loop on the autopilot's attitude
         remappings=((topics.STATE_IMU, topics.AUTOPILOT_IMU),),
-        prefix=fifo_prefix(controller_fifo_priority), namespace=namespace)
-    return controller, mavlink_bridge(autopilot, connection, mask_mode, namespace)
+        prefix=fifo_prefix(controller_fifo_priority), namespace=namespace,
+        managed=bool(managed))
+    return controller, mavlink_bridge(autopilot, connection, mask_mode, namespace, managed)
 
 
 def updated(specs: Sequence[NodeSpec], overrides: Mapping[str, Mapping[str, Any]]):
@@ -250,7 +275,8 @@ def closed_loop_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...
     """Return the closed loop from the text of ``CLOSED_LOOP_ARGUMENTS``, as launch gives it."""
     return closed_loop(scenario=values['scenario'], controller=values['controller'],
                        lockstep=flag(values['lockstep']), namespace=values['namespace'],
-                       controller_fifo_priority=int(values['controller_fifo_priority']))
+                       controller_fifo_priority=int(values['controller_fifo_priority']),
+                       managed=flag(values['managed']))
 
 
 def sitl_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...]:
@@ -259,7 +285,7 @@ def sitl_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...]:
                 mask_mode=values['mask_mode'], controller_params=values['controller_params'],
                 loop_mode=values['loop_mode'], namespace=values['namespace'],
                 controller_fifo_priority=int(values['controller_fifo_priority']),
-                controller=values['controller'])
+                controller=values['controller'], managed=flag(values['managed']))
 
 
 # ----- renderings -------------------------------------------------------------------------

@@ -15,6 +15,14 @@ from launch_ros 0.26 (Jazzy) and rcl's documented behaviour, independently of
   ``-r __ns:=``, one ``--params-file`` per parameters entry in order (a dict written to
   a temporary file as ``{'/**': {'ros__parameters': dict}}``, its string values read
   back as YAML as launch_ros's substitution evaluation does), then ``-r from:=to``;
+- a managed node: ``launch_ros.actions.LifecycleNode`` (a ``Node`` that must be given
+  ``name`` and ``namespace``), ``launch.actions.EmitEvent`` of a
+  ``launch_ros.events.lifecycle.ChangeState`` (matched with ``launch.events.matches_action``)
+  and ``RegisterEventHandler`` of a ``launch_ros.event_handlers.OnStateTransition``.
+  ``run_launch_actions`` returns what the launch file's OpaqueFunction gave, and
+  ``LifecycleFlow`` plays launch's part in the transitions: the requests emitted at start,
+  then those a handler emits when a node's transition event matches its start and goal
+  states (the caller performs each request on the real node and reports the outcome);
 - ``effective_parameters(command)`` applies rcl's rule to a command line's parameter
   files: the files are merged per node-name key, keys apply in the order each first
   appeared, later keys override earlier ones; ``-p`` always wins.
@@ -103,6 +111,88 @@ class Node(_Entity):
         return command
 
 
+class LifecycleNode(Node):
+    """launch_ros.actions.LifecycleNode: a Node whose name and namespace are required."""
+
+    def __init__(self, *, name, namespace, **kwargs):
+        super().__init__(name=name, namespace=namespace, **kwargs)
+
+
+class EmitEvent(_Entity):
+    """launch.actions.EmitEvent: emits ``event`` when executed."""
+
+    def __init__(self, *, event):
+        super().__init__(event=event)
+        self.event = event
+
+
+class RegisterEventHandler(_Entity):
+    """launch.actions.RegisterEventHandler."""
+
+    def __init__(self, event_handler):
+        super().__init__(event_handler=event_handler)
+        self.event_handler = event_handler
+
+
+def matches_action(action):
+    """launch.events.matches_action: a matcher true for that very action."""
+    return lambda candidate: candidate is action
+
+
+class ChangeState(_Entity):
+    """launch_ros.events.lifecycle.ChangeState: a transition for the matched lifecycle node."""
+
+    def __init__(self, *, lifecycle_node_matcher, transition_id):
+        super().__init__(lifecycle_node_matcher=lifecycle_node_matcher,
+                         transition_id=transition_id)
+        self.matcher, self.transition_id = lifecycle_node_matcher, transition_id
+
+
+class OnStateTransition(_Entity):
+    """launch_ros.event_handlers.OnStateTransition: entities for a matching transition event."""
+
+    def __init__(self, *, target_lifecycle_node=None, transition=None, start_state=None,
+                 goal_state=None, entities=None):
+        super().__init__(target_lifecycle_node=target_lifecycle_node, transition=transition,
+                         start_state=start_state, goal_state=goal_state, entities=entities)
+        self.target, self.transition = target_lifecycle_node, transition
+        self.start_state, self.goal_state = start_state, goal_state
+        self.entities = list(entities or [])
+
+    def matches(self, node, start_label: str, goal_label: str) -> bool:
+        # every given criterion must hold (launch_ros compares the TransitionEvent's labels)
+        return ((self.target is None or self.target is node)
+                and (self.start_state is None or self.start_state == start_label)
+                and (self.goal_state is None or self.goal_state == goal_label))
+
+
+class LifecycleFlow:
+    """The transition requests a launch description makes, as launch would make them."""
+
+    def __init__(self, actions):
+        self.nodes = [a for a in actions if isinstance(a, LifecycleNode)]
+        self.handlers = [a.event_handler for a in actions if isinstance(a, RegisterEventHandler)
+                         and isinstance(a.event_handler, OnStateTransition)]
+        self._emitted = [a.event for a in actions if isinstance(a, EmitEvent)]
+
+    def _requests(self, events):
+        return [(node.kwargs['name'], event.transition_id)
+                for event in events if isinstance(event, ChangeState)
+                for node in self.nodes if event.matcher(node)]
+
+    def initial_requests(self):
+        """Return the (node name, transition id) requests emitted at launch."""
+        return self._requests(self._emitted)
+
+    def after_transition(self, node_name: str, start_label: str, goal_label: str):
+        """Return the requests the handlers emit for ``node_name``'s transition event."""
+        node = next(n for n in self.nodes if n.kwargs['name'] == node_name)
+        events = [entity.event for handler in self.handlers
+                  if handler.matches(node, start_label, goal_label)
+                  for entity in handler.entities if isinstance(entity, EmitEvent)]
+        return self._requests(events)
+
+
 def _evaluated(value):
     # launch_ros turns a str into substitutions and, once performed, reads the text as
     # YAML, keeping the result if it is a scalar (evaluate_parameters)
@@ -126,10 +216,15 @@ def install_fake_launch(monkeypatch, share_dir: Path):
     modules = {
         'launch': {'LaunchDescription': LaunchDescription},
         'launch.actions': {'DeclareLaunchArgument': DeclareLaunchArgument,
-                           'OpaqueFunction': OpaqueFunction},
+                           'OpaqueFunction': OpaqueFunction, 'EmitEvent': EmitEvent,
+                           'RegisterEventHandler': RegisterEventHandler},
+        'launch.events': {'matches_action': matches_action},
         'launch.substitutions': {'LaunchConfiguration': LaunchConfiguration},
         'launch_ros': {},
-        'launch_ros.actions': {'Node': Node},
+        'launch_ros.actions': {'Node': Node, 'LifecycleNode': LifecycleNode},
+        'launch_ros.event_handlers': {'OnStateTransition': OnStateTransition},
+        'launch_ros.events': {},
+        'launch_ros.events.lifecycle': {'ChangeState': ChangeState},
         'ament_index_python': {},
         'ament_index_python.packages': {
             'get_package_share_directory': lambda package: str(share_dir)},
@@ -144,6 +239,12 @@ def install_fake_launch(monkeypatch, share_dir: Path):
 
 def run_launch_file(path: Path, arguments, lib_dir: Path, files_dir: Path):
     """Evaluate a launch file as ``ros2 launch path name:=value ...``; return the commands."""
+    return [action.command(lib_dir, files_dir) for action in run_launch_actions(path, arguments)
+            if isinstance(action, Node)]
+
+
+def run_launch_actions(path: Path, arguments):
+    """Evaluate a launch file as ``ros2 launch path name:=value ...``; return its actions."""
     spec = importlib.util.spec_from_file_location(f'launch_file_{Path(path).stem}', path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -160,11 +261,11 @@ def run_launch_file(path: Path, arguments, lib_dir: Path, files_dir: Path):
             raise ValueError(f'{name}:={value} is not one of {choices}')
         values[name] = value
     context = LaunchContext(values)
-    nodes = []
+    actions = []
     for entity in description.entities:
         if isinstance(entity, OpaqueFunction):
-            nodes += entity.function(context)
-    return [node.command(lib_dir, files_dir) for node in nodes]
+            actions += entity.function(context)
+    return actions
 
 
 def _flatten(tree, prefix=''):

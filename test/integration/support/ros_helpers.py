@@ -52,6 +52,7 @@ from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Seque
 
 from flmpc_ros.ros import processes
 from flmpc_ros.ros.node_runner import call_until_answered
+from lifecycle_msgs.srv import ChangeState, GetState
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 import rclpy
@@ -122,6 +123,7 @@ class RosClient:
         self.node = None
         self.executor = None
         self._parameter_clients = {}
+        self._lifecycle_clients = {}
 
     def __enter__(self) -> 'RosClient':
         # rcl reads the discovery range from the environment at init
@@ -274,6 +276,45 @@ class RosClient:
             # array parameters arrive as array.array
             values[name] = list(value) if isinstance(value, (array.array, list, tuple)) else value
         return values
+
+    # ----- lifecycle ----------------------------------------------------------------------
+
+    def _lifecycle_client(self, node_name: str, service: str, srv_type, timeout: float):
+        key = (node_name, service)
+        client = self._lifecycle_clients.get(key)
+        if client is None:
+            client = self.node.create_client(srv_type, f'{node_name}/{service}')
+            self._lifecycle_clients[key] = client
+        if not self.spin_until(client.service_is_ready, timeout):
+            raise TimeoutError(f'{node_name}/{service} not available')
+        return client
+
+    def lifecycle_state(self, node_name: str, timeout: float = 5.0) -> str:
+        """Call ``<node_name>/get_state``; return the state's label."""
+        client = self._lifecycle_client(node_name, 'get_state', GetState, timeout)
+        response = self._call(lambda: client.call_async(GetState.Request()), timeout,
+                              'get_state')
+        return response.current_state.label
+
+    def change_state(self, node_name: str, transition, timeout: float = 5.0):
+        """
+        Call ``<node_name>/change_state`` once; return (success, time of the answer).
+
+        ``transition`` is a Transition id or label. A transition is not idempotent, so it
+        is sent once; the state is read first (an idempotent call, re-sent until
+        answered), which also lets the node's services discover this client.
+        """
+        self.lifecycle_state(node_name, timeout)
+        client = self._lifecycle_client(node_name, 'change_state', ChangeState, timeout)
+        request = ChangeState.Request()
+        if isinstance(transition, str):
+            request.transition.label = transition
+        else:
+            request.transition.id = int(transition)
+        future = client.call_async(request)
+        if not self.spin_until(future.done, timeout):
+            raise TimeoutError(f'{node_name}/change_state {transition!r}: no answer')
+        return future.result().success, time.monotonic()
 
 
 def publish_rate(published: Sequence, since: float, until: float) -> float:

@@ -7,13 +7,14 @@ not on PyPI). Each launch configuration is evaluated from the launch file itself
 rendered as launch_ros would, then compared with the command line flmpc-closed-loop
 and the benchmarks start (``wiring.command_lines``): equal, but for the stated
 differences of the main job (its recorder is one more reader; its plant stops at the
-scenario's end).
+scenario's end) and of a managed node (a LifecycleNode always names its namespace).
 """
 
 from pathlib import Path
 
 from flmpc_ros.core.config import config_dir, read_parameter_file
 from flmpc_ros.ros import topics, wiring
+from lifecycle_msgs.msg import Transition
 import pytest
 from support import launch_emulation
 from support.launch_emulation import effective_parameters
@@ -26,12 +27,14 @@ CLOSED_LOOP_CASES = [
     {}, {'lockstep': 'true'}, {'namespace': '/uav1'}, {'lockstep': 'true', 'namespace': 'uav2'},
     {'controller': 'lmpc'}, {'controller': 'ampc', 'lockstep': 'true'},
     {'controller': 'cascaded'}, {'scenario': 'case3', 'controller_fifo_priority': '50'},
+    {'managed': 'true'}, {'managed': 'true', 'lockstep': 'true', 'namespace': '/uav4'},
 ]
 SITL_CASES = [
     {'autopilot': autopilot, 'mask_mode': mask}
     for autopilot in wiring.AUTOPILOTS for mask in wiring.MASK_MODES
 ] + [{'connection': 'udpin:127.0.0.1:14999', 'loop_mode': 'timer', 'namespace': '/uav3'},
-     {'controller_params': str(ROOT / 'config' / 'flmpc.yaml')}]
+     {'controller_params': str(ROOT / 'config' / 'flmpc.yaml')},
+     {'managed': 'true'}, {'managed': 'true', 'autostart': 'false', 'autopilot': 'ardupilot'}]
 
 
 @pytest.fixture(name='launch')
@@ -56,6 +59,10 @@ def _without_files(command):
     for i, word in enumerate(command):
         if i and command[i - 1] == '--params-file':
             out.append(yaml.safe_load(Path(word).read_text()))
+        elif word == '__ns:=/' and command[i - 1] == '-r':
+            # the one stated difference of a managed node: a LifecycleNode must be given a
+            # namespace, and '' renders as the root, where an unnamespaced node is anyway
+            out.pop()
         else:
             out.append(word)
     return out
@@ -82,7 +89,8 @@ def test_closed_loop_launch_equals_the_cli_but_for_the_recorder(launch, tmp_path
     lockstep = wiring.flag(values['lockstep'])
     main_job = {spec.name: spec for spec in wiring.closed_loop(
         values['scenario'], values['controller'], lockstep, values['namespace'],
-        int(values['controller_fifo_priority']), recorder=True, stop_at_end=True)}
+        int(values['controller_fifo_priority']), recorder=True, stop_at_end=True,
+        managed=wiring.flag(values['managed']))}
     for name, command in from_launch.items():
         spec = main_job[name]
         launched = effective_parameters(command)
@@ -127,6 +135,49 @@ def test_every_override_takes_effect_under_rcl_precedence(launch, arguments):
     controller = effective_parameters(commands['controller'])
     assert controller['loop_mode'] == ('per_state' if lockstep else 'timer')
     assert controller['reliable_state'] is lockstep
+
+
+@pytest.mark.parametrize('file_name, arguments, managed', [
+    ('closed_loop.launch.py', {}, set()),
+    ('closed_loop.launch.py', {'managed': 'true'}, {'controller'}),
+    ('sitl.launch.py', {}, set()),
+    ('sitl.launch.py', {'managed': 'true'}, {'controller', 'mavlink_bridge'}),
+    ('sitl.launch.py', {'managed': 'true', 'autostart': 'false'},
+     {'controller', 'mavlink_bridge'}),
+], ids=str)
+def test_managed_nodes_are_lifecycle_nodes_configured_then_activated(
+        monkeypatch, file_name, arguments, managed):
+    """managed:=true: LifecycleNodes with managed true, configured at start, activated once."""
+    launch_emulation.install_fake_launch(monkeypatch, ROOT)
+    actions = launch_emulation.run_launch_actions(ROOT / 'launch' / file_name, arguments)
+    lifecycle_nodes = {a.kwargs['name'] for a in actions
+                       if isinstance(a, launch_emulation.LifecycleNode)}
+    assert lifecycle_nodes == managed
+    for node in (a for a in actions if isinstance(a, launch_emulation.Node)):
+        values = effective_parameters_of(node)
+        assert values.get('managed', False) is (node.kwargs['name'] in managed)
+    flow = launch_emulation.LifecycleFlow(actions)
+    if wiring.flag(arguments.get('autostart', 'true')):
+        assert sorted(flow.initial_requests()) == sorted(
+            (name, Transition.TRANSITION_CONFIGURE) for name in managed)
+    else:
+        assert flow.initial_requests() == []
+    for name in managed:
+        activates = flow.after_transition(name, 'configuring', 'inactive')
+        assert activates == ([(name, Transition.TRANSITION_ACTIVATE)]
+                             if wiring.flag(arguments.get('autostart', 'true')) else [])
+        # a deactivate (active -> inactive) is not undone by the launch
+        assert flow.after_transition(name, 'deactivating', 'inactive') == []
+
+
+def effective_parameters_of(node) -> dict:
+    """Return the values a launch Node's parameter files and dicts give (later ones win)."""
+    values = {}
+    for entry in node.kwargs['parameters']:
+        document = entry if isinstance(entry, dict) else \
+            yaml.safe_load(Path(entry).read_text())['/**']['ros__parameters']
+        values.update({k: wiring.launch_parameter_value(v) for k, v in document.items()})
+    return values
 
 
 def test_the_old_ordering_loses_the_launch_override(tmp_path):

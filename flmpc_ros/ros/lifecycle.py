@@ -1,0 +1,51 @@
+"""
+Lifecycle (managed) nodes: what the controller and the bridge share when ``managed`` is true.
+
+rclpy's ``LifecycleNodeMixin`` can be initialised on a node that is already built, so a
+node reads its ``managed`` parameter first and becomes a lifecycle node only when asked.
+With ``managed`` false it has no lifecycle services and starts as it always did.
+
+rclpy 7.1.6 does not answer a transition that is invalid in the current state: its state
+machine raises inside the ChangeState service (ros2/rclpy#1209, fixed after this wheel),
+so the caller waits forever. ``make_managed`` puts a check in front of that service: such
+a request is refused (``success`` false), logged and counted, and the node stays where it
+is.
+"""
+
+from typing import Tuple
+
+from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
+
+SUCCESS = TransitionCallbackReturn.SUCCESS
+UNCONFIGURED, INACTIVE, ACTIVE = 'unconfigured', 'inactive', 'active'
+
+
+def make_managed(node) -> None:
+    """Give ``node`` (a Node subclass of LifecycleNodeMixin) its lifecycle state machine."""
+    LifecycleNodeMixin.__init__(node)
+    node.refused_transitions = 0
+    service = node._service_change_state  # the mixin's own service: see the module docstring
+    take = service.callback
+
+    def change_state(request, response):
+        transition = request.transition
+        available = node._state_machine.available_transitions
+        ids = {description[0] for description in available}
+        labels = {description[1] for description in available}
+        if (transition.label and transition.label not in labels) or \
+                (not transition.label and transition.id not in ids):
+            node.refused_transitions += 1
+            what = transition.label or f'id {transition.id}'
+            node.get_logger().warning(
+                f'refused transition {what} in state {current_state(node)[1]}: '
+                f"valid here: {', '.join(sorted(labels)) or 'none'}")
+            response.success = False
+            return response
+        return take(request, response)
+
+    service.callback = change_state
+
+
+def current_state(node) -> Tuple[int, str]:
+    """Return the (id, label) of a managed node's lifecycle state."""
+    return tuple(node._state_machine.current_state)
