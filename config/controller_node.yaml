@@ -19,4 +19,7 @@
     actuation_delay_s: 0.0        # s, [0, 0.1]: extra delay after publishing until the torque acts
     estimator_reset: false        # -, set true to return the online model estimate (estimator: rls) to the nominal model
     statistics_window: 1000       # steps, [10, 1e6]: rolling step-time and latency statistics
+    mavros_output: none           # -, none | attitude | rates | attitude_rates: mavros_msgs/AttitudeTarget on mavros/attitude_target
+    mavros_thrust_source: parameter  # -, parameter | topic: mavros_hover_thrust, or command/thrust (normalized)
+    mavros_hover_thrust: 0.5      # -, [0, 1]: AttitudeTarget's normalized thrust from the parameter
     managed: false                # -, a lifecycle node: unconfigured at start, publishes only while active (start-up only)

@@ -108,6 +108,17 @@ NODE_SCHEMA = (
     ParamSpec('statistics_window', 'int', 'steps',
               'steps in the rolling step-time and latency statistics; a change restarts them',
               10, 1000000),
+    ParamSpec('mavros_output', 'str', '-',
+              'also publish the next-step targets as mavros_msgs/AttitudeTarget on '
+              'mavros/attitude_target (remap to /mavros/setpoint_raw/attitude) with these '
+              'fields; none: not', choices=('none', 'attitude', 'rates', 'attitude_rates')),
+    ParamSpec('mavros_thrust_source', 'str', '-',
+              "AttitudeTarget's thrust: parameter (mavros_hover_thrust) or topic "
+              '(command/thrust, normalized; older than state_timeout_s: nothing is sent)',
+              choices=('parameter', 'topic')),
+    ParamSpec('mavros_hover_thrust', 'float', '-',
+              'normalized thrust of AttitudeTarget when mavros_thrust_source is parameter',
+              0.0, 1.0),
     ParamSpec('managed', 'bool', '-',
               'a lifecycle node: start unconfigured, publish only while active (read at '
               'start-up only)'),
@@ -180,6 +191,16 @@ class StepStats:
                 sum(self.rejected.values()))
 
 
+def mavros_attitude_target_type():
+    """Return mavros_msgs/AttitudeTarget; ValueError saying where to get it if absent."""
+    try:
+        from mavros_msgs.msg import AttitudeTarget
+    except ImportError as error:
+        raise ValueError('mavros_output needs mavros_msgs: a ROS install with MAVROS, or the '
+                         'subset scripts/env.sh builds (interfaces/)') from error
+    return AttitudeTarget
+
+
 def _summary(window) -> dict:
     if not window:
         return {key: float('nan') for key in ('mean', 'p50', 'p99', 'max')}
@@ -243,6 +264,9 @@ class ControllerNode(LifecycleNodeMixin, Node):
         self._publishers = []
         self._state_subs, self._setpoint_sub, self._latency_sub = [], None, None
         self._loop_timer = self._diagnostics_timer = None
+        self._mavros_pub = self._mavros_thrust_sub = None
+        self._mavros_thrust: Optional[Latest] = None  # command/thrust, with mavros_output
+        self._mavros_counts = Counter()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         summary = (f"{self._settings['controller_type']} at ts={self._settings['ts']} s, "
@@ -318,6 +342,7 @@ class ControllerNode(LifecycleNodeMixin, Node):
             if subscription is not None:
                 self.destroy_subscription(subscription)
         self._state_subs, self._setpoint_sub, self._latency_sub = [], None, None
+        self._unwire_mavros()
         for publisher in self._publishers:
             self.destroy_lifecycle_publisher(publisher)
         self._publishers = []
@@ -377,6 +402,33 @@ class ControllerNode(LifecycleNodeMixin, Node):
         if self._managed:
             self._publishers = [self._torque_pub, self._attitude_pub, self._rate_pub,
                                 self._diagnostics_pub]
+        self._wire_mavros()
+
+    def _wire_mavros(self):
+        """(Re)create the mavros_msgs/AttitudeTarget output and its thrust input."""
+        self._unwire_mavros()
+        if self._option('mavros_output') == 'none':
+            return
+        attitude_target = mavros_attitude_target_type()
+        create = self.create_lifecycle_publisher if self._managed else self.create_publisher
+        self._mavros_pub = create(attitude_target, topics.MAVROS_ATTITUDE_TARGET,
+                                  topics.qos(topics.MAVROS_ATTITUDE_TARGET))
+        if self._managed and self._active:
+            self._mavros_pub.on_activate(None)  # created while active: enable it at once
+        if self._option('mavros_thrust_source') == 'topic':
+            self._mavros_thrust_sub = self.create_subscription(
+                Float32, topics.THRUST_COMMAND, self._on_mavros_thrust,
+                topics.qos(topics.THRUST_COMMAND))
+
+    def _unwire_mavros(self):
+        if self._mavros_pub is not None:
+            if self._managed:
+                self.destroy_lifecycle_publisher(self._mavros_pub)
+            else:
+                self.destroy_publisher(self._mavros_pub)
+        if self._mavros_thrust_sub is not None:
+            self.destroy_subscription(self._mavros_thrust_sub)
+        self._mavros_pub = self._mavros_thrust_sub = self._mavros_thrust = None
 
     def _wire(self, state=False, setpoint=False, loop=False, diagnostics=False):
         """(Re)create the subscriptions and timers whose parameters changed."""
@@ -654,6 +706,42 @@ class ControllerNode(LifecycleNodeMixin, Node):
         rate.header.stamp, rate.header.frame_id = stamp, topics.BODY_FRAME_ID
         rate.vector.x, rate.vector.y, rate.vector.z = (float(v) for v in rates_flu)
         self._publish(self._rate_pub, rate)
+        if self._mavros_pub is not None:
+            self._publish_mavros(attitude, rates_flu, stamp)
+
+    def _on_mavros_thrust(self, msg: Float32):
+        self._mavros_thrust = Latest(float(msg.data), None, self.get_clock().now(), 0)
+
+    def _publish_mavros(self, attitude_xyzw, rates_flu, stamp: TimeMsg):
+        """Publish the targets as mavros_msgs/AttitudeTarget (msg_bridge.mavros_encode)."""
+        from msg_bridge import mavros_encode  # the MAVROS drop-in's fields and type_mask
+        if self._option('mavros_thrust_source') == 'parameter':
+            thrust = self._option('mavros_hover_thrust')
+        else:
+            held = self._mavros_thrust
+            age = math.inf if held is None else \
+                (self.get_clock().now() - held.received).nanoseconds / NS_PER_S
+            if age > self._option('state_timeout_s'):
+                self._mavros_counts['not_sent_thrust_stale'] += 1
+                return  # nothing, rather than a stale thrust: MAVROS's offboard failsafe acts
+            thrust = held.value
+        try:
+            fields = mavros_encode.attitude_target_fields(
+                self._option('mavros_output'), attitude_xyzw, rates_flu, thrust)
+        except ValueError as error:
+            self._mavros_counts['not_sent_invalid'] += 1
+            self.get_logger().warning(f'AttitudeTarget not sent: {error}',
+                                      throttle_duration_sec=1.0)
+            return
+        msg = self._mavros_pub.msg_type()
+        msg.header.stamp, msg.header.frame_id = stamp, topics.WORLD_FRAME_ID
+        msg.type_mask = fields.type_mask
+        o = msg.orientation
+        o.x, o.y, o.z, o.w = fields.orientation_xyzw
+        msg.body_rate.x, msg.body_rate.y, msg.body_rate.z = fields.body_rate_flu
+        msg.thrust = float(fields.thrust)
+        self._publish(self._mavros_pub, msg)
+        self._mavros_counts['published'] += 1
 
     def _publish_torque(self, torque_flu, stamp: TimeMsg):
         now_ns = self.get_clock().now().nanoseconds
@@ -731,6 +819,11 @@ class ControllerNode(LifecycleNodeMixin, Node):
         if node_changes.get('managed', self._managed) != self._managed:
             return SetParametersResult(
                 successful=False, reason='managed is read at start-up: restart the node')
+        if node_changes.get('mavros_output', 'none') != 'none':
+            try:
+                mavros_attitude_target_type()
+            except ValueError as error:
+                return SetParametersResult(successful=False, reason=str(error))
         try:
             settings = self._settings.updated(controller_changes)
             model_settings = self._model_settings.updated(model_changes)
@@ -770,6 +863,8 @@ class ControllerNode(LifecycleNodeMixin, Node):
         def changed(*names):
             return any(old_node[n] != node_settings[n] for n in names)
 
+        if configured and changed('mavros_output', 'mavros_thrust_source'):
+            self._wire_mavros()
         if configured:  # else configure wires them all from the new values
             self._wire(state=changed('state_input', 'reliable_state'),
                        setpoint=changed('setpoint_input'),
@@ -820,6 +915,10 @@ class ControllerNode(LifecycleNodeMixin, Node):
             'link_latency_s': 'none' if self._link_latency_s is None
             else f'{self._link_latency_s:.4f}',
         }
+        if self._option('mavros_output') != 'none':
+            values.update({f'mavros.{key}': count for key, count in
+                           {'published': 0, 'not_sent_thrust_stale': 0, 'not_sent_invalid': 0,
+                            **self._mavros_counts}.items()})
         # what a controller reports of itself: the autopilot plant's timing (flmpc_rate),
         # an online model estimate
         for prefix, report in (('timing', 'timing_report'), ('estimator', 'estimator_report')):

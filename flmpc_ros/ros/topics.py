@@ -26,6 +26,9 @@ TORQUE_COMMAND = 'command/torque'        # geometry_msgs/WrenchStamped, torque i
 ATTITUDE_TARGET = 'controller/attitude_target'
 RATE_TARGET = 'controller/rate_target'   # geometry_msgs/Vector3Stamped, next-step body rates FLU
 THRUST_COMMAND = 'command/thrust'        # std_msgs/Float32, normalized collective thrust 0..1
+# mavros_msgs/AttitudeTarget (REP 103 frames) with mavros_output on: remap it to MAVROS's
+# /mavros/setpoint_raw/attitude
+MAVROS_ATTITUDE_TARGET = 'mavros/attitude_target'
 
 # MAVLink bridge outputs
 AUTOPILOT_IMU = 'autopilot/imu'          # sensor_msgs/Imu from ATTITUDE_QUATERNION / HIGHRES_IMU
@@ -53,7 +56,7 @@ TOPIC_QOS = {
     SETPOINT_EULER: RELIABLE, SETPOINT_ATTITUDE: RELIABLE, TORQUE_COMMAND: RELIABLE,
     ATTITUDE_TARGET: RELIABLE, RATE_TARGET: RELIABLE, THRUST_COMMAND: RELIABLE,
     AUTOPILOT_TARGET_ECHO: RELIABLE, DIAGNOSTICS: RELIABLE, CLOCK: RELIABLE,
-    AUTOPILOT_LINK_LATENCY: RELIABLE,
+    AUTOPILOT_LINK_LATENCY: RELIABLE, MAVROS_ATTITUDE_TARGET: RELIABLE,
 }
 
 
@@ -87,9 +90,6 @@ PX4_OUT_TOPICS = (PX4_VEHICLE_ATTITUDE, PX4_ANGULAR_VELOCITY, PX4_VEHICLE_STATUS
 # px4_dds_bridge's services (std_srvs/Trigger): the only way it arms or leaves offboard
 PX4_ARM_OFFBOARD = 'px4/arm_offboard'    # switch PX4 to offboard, then arm
 PX4_DISARM = 'px4/disarm'
-
-# controller output for MAVROS users (remap to /mavros/setpoint_raw/attitude)
-MAVROS_ATTITUDE_TARGET = 'mavros/attitude_target'   # mavros_msgs/AttitudeTarget
 
 
 def px4_topic(topic: str, px4_namespace: str = '', version: int = 0) -> str:

@@ -3,7 +3,7 @@ flmpc_ros.ros.lifecycle on a real rcl state machine, in this process (no DDS tra
 
 The controller node is built with ``managed`` true, and its transitions are triggered
 directly or through its ChangeState service's callback, which is what the service runs
-for a request from another process (test/integration/test_lifecycle.py makes those).
+for a request from another process (test/integration/test_managed_nodes.py makes those).
 """
 
 import os
