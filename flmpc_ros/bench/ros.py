@@ -23,12 +23,23 @@ header stamp (the controller stamps each command with its state's stamp):
   probe's own scheduling;
 - missed cycles: states that never got a torque; late cycles: end to end > 1 period;
 - CPU: user + system time of the node's process over the window, in % of one core;
-- step p99: the controller's own ``step_ms_p99`` from /diagnostics.
+- step p99: the controller's own ``step_ms_p99`` from /diagnostics;
+- where a cycle goes (controller): the node times each piece of a cycle around its call
+  (``cycle_us.*`` in /diagnostics: convert, compensation, step, each publish, and a
+  diagnostics report, spread over the cycles of its period); the process's CPU per cycle
+  less those pieces is the rest: the executor's wait set and dispatch, the take and
+  deserialization of the message, and the middleware's own threads. The pass-through's
+  CPU per cycle is the floor of the same process skeleton's cost.
+
+``--profile`` records a sampling profile (py-spy, a bench extra) of the node under test
+over each window, as a flame graph ``<out>/profile-<run>.svg``.
 """
 
 import argparse
 import json
 from pathlib import Path
+import shutil
+import subprocess
 import sys
 import time
 
@@ -56,6 +67,8 @@ def build_parser():
                              'priority P (chrt -f P, as a launch-file prefix would); 0: the '
                              'normal scheduler (default: 0 50)')
     parser.add_argument('--quick', action='store_true', help='3 s per run (proves it works)')
+    parser.add_argument('--profile', action='store_true',
+                        help='record a py-spy flame graph of the node under test per run')
     parser.add_argument('--out', default='out/bench')
     parser.add_argument('--passthrough-node', metavar='LATENCY_FILE', help=argparse.SUPPRESS)
     return parser
@@ -73,18 +86,26 @@ def main(argv=None) -> int:
         print(f'[bench ros] SCHED_FIFO not available here (no chrt, or not permitted): '
               f'priorities {skipped} skipped',
               file=sys.stderr, flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    profiler = shutil.which('py-spy') if args.profile else None
+    if args.profile and profiler is None:
+        print('[bench ros] --profile: py-spy is not installed (pip install py-spy, or '
+              'scripts/bench.sh); no profiles', file=sys.stderr, flush=True)
     results = {}
     for priority in priorities:
         for rate in args.rates:
             for pipeline in PIPELINES:
                 name = _run_name(pipeline, rate, priority)
                 print(f'[bench ros] {name} for {duration:g} s', file=sys.stderr, flush=True)
-                results[name] = measure(pipeline, rate, duration, args.domain_id, priority)
+                profile = out / f"profile-{name.replace('@', '-').replace(' ', '-')}.svg" \
+                    if profiler else None
+                results[name] = measure(pipeline, rate, duration, args.domain_id, priority,
+                                        profile)
     report = {'duration_s': duration, 'results': results}
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     (out / 'bench_ros.json').write_text(json.dumps(report, indent=2))
     print(format_table(results, args.rates, priorities))
+    print(format_cycles(results))
     return 0
 
 
@@ -109,8 +130,8 @@ def node_commands(pipeline, rate, latency_file, priority=0):
     return commands
 
 
-def measure(pipeline, rate, duration, domain_id, priority=0):
-    """Run one pipeline and return its latency, cadence and CPU figures."""
+def measure(pipeline, rate, duration, domain_id, priority=0, profile=None):
+    """Run one pipeline and return its figures; ``profile``: py-spy's flame graph there."""
     import os
     import tempfile
     os.environ.update(processes.ros_environment(domain_id))  # this process too: LOCALHOST
@@ -133,9 +154,11 @@ def measure(pipeline, rate, duration, domain_id, priority=0):
         if pipeline == 'controller':
             probe.restart_controller_statistics(window_steps)
         cpu_start, wall_start = processes.cpu_seconds(procs[pipeline].pid), time.monotonic()
+        sampler = _start_profile(procs[pipeline].pid, duration, profile) if profile else None
         probe.start_window()
         probe.spin_for(duration)
         probe.stop_window()
+        _finish_profile(sampler)
         probe.spin_for(min(0.5, 20.0 / rate))  # let the answers to the last states arrive
         if pipeline == 'controller':
             probe.wait_for_report(timeout=3.0)
@@ -149,6 +172,28 @@ def measure(pipeline, rate, duration, domain_id, priority=0):
     if pipeline == 'passthrough':
         probe.in_node_ms = _passthrough_latencies(latency_file, probe.states)
     return probe.figures(rate, cpu)
+
+
+def _start_profile(pid: int, duration: float, path: Path):
+    """Start py-spy sampling ``pid`` for ``duration`` s into a flame graph at ``path``."""
+    # --nonblocking: the node is not paused to be sampled, so it runs as measured
+    return subprocess.Popen(
+        [shutil.which('py-spy'), 'record', '--pid', str(pid), '--duration',
+         str(max(1, round(duration))), '--rate', '250', '--nonblocking', '--format',
+         'flamegraph', '--output', str(path)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def _finish_profile(sampler) -> None:
+    if sampler is None:
+        return
+    try:
+        _, errors = sampler.communicate(timeout=30.0)
+    except subprocess.TimeoutExpired:
+        sampler.kill()
+        errors = 'timed out'
+    if sampler.returncode:
+        print(f'[bench ros] py-spy failed: {errors.strip()[-300:]}', file=sys.stderr, flush=True)
 
 
 def _passthrough_latencies(latency_file, window_states) -> list:
@@ -262,6 +307,7 @@ class _Probe:
             'late': int(np.count_nonzero(end_to_end > period_ms)),
             'latency_ms': latency, 'end_to_end_ms': percentiles(end_to_end),
             'cpu_percent': 100.0 * cpu, 'step_p99_ms': self._reported('step_ms_p99'),
+            'cycle_us': cycle_breakdown(self.report, cpu, rate),
         }
 
     def _reported(self, key):
@@ -304,6 +350,43 @@ def run_passthrough(latency_file) -> int:
         rclpy.try_shutdown()
         Path(latency_file).write_text(json.dumps(latencies))
     return 0
+
+
+def cycle_breakdown(report: dict, cpu: float, rate: float) -> dict:
+    """
+    Return where one cycle's CPU goes, in us: the node's timed pieces and the rest.
+
+    ``report``: the node's last /diagnostics values ({} for the pass-through, which has
+    only its CPU per cycle); ``cpu``: the process's CPU over the window, in cores.
+    """
+    per_cycle = {'cpu': 1e6 * cpu / rate}
+    pieces = {key.split('.', 1)[1]: float(value) for key, value in report.items()
+              if key.startswith('cycle_us.')}
+    if not pieces:
+        return per_cycle
+    period = float(report.get('diagnostics_period_s', 1.0))
+    if 'diagnostics' in pieces:  # one report per period, spread over that period's cycles
+        pieces['diagnostics'] /= period * rate
+    per_cycle.update(pieces)
+    per_cycle['rest'] = per_cycle['cpu'] - sum(pieces.values())
+    return per_cycle
+
+
+CYCLE_COLUMNS = ('convert', 'compensation', 'step', 'publish_torque', 'publish_targets',
+                 'diagnostics', 'rest', 'cpu')
+
+
+def format_cycles(results) -> str:
+    """Format where a cycle's CPU goes (us, means), controller and pass-through."""
+    lines = ['where a cycle goes (us of CPU per cycle, means over the window; rest = the '
+             "process's CPU per cycle less the timed pieces: executor, take, middleware)",
+             f'{"run":<18} ' + ' '.join(f'{c.replace("publish_", "pub_"):>12}'
+                                        for c in CYCLE_COLUMNS)]
+    for name, figures in results.items():
+        cycle = figures.get('cycle_us', {})
+        lines.append(f'{name:<18} ' + ' '.join(
+            f'{cycle[c]:>12.1f}' if c in cycle else f'{"-":>12}' for c in CYCLE_COLUMNS))
+    return '\n'.join(lines)
 
 
 def format_table(results, rates, priorities=(0,)) -> str:

@@ -73,6 +73,9 @@ from std_msgs.msg import Float32
 NODE_NAME = 'controller'
 LINK_LATENCY_MAX_S = 1.0  # a longer one-way latency is a wrong estimate, not a link
 COMMAND_HISTORY = 256  # torques kept for delay compensation (a 0.1 s window at 1 kHz fits)
+# the pieces of one control cycle the diagnostics time (cycle_us.<piece>; the bench adds
+# the process's CPU per cycle, and the rest is the executor's and the middleware's)
+CYCLE_PIECES = ('convert', 'compensation', 'step', 'publish_torque', 'publish_targets')
 WARM_UP_STEPS = 20  # configure's steps on a hover state: solver set-up and compiled kernels
 WARM_UP_REFERENCE = (0.1, -0.1, 0.2)  # rad: a step the bounds act on, so every path runs
 
@@ -155,6 +158,8 @@ class StepStats:
         self.publish_stalls = 0          # publish calls that blocked the loop longer than Ts
         self.publish_stall_max_s = 0.0
         self.states_reused = 0           # timer mode: steps on a state answered before
+        self.cycle_ns = {piece: deque(maxlen=window) for piece in CYCLE_PIECES}
+        self.diagnostics_ns = deque(maxlen=64)  # building and publishing one report
 
     def record_step(self, info):
         """Count one controller step and its step time."""
@@ -171,6 +176,24 @@ class StepStats:
         """Empty the rolling statistics and give them a new length; counters stay."""
         self.step_ms = deque(maxlen=window)
         self.latency_ms = deque(maxlen=window)
+        self.cycle_ns = {piece: deque(maxlen=window) for piece in CYCLE_PIECES}
+        self.diagnostics_ns.clear()
+
+    def record_piece(self, piece: str, started_ns: int) -> int:
+        """Record the time of one piece of a cycle, begun at ``started_ns``; return now."""
+        now = time.perf_counter_ns()
+        self.cycle_ns[piece].append(now - started_ns)
+        return now
+
+    def cycle_summary(self) -> dict:
+        """Mean and p99 (us) of each piece of a cycle over the window, and of a report."""
+        values = {}
+        for piece, window in (*self.cycle_ns.items(), ('diagnostics', self.diagnostics_ns)):
+            if window:
+                times = np.asarray(window, dtype=float) * 1e-3
+                values[f'cycle_us.{piece}'] = f'{times.mean():.2f}'
+                values[f'cycle_us_p99.{piece}'] = f'{np.percentile(times, 99):.2f}'
+        return values
 
     def record_safe(self, reason: str):
         """Count one safe (zero-torque) output."""
@@ -509,6 +532,7 @@ class ControllerNode(LifecycleNodeMixin, Node):
         return True
 
     def _on_imu(self, msg: Imu, info=None):
+        started = time.perf_counter_ns()
         # sensor_msgs/Imu: covariance[0] = -1 means the field holds no estimate
         if msg.orientation_covariance[0] == -1.0 or msg.angular_velocity_covariance[0] == -1.0:
             self._reject('state', 'Imu without orientation or angular velocity',
@@ -522,8 +546,9 @@ class ControllerNode(LifecycleNodeMixin, Node):
         except ValueError as error:
             self._reject('state', error, q + rates)
             return
-        self._accept_state(Latest(state, msg.header.stamp, self.get_clock().now(),
-                                  receipt_ns(info)), True)
+        latest = Latest(state, msg.header.stamp, self.get_clock().now(), receipt_ns(info))
+        self._stats.record_piece('convert', started)
+        self._accept_state(latest, True)
 
     def _on_attitude(self, msg: QuaternionStamped, info=None):
         if self._stamp_is_stale(msg.header.stamp):
@@ -617,8 +642,13 @@ class ControllerNode(LifecycleNodeMixin, Node):
         if self._safe_since is not None:
             self._resume_control()
         state = self._state
+        stats = self._stats
         try:
-            torque, info = self._controller.step(self._compensated(state), self._reference)
+            started = time.perf_counter_ns()
+            predicted = self._compensated(state)
+            started = stats.record_piece('compensation', started)
+            torque, info = self._controller.step(predicted, self._reference)
+            stats.record_piece('step', started)
         except ValueError as error:
             self._stats.controller_errors += 1
             self.get_logger().error(f'controller step failed: {error}',
@@ -686,7 +716,9 @@ class ControllerNode(LifecycleNodeMixin, Node):
             self._stats.non_finite_outputs += 1
             self._publish_safe('non-finite output', stamp)
             return
+        started = time.perf_counter_ns()
         self._publish_torque(torque_flu, stamp)
+        started = self._stats.record_piece('publish_torque', started)
         if state.answered:  # its latency was taken at the first answer; this is its age
             self._stats.states_reused += 1
         else:
@@ -708,6 +740,7 @@ class ControllerNode(LifecycleNodeMixin, Node):
         self._publish(self._rate_pub, rate)
         if self._mavros_pub is not None:
             self._publish_mavros(attitude, rates_flu, stamp)
+        self._stats.record_piece('publish_targets', started)
 
     def _on_mavros_thrust(self, msg: Float32):
         self._mavros_thrust = Latest(float(msg.data), None, self.get_clock().now(), 0)
@@ -903,6 +936,8 @@ class ControllerNode(LifecycleNodeMixin, Node):
             'solver_failures': self._failures_before + self._controller.failures,
             'rejected_inputs': sum(stats.rejected.values()),
             **{f'rejected_inputs.{reason}': count for reason, count in stats.rejected.items()},
+            **stats.cycle_summary(),
+            'diagnostics_period_s': self._option('diagnostics_period_s'),
             'state_age_s': f'{self._state_age():.4f}',
             'delay_compensation_s': f'{self._stats.last_compensation_s:.4f}',
             'delay_compensation_skipped': self._stats.compensation_skipped,
@@ -928,6 +963,7 @@ class ControllerNode(LifecycleNodeMixin, Node):
         return {key: str(value) for key, value in values.items()}
 
     def _publish_diagnostics(self):
+        started = time.perf_counter_ns()
         status = DiagnosticStatus()
         status.name = f'{self.get_fully_qualified_name()}: attitude controller'
         status.hardware_id = 'flmpc_ros'
@@ -937,6 +973,7 @@ class ControllerNode(LifecycleNodeMixin, Node):
         report.header.stamp = self.get_clock().now().to_msg()
         report.status = [status]
         self._publish(self._diagnostics_pub, report)
+        self._stats.diagnostics_ns.append(time.perf_counter_ns() - started)
 
 
 # ----- command line -----------------------------------------------------------------------

@@ -224,6 +224,17 @@ def test_diagnostics_report_has_every_key(ros_processes, ros_client_factory):
     for key in ('step_ms_mean', 'step_ms_p50', 'step_ms_p99', 'step_ms_max'):
         assert 0.0 < float(values[key]) < 1e3, key
     assert float(values['step_ms_p50']) <= float(values['step_ms_max'])
+    # the pieces of a cycle: each timed around its call, so the step's outer time holds
+    # the controller's own step time, over the same steps
+    pieces = ('convert', 'compensation', 'step', 'publish_torque', 'publish_targets')
+    for piece in pieces:
+        mean, p99 = float(values[f'cycle_us.{piece}']), float(values[f'cycle_us_p99.{piece}'])
+        assert 0.0 < mean < 1e6 and 0.0 < p99 < 1e6, piece
+    assert float(values['cycle_us.step']) >= 1e3 * float(values['step_ms_mean']) - 0.01
+    later = wait_for_status(s.ros, s.reports,
+                            lambda st: 'cycle_us.diagnostics' in status_values(st),
+                            timeout=5.0)
+    assert float(status_values(later)['cycle_us.diagnostics']) > 0.0
     assert 0.0 <= float(values['state_age_s']) < PAUSE_TOLERANT['state_timeout_s']
     assert values['reference_source'] == 'hold level at first yaw'
 

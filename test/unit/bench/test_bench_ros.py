@@ -1,0 +1,25 @@
+"""flmpc_ros.bench.ros's cycle breakdown: the CPU per cycle and what the node timed of it."""
+
+from flmpc_ros.bench.ros import cycle_breakdown, CYCLE_COLUMNS, format_cycles
+import pytest
+
+
+def test_the_rest_is_the_cpu_per_cycle_less_the_timed_pieces():
+    report = {'cycle_us.convert': '50.0', 'cycle_us.compensation': '100.0',
+              'cycle_us.step': '150.0', 'cycle_us.publish_torque': '200.0',
+              'cycle_us.publish_targets': '100.0', 'cycle_us.diagnostics': '2000.0',
+              'cycle_us_p99.step': '900.0', 'diagnostics_period_s': '1.0', 'steps': '10'}
+    # 40 % of a core at 250 Hz: 1600 us of CPU per cycle
+    cycle = cycle_breakdown(report, cpu=0.4, rate=250.0)
+    assert cycle['cpu'] == pytest.approx(1600.0)
+    # one 2 ms report per second is 8 us of each of the 250 cycles
+    assert cycle['diagnostics'] == pytest.approx(8.0)
+    assert cycle['rest'] == pytest.approx(1600.0 - (50 + 100 + 150 + 200 + 100 + 8))
+    assert set(cycle) == set(CYCLE_COLUMNS)  # p99 values and other keys are not pieces
+
+
+def test_the_pass_through_has_its_cpu_per_cycle_only():
+    assert cycle_breakdown({}, cpu=0.1, rate=500.0) == {'cpu': pytest.approx(200.0)}
+    table = format_cycles({'passthrough@500': {'cycle_us': {'cpu': 200.0}}})
+    row = table.splitlines()[-1].split()
+    assert row[0] == 'passthrough@500' and row[-1] == '200.0' and row.count('-') == 7
