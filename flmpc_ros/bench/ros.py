@@ -139,7 +139,8 @@ def measure(pipeline, rate, duration, domain_id, priority=0, profile=None):
     window_steps = int(rate * (duration + 5.0))
     latency_file = Path(tempfile.mkdtemp(prefix='flmpc-bench-ros-')) / 'passthrough.json'
     procs = {name: processes.start_process(command, domain_id)
-             for name, command in node_commands(pipeline, rate, latency_file, priority).items()}
+             for name, command in node_commands(pipeline, rate, latency_file,
+                                                priority).items()}
     context = rclpy.Context()
     # the probe must neither be starved by the normal processes nor delay the node under
     # test: one FIFO level below it
@@ -319,13 +320,16 @@ def run_passthrough(latency_file) -> int:
     """
     Answer every state with a zero torque carrying its stamp, as fast as possible.
 
+    It spins as the package's nodes do (``node_runner.spin_node``), so that it is the
+    floor of the same process skeleton.
+
     At exit, write each state's receipt-to-publish time in ms, keyed by stamp, as JSON.
     """
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import Imu
-    from flmpc_ros.ros.node_runner import settle_garbage_collector
+    from flmpc_ros.ros.node_runner import settle_garbage_collector, spin_node
     rclpy.init()
     node = rclpy.create_node('passthrough')
     publisher = node.create_publisher(WrenchStamped, topics.TORQUE_COMMAND,
@@ -342,7 +346,7 @@ def run_passthrough(latency_file) -> int:
     node.create_subscription(Imu, topics.STATE_IMU, answer, topics.qos(topics.STATE_IMU))
     settle_garbage_collector()  # as every node of the package does
     try:
-        rclpy.spin(node)
+        spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -63,12 +63,14 @@ def spin_node(node, until=None):
                 if not rclpy.ok():
                     break
                 failures += 1
-                # the whole traceback once; after that one throttled line per second
-                detail = traceback.format_exc() if failures == 1 else \
-                    f'{type(error).__name__}: {error}'
-                node.get_logger().error(
-                    f'executor pass failed ({failures} so far), spinning on: {detail}',
-                    throttle_duration_sec=0.0 if failures == 1 else 1.0)
+                # the whole traceback once; after that one throttled line per second. Two
+                # call sites: rclpy's logger raises if one site changes its throttle
+                message = f'executor pass failed ({failures} so far), spinning on: '
+                if failures == 1:
+                    node.get_logger().error(message + traceback.format_exc())
+                else:
+                    node.get_logger().error(message + f'{type(error).__name__}: {error}',
+                                            throttle_duration_sec=1.0)
     finally:
         executor.shutdown()
     return failures

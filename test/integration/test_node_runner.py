@@ -38,23 +38,24 @@ def test_a_raising_callback_is_survived_counted_and_the_loop_goes_on():
 
         def on_message(msg):
             taken.append(msg.data)
-            if msg.data == 1:
+            if msg.data in (1, 2, 3):
                 raise RuntimeError('injected failure in a callback')
 
         node.create_subscription(Int32, 'numbers', on_message, RELIABLE)
         result = {}
         spinner = threading.Thread(
-            target=lambda: result.update(failures=spin_node(node, until=lambda: 3 in taken)))
+            target=lambda: result.update(failures=spin_node(node, until=lambda: 4 in taken)))
         spinner.start()
         with RosClient(DOMAIN) as client:
             publisher = client.publisher('numbers', Int32, RELIABLE)
             assert client.wait_for_subscribers(publisher, 20.0)
-            for value in (0, 1, 2, 3):
+            for value in (0, 1, 2, 3, 4):
                 publisher.publish(Int32(data=value))
             spinner.join(timeout=10.0)
         assert not spinner.is_alive(), f'the loop stopped taking messages: {taken}'
-        assert taken == [0, 1, 2, 3]
-        assert result['failures'] == 1
+        # three failures in a row: the first logged whole, the next throttled, none fatal
+        assert taken == [0, 1, 2, 3, 4]
+        assert result['failures'] == 3
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
