@@ -24,6 +24,8 @@ header stamp (the controller stamps each command with its state's stamp):
 - missed cycles: states that never got a torque; late cycles: end to end > 1 period;
 - CPU: user + system time of the node's process over the window, in % of one core;
 - step p99: the controller's own ``step_ms_p99`` from /diagnostics;
+- the highest rate of the sweep (``--rates``) with 0 missed and at most 1 % late cycles,
+  per pipeline and scheduler;
 - where a cycle goes (controller): the node times each piece of a cycle around its call
   (``cycle_us.*`` in /diagnostics: convert, compensation, step, each publish, and a
   diagnostics report, spread over the cycles of its period); the process's CPU per cycle
@@ -102,7 +104,10 @@ def main(argv=None) -> int:
                     if profiler else None
                 results[name] = measure(pipeline, rate, duration, args.domain_id, priority,
                                         profile)
-    report = {'duration_s': duration, 'results': results}
+    report = {'duration_s': duration, 'results': results, 'highest_sustained_hz': {
+        f'{pipeline} fifo{priority}' if priority else pipeline: rate
+        for (pipeline, priority), rate in highest_sustained_rates(
+            results, args.rates, priorities).items()}}
     (out / 'bench_ros.json').write_text(json.dumps(report, indent=2))
     print(format_table(results, args.rates, priorities))
     print(format_cycles(results))
@@ -417,7 +422,37 @@ def format_table(results, rates, priorities=(0,)) -> str:
             lines.append(f'{_run_name("", rate, priority)[1:]}: controller p99 - floor p99 = '
                          f'{extra:.3f} ms; target p99 <= step p99 + 0.5 ms: '
                          f'{_verdict(ctrl)}; missed cycles: {ctrl["missed"]}')
+    for (pipeline, priority), rate in highest_sustained_rates(results, rates,
+                                                              priorities).items():
+        scheduler = f'SCHED_FIFO {priority}' if priority else 'normal scheduler'
+        lines.append(f'highest rate with 0 missed and <= 1 % late, {pipeline}, {scheduler}: '
+                     + ('none of ' + ', '.join(f'{r:g}' for r in rates) + ' Hz' if rate is None
+                        else f'{rate:g} Hz'))
     return '\n'.join(lines)
+
+
+LATE_LIMIT = 0.01  # a rate is sustained with 0 missed cycles and at most 1 % late
+
+
+def highest_sustained_rates(results, rates, priorities) -> dict:
+    """
+    Return {(pipeline, priority): the highest rate with 0 missed and <= 1 % late cycles}.
+
+    None where no rate of the sweep qualifies; a rate above a failing one counts too, as
+    each rate is its own run.
+    """
+    best = {}
+    for pipeline in PIPELINES:
+        for priority in priorities:
+            sustained = [rate for rate in rates
+                         if _sustained(results.get(_run_name(pipeline, rate, priority)))]
+            best[(pipeline, priority)] = max(sustained) if sustained else None
+    return best
+
+
+def _sustained(figures) -> bool:
+    return bool(figures) and figures['states'] > 0 and figures['missed'] == 0 and \
+        figures['late'] <= LATE_LIMIT * figures['states']
 
 
 def _verdict(figures):

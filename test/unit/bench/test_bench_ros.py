@@ -1,6 +1,7 @@
-"""flmpc_ros.bench.ros's cycle breakdown: the CPU per cycle and what the node timed of it."""
+"""flmpc_ros.bench.ros's summaries: where a cycle's CPU goes, and the highest sustained rate."""
 
-from flmpc_ros.bench.ros import cycle_breakdown, CYCLE_COLUMNS, format_cycles
+from flmpc_ros.bench.ros import (cycle_breakdown, CYCLE_COLUMNS, format_cycles,
+                                 highest_sustained_rates)
 import pytest
 
 
@@ -23,3 +24,22 @@ def test_the_pass_through_has_its_cpu_per_cycle_only():
     table = format_cycles({'passthrough@500': {'cycle_us': {'cpu': 200.0}}})
     row = table.splitlines()[-1].split()
     assert row[0] == 'passthrough@500' and row[-1] == '200.0' and row.count('-') == 7
+
+
+def _run(states, missed, late):
+    return {'states': states, 'missed': missed, 'late': late}
+
+
+def test_the_highest_sustained_rate_allows_no_miss_and_one_percent_late():
+    results = {
+        'controller@100': _run(1000, 0, 0), 'controller@250': _run(2500, 0, 25),  # 1 %: ok
+        'controller@500': _run(5000, 4, 10), 'controller@1000': _run(10000, 0, 101),
+        'passthrough@100': _run(1000, 0, 0), 'passthrough@250': _run(2500, 0, 26),
+        'passthrough@500': _run(5000, 0, 12), 'passthrough@1000': _run(0, 0, 0),
+        'controller@100 fifo50': _run(1000, 1, 0),
+    }
+    best = highest_sustained_rates(results, [100.0, 250.0, 500.0, 1000.0], [0, 50])
+    assert best[('controller', 0)] == 250.0
+    # 26 late of 2500 is over 1 %, 12 of 5000 is not; a run with no states proves nothing
+    assert best[('passthrough', 0)] == 500.0
+    assert best[('controller', 50)] is None and best[('passthrough', 50)] is None
