@@ -44,7 +44,6 @@ from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
 from msg_bridge import encode
 from msg_bridge.link import (EchoRoundTrip, LinkSettings, load_signing_key, MavlinkLink,
                              RateMeter, StreamSpec)
-from rclpy.lifecycle import LifecycleNodeMixin
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float32
@@ -245,7 +244,7 @@ def _set_quaternion(target, xyzw) -> None:
     target.x, target.y, target.z, target.w = (float(v) for v in xyzw)
 
 
-class MavlinkBridge(LifecycleNodeMixin, Node):
+class MavlinkBridge(lifecycle.ManagedNode, Node):
     """ROS 2 adapter around ``MavlinkLink``; see the module docstring."""
 
     def __init__(self, **kwargs):
@@ -271,19 +270,9 @@ class MavlinkBridge(LifecycleNodeMixin, Node):
         self._entities = []  # what configure created: (destroy, entity)
         summary = (f"{self.settings['autopilot']} on {link_settings(self.settings).connection}, "
                    f"{self.settings['mask_mode']} at {self.settings['rate_hz']:g} Hz")
-        if self.managed:
-            lifecycle.make_managed(self)
-            self.get_logger().info(f'{summary}; managed: unconfigured until configured')
-        else:
-            self._configure()
-            self.get_logger().info(summary)
+        self.start(self.managed, summary)
 
-    # ----- lifecycle (managed: true) ------------------------------------------------------
-
-    def on_configure(self, state):
-        """Open the link (heartbeats, stream requests, TIMESYNC) and create the topics."""
-        self._configure()
-        return super().on_configure(state)
+    # ----- lifecycle (managed: true; configure opens the link: lifecycle.ManagedNode) ---
 
     def on_activate(self, state):
         result = super().on_activate(state)  # the publishers first
@@ -297,21 +286,6 @@ class MavlinkBridge(LifecycleNodeMixin, Node):
         self._stop_stream()
         self.get_logger().info('deactivated: stream stopped')
         return super().on_deactivate(state)
-
-    def on_cleanup(self, state):
-        self._tear_down()
-        return super().on_cleanup(state)
-
-    def on_shutdown(self, state):
-        self._tear_down()
-        return super().on_shutdown(state)
-
-    def on_error(self, state):
-        """Close what a failed transition opened and go back to unconfigured."""
-        self.get_logger().error(f'lifecycle transition failed from {state.label}: '
-                                'back to unconfigured')
-        self._tear_down()
-        return lifecycle.SUCCESS
 
     def _stop_stream(self) -> None:
         self.active = False

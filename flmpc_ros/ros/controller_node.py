@@ -64,7 +64,6 @@ from flmpc_ros.ros.params import constraint_text, declare_schema, schema_changes
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.lifecycle import LifecycleNodeMixin
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import Imu
@@ -253,7 +252,7 @@ def _rejection_kind(numbers) -> str:
     return 'non_finite' if not np.all(np.isfinite(numbers)) else 'bad_quaternion'
 
 
-class ControllerNode(LifecycleNodeMixin, Node):
+class ControllerNode(lifecycle.ManagedNode, Node):
     """ROS 2 adapter for one ``AttitudeController``; see the module docstring."""
 
     def __init__(self, **kwargs):
@@ -295,20 +294,12 @@ class ControllerNode(LifecycleNodeMixin, Node):
         summary = (f"{self._settings['controller_type']} at ts={self._settings['ts']} s, "
                    f"state_input={self._option('state_input')}, "
                    f"loop_mode={self._option('loop_mode')}")
-        if self._managed:
-            lifecycle.make_managed(self)
-            self.get_logger().info(f'{summary}; managed: unconfigured until configured')
-        else:
-            self._configure()
-            self.get_logger().info(summary)
+        self.start(self._managed, summary)
 
-    # ----- lifecycle (managed: true) ------------------------------------------------------
+    # ----- lifecycle (managed: true; configure, cleanup, error: lifecycle.ManagedNode) --
 
-    def on_configure(self, state):
-        """Build and warm the controller, create the publishers, subscriptions, timers."""
-        self._configure()
+    def _after_configure(self):
         self._warm_up()
-        return super().on_configure(state)
 
     def on_activate(self, state):
         """Start the loop afresh: the controller's memory is the warm-up's or older."""
@@ -331,22 +322,10 @@ class ControllerNode(LifecycleNodeMixin, Node):
         self.get_logger().info('deactivated: zero torque sent, loop stopped')
         return super().on_deactivate(state)
 
-    def on_cleanup(self, state):
-        self._tear_down()
-        return super().on_cleanup(state)
-
     def on_shutdown(self, state):
         if self._active:
             self._publish_safe('shutdown', self.get_clock().now().to_msg())
-        self._tear_down()
         return super().on_shutdown(state)
-
-    def on_error(self, state):
-        """Drop what a failed transition built and go back to unconfigured."""
-        self.get_logger().error(f'lifecycle transition failed from {state.label}: '
-                                'back to unconfigured')
-        self._tear_down()
-        return lifecycle.SUCCESS
 
     def _stop_loop(self):
         self._active = False

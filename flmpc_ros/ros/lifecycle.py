@@ -10,6 +10,10 @@ machine raises inside the ChangeState service (ros2/rclpy#1209, fixed after this
 so the caller waits forever. ``make_managed`` puts a check in front of that service: such
 a request is refused (``success`` false), logged and counted, and the node stays where it
 is.
+
+``ManagedNode`` is what both nodes share: start as a lifecycle node or configure at once,
+configure / cleanup / shutdown / error processing through the node's ``_configure`` and
+``_tear_down``. Each node adds its own activate and deactivate.
 """
 
 from typing import Tuple
@@ -18,6 +22,48 @@ from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
 
 SUCCESS = TransitionCallbackReturn.SUCCESS
 UNCONFIGURED, INACTIVE, ACTIVE = 'unconfigured', 'inactive', 'active'
+
+
+class ManagedNode(LifecycleNodeMixin):
+    """
+    The lifecycle part of a node that may be managed; mix in before ``rclpy.node.Node``.
+
+    The node provides ``_configure()`` (build everything; unmanaged nodes call it at
+    start), ``_tear_down()`` (its inverse, safe on a partial configure) and may provide
+    ``_after_configure()`` (managed only: e.g. warming up).
+    """
+
+    def start(self, managed: bool, summary: str) -> None:
+        """Become a lifecycle node (``managed``) or configure at once; log ``summary``."""
+        if managed:
+            make_managed(self)
+            self.get_logger().info(f'{summary}; managed: unconfigured until configured')
+        else:
+            self._configure()
+            self.get_logger().info(summary)
+
+    def _after_configure(self) -> None:
+        """Do what a managed node does once configured (nothing by default)."""
+
+    def on_configure(self, state):
+        self._configure()
+        self._after_configure()
+        return super().on_configure(state)
+
+    def on_cleanup(self, state):
+        self._tear_down()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state):
+        self._tear_down()
+        return super().on_shutdown(state)
+
+    def on_error(self, state):
+        """Drop what a failed transition built and go back to unconfigured."""
+        self.get_logger().error(f'lifecycle transition failed from {state.label}: '
+                                'back to unconfigured')
+        self._tear_down()
+        return SUCCESS
 
 
 def make_managed(node) -> None:
