@@ -286,7 +286,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._publishers = []
         self._state_subs, self._setpoint_sub, self._latency_sub = [], None, None
         self._loop_timer = self._diagnostics_timer = None
-        self._mavros_pub = self._mavros_thrust_sub = None
+        self._mavros_pub = self._mavros_thrust_sub = self._mavros_fields = None
         self._mavros_thrust: Optional[Latest] = None  # command/thrust, with mavros_output
         self._mavros_counts = Counter()
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -412,6 +412,9 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         if self._option('mavros_output') == 'none':
             return
         attitude_target = mavros_attitude_target_type()
+        # imported here, once, not in the cycle: the drop-in's fields and type_mask
+        from msg_bridge.mavros_encode import attitude_target_fields
+        self._mavros_fields = attitude_target_fields
         create = self.create_lifecycle_publisher if self._managed else self.create_publisher
         self._mavros_pub = create(attitude_target, topics.MAVROS_ATTITUDE_TARGET,
                                   topics.qos(topics.MAVROS_ATTITUDE_TARGET))
@@ -726,7 +729,6 @@ class ControllerNode(lifecycle.ManagedNode, Node):
 
     def _publish_mavros(self, attitude_xyzw, rates_flu, stamp: TimeMsg):
         """Publish the targets as mavros_msgs/AttitudeTarget (msg_bridge.mavros_encode)."""
-        from msg_bridge import mavros_encode  # the MAVROS drop-in's fields and type_mask
         if self._option('mavros_thrust_source') == 'parameter':
             thrust = self._option('mavros_hover_thrust')
         else:
@@ -738,7 +740,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
                 return  # nothing, rather than a stale thrust: MAVROS's offboard failsafe acts
             thrust = held.value
         try:
-            fields = mavros_encode.attitude_target_fields(
+            fields = self._mavros_fields(
                 self._option('mavros_output'), attitude_xyzw, rates_flu, thrust)
         except ValueError as error:
             self._mavros_counts['not_sent_invalid'] += 1
