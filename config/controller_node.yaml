@@ -22,4 +22,5 @@
     mavros_output: none           # -, none | attitude | rates | attitude_rates: mavros_msgs/AttitudeTarget on mavros/attitude_target
     mavros_thrust_source: parameter  # -, parameter | topic: mavros_hover_thrust, or command/thrust (normalized)
     mavros_hover_thrust: 0.5      # -, [0, 1]: AttitudeTarget's normalized thrust from the parameter
+    target_divisor: 1             # steps, [1, 1000]: attitude/rate targets (and AttitudeTarget) every Nth step, each only while subscribed
     managed: false                # -, a lifecycle node: unconfigured at start, publishes only while active (start-up only)

@@ -1,7 +1,7 @@
 """
 flmpc-bench ros: the controller node's latency and cadence over real DDS.
 
-For each rate (100 and 250 Hz) and each pipeline, separate processes run on a
+For each rate (100, 250, 500 and 1000 Hz) and each pipeline, separate processes run on a
 private ROS domain, LOCALHOST only:
 
     sim_node (RK4 at 1 kHz, state published at the rate) -> node under test -> torque
@@ -61,7 +61,8 @@ def build_parser():
     parser = argparse.ArgumentParser(prog='flmpc-bench ros', description=__doc__.split('\n')[1])
     parser.add_argument('--duration', type=float, default=30.0,
                         help='measured seconds per rate and pipeline (default 30)')
-    parser.add_argument('--rates', type=float, nargs='+', default=[100.0, 250.0])
+    parser.add_argument('--rates', type=float, nargs='+', default=[100.0, 250.0, 500.0, 1000.0],
+                        help='state rates to sweep, Hz (default 100 250 500 1000)')
     parser.add_argument('--domain-id', type=int, default=88)
     parser.add_argument('--fifo-priority', type=int, nargs='+', default=[0, 50],
                         metavar='P',
@@ -223,11 +224,11 @@ class _Probe:
     def __init__(self, context):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
+        from flmpc_ros.ros.executor import ControlExecutor
         from sensor_msgs.msg import Imu
         self.node = Node('bench_probe', context=context)
-        self.executor = SingleThreadedExecutor(context=context)
+        self.executor = ControlExecutor(context=context)
         self.executor.add_node(self.node)
         self.states, self.torques, self.window = {}, {}, None
         self.seen, self.answering = set(), False
@@ -419,9 +420,11 @@ def format_table(results, rates, priorities=(0,)) -> str:
             if ctrl['latency_ms']['p99'] is None or floor['latency_ms']['p99'] is None:
                 continue
             extra = ctrl['latency_ms']['p99'] - floor['latency_ms']['p99']
+            cpu_ratio = ctrl['cycle_us']['cpu'] / floor['cycle_us']['cpu']
             lines.append(f'{_run_name("", rate, priority)[1:]}: controller p99 - floor p99 = '
-                         f'{extra:.3f} ms; target p99 <= step p99 + 0.5 ms: '
-                         f'{_verdict(ctrl)}; missed cycles: {ctrl["missed"]}')
+                         f'{extra:.3f} ms; target p99 <= floor p99 + step p99 + '
+                         f'{LATENCY_ALLOWANCE_MS} ms: {_verdict(ctrl, floor)}; CPU per cycle '
+                         f'{cpu_ratio:.2f}x the floor\'s; missed cycles: {ctrl["missed"]}')
     for (pipeline, priority), rate in highest_sustained_rates(results, rates,
                                                               priorities).items():
         scheduler = f'SCHED_FIFO {priority}' if priority else 'normal scheduler'
@@ -455,11 +458,15 @@ def _sustained(figures) -> bool:
         figures['late'] <= LATE_LIMIT * figures['states']
 
 
-def _verdict(figures):
+LATENCY_ALLOWANCE_MS = 0.2  # the node's own work beyond the DDS floor and the step
+
+
+def _verdict(figures, floor):
     solver, p99 = figures['step_p99_ms'], figures['latency_ms']['p99']
-    if solver is None or p99 is None:
+    if solver is None or p99 is None or floor['latency_ms']['p99'] is None:
         return 'not measured'
-    return f'{p99:.3f} vs {solver + 0.5:.3f} -> ' + ('met' if p99 <= solver + 0.5 else 'MISSED')
+    bound = floor['latency_ms']['p99'] + solver + LATENCY_ALLOWANCE_MS
+    return f'{p99:.3f} vs {bound:.3f} -> ' + ('met' if p99 <= bound else 'MISSED')
 
 
 def _fmt(value, width=7):

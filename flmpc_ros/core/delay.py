@@ -7,7 +7,11 @@ torques that were really sent meanwhile, keeps a controller tuned at Ts stable w
 the delay nears Ts (docs/controller.md, "Delay compensation").
 """
 
-from flmpc_ros.core.model import INPUT_SIZE, QuadrotorParams, QuadrotorPlant
+import functools
+import math
+
+from flmpc_ros.core.model import (
+    dynamics_coefficients, INPUT_SIZE, integrate_held, QuadrotorParams, STATE_SIZE)
 import numpy as np
 
 # RK4 at 5 ms substeps is already exact to the tests' tolerance against solve_ivp over a
@@ -43,13 +47,27 @@ def predict_state_through(params: QuadrotorParams, x, schedule, horizon_s: float
         raise ValueError(f'schedule offsets must not decrease, got {offsets}')
     if horizon_s <= 0.0:
         return np.asarray(x, dtype=float).copy()
-    plant, elapsed = QuadrotorPlant(params, x, max_substep=PREDICTION_MAX_SUBSTEP_S), 0.0
+    # plain floats and no plant object: this runs in every control cycle of the node
+    state = [float(v) for v in x]
+    if len(state) != STATE_SIZE or not all(map(math.isfinite, state)):
+        raise ValueError(f'state must be 6 finite numbers (phi, theta, psi, p, q, r), '
+                         f'got {x!r}')
+    coefficients, elapsed = _coefficients(params.ixx, params.iyy, params.izz), 0.0
     for index, (_, torque) in enumerate(schedule):
         until = min(offsets[index + 1] if index + 1 < len(offsets) else horizon_s, horizon_s)
         if until > elapsed:
-            plant.step(torque, until - elapsed)
+            held = [float(v) for v in torque]
+            if len(held) != INPUT_SIZE or not all(map(math.isfinite, held)):
+                raise ValueError(f'torque must be 3 finite numbers in N*m, got {torque!r}')
+            state = integrate_held(state, held, coefficients, until - elapsed,
+                                   PREDICTION_MAX_SUBSTEP_S)
             elapsed = until
-    return plant.state
+    return np.array(state)
+
+
+@functools.lru_cache(maxsize=8)
+def _coefficients(ixx: float, iyy: float, izz: float):
+    return dynamics_coefficients((ixx, iyy, izz))
 
 
 def torques_in_effect(sent, since_ns: int, delay_ns: int = 0) -> list:

@@ -276,6 +276,25 @@ def rk4_step(derivative, x, dt: float):
             for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
 
 
+def integrate_held(x, torque, coefficients, dt: float, max_substep: float) -> list:
+    """
+    Return eq. 5 integrated over ``dt`` by RK4 with ``torque`` held, in equal substeps.
+
+    ``x`` and ``torque`` are lists of floats, ``coefficients`` from
+    ``dynamics_coefficients``; the substeps are the fewest of at most ``max_substep``.
+    The plant and the delay compensation both integrate with it; no checks here.
+    """
+    substeps = max(1, int(math.ceil(dt / max_substep - 1e-9)))
+    h = dt / substeps
+
+    def derivative(state):
+        return attitude_dynamics_with(state, torque, coefficients, math.sin, math.cos)
+
+    for _ in range(substeps):
+        x = rk4_step(derivative, x, h)
+    return x
+
+
 class QuadrotorPlant:
     """
     The nonlinear attitude plant, integrated with fixed-step RK4.
@@ -324,17 +343,9 @@ class QuadrotorPlant:
             raise ValueError(f'torque must be 3 finite numbers in N*m, got {torque!r}')
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f'dt must be > 0 s, got {dt!r}')
-        substeps = max(1, int(math.ceil(dt / self.max_substep - 1e-9)))
-        h = dt / substeps
-        coefficients, u = self._coefficients, torque.tolist()
-
-        def derivative(x):
-            return attitude_dynamics_with(x, u, coefficients, math.sin, math.cos)
-
-        x, states = self._x.tolist(), []
+        x, states, u = self._x.tolist(), [], torque.tolist()
         for _ in range(count):
-            for _ in range(substeps):
-                x = rk4_step(derivative, x, h)
+            x = integrate_held(x, u, self._coefficients, dt, self.max_substep)
             states.append(x)
         self._x = np.array(x)
         self._time += dt * count

@@ -21,7 +21,9 @@ Behaviour in brief:
 - The torque command carries the header stamp of the state it answers, so a
   lockstep simulator can match command to state; safe outputs sent because the
   state is stale carry the node clock's time instead.
-- The torque is published first, then the attitude and rate targets. The latency
+- The torque is published first, then the attitude and rate targets: every
+  ``target_divisor``-th step, and each only while some node subscribes to it (a target
+  nobody reads would cost the loop its build and publish every cycle). The latency
   in the diagnostics runs from the middleware's receipt of the state message to the
   return of the torque publish, on the system clock (in timer mode it includes the
   wait for the tick). It is taken once per state: a timer step on a state already
@@ -121,6 +123,9 @@ NODE_SCHEMA = (
     ParamSpec('mavros_hover_thrust', 'float', '-',
               'normalized thrust of AttitudeTarget when mavros_thrust_source is parameter',
               0.0, 1.0),
+    ParamSpec('target_divisor', 'int', 'steps',
+              'publish the attitude and rate targets (and AttitudeTarget) every this many '
+              'steps; each only while it has a subscriber', 1, 1000),
     ParamSpec('managed', 'bool', '-',
               'a lifecycle node: start unconfigured, publish only while active (read at '
               'start-up only)'),
@@ -157,6 +162,7 @@ class StepStats:
         self.publish_stalls = 0          # publish calls that blocked the loop longer than Ts
         self.publish_stall_max_s = 0.0
         self.states_reused = 0           # timer mode: steps on a state answered before
+        self.targets_published = Counter()  # 'attitude', 'rate': targets sent (subscribed)
         self.cycle_ns = {piece: deque(maxlen=window) for piece in CYCLE_PIECES}
         self.diagnostics_ns = deque(maxlen=64)  # building and publishing one report
 
@@ -289,6 +295,15 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._mavros_pub = self._mavros_thrust_sub = self._mavros_fields = None
         self._mavros_thrust: Optional[Latest] = None  # command/thrust, with mavros_output
         self._mavros_counts = Counter()
+        self._setpoint_converted = (None, None)  # (REP 103 rpy, core Euler) last converted
+        self._targets_due = 1  # steps until the targets go out again (target_divisor)
+        # built once and refilled each cycle: a publish serializes the message at once
+        self._torque_msg = WrenchStamped()
+        self._torque_msg.header.frame_id = topics.BODY_FRAME_ID
+        self._attitude_msg = QuaternionStamped()
+        self._attitude_msg.header.frame_id = topics.WORLD_FRAME_ID
+        self._rate_msg = Vector3Stamped()
+        self._rate_msg.header.frame_id = topics.BODY_FRAME_ID
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         summary = (f"{self._settings['controller_type']} at ts={self._settings['ts']} s, "
@@ -502,10 +517,10 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._stats.rejected[reason] += 1
         self.get_logger().warning(f'rejected {source}: {error}', throttle_duration_sec=1.0)
 
-    def _stamp_is_stale(self, stamp: TimeMsg) -> bool:
+    def _stamp_is_stale(self, stamp: TimeMsg, now: Time) -> bool:
         """Reject (and count) a state message whose stamp is older than the timeout."""
         stamped_ns = stamp_ns(stamp)
-        now_ns = self.get_clock().now().nanoseconds
+        now_ns = now.nanoseconds
         if not watchdog.stamp_is_stale(stamped_ns, now_ns, self._option('state_timeout_s')):
             return False
         age = watchdog.stamp_age_s(stamped_ns, now_ns)
@@ -520,7 +535,8 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             self._reject('state', 'Imu without orientation or angular velocity',
                          kind='missing_field')
             return
-        if self._stamp_is_stale(msg.header.stamp):
+        now = self.get_clock().now()  # the cycle's one reading of the node clock
+        if self._stamp_is_stale(msg.header.stamp, now):
             return
         q, rates = quaternion_xyzw(msg.orientation), vector_xyz(msg.angular_velocity)
         try:
@@ -528,12 +544,13 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         except ValueError as error:
             self._reject('state', error, q + rates)
             return
-        latest = Latest(state, msg.header.stamp, self.get_clock().now(), receipt_ns(info))
+        latest = Latest(state, msg.header.stamp, now, receipt_ns(info))
         self._stats.record_piece('convert', started)
-        self._accept_state(latest, True)
+        self._accept_state(latest, True, now)
 
     def _on_attitude(self, msg: QuaternionStamped, info=None):
-        if self._stamp_is_stale(msg.header.stamp):
+        now = self.get_clock().now()
+        if self._stamp_is_stale(msg.header.stamp, now):
             return
         q = quaternion_xyzw(msg.quaternion)
         try:
@@ -541,11 +558,12 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         except ValueError as error:
             self._reject('state', error, q)
             return
-        self._accept_part('attitude', Latest(euler, msg.header.stamp, self.get_clock().now(),
-                                             receipt_ns(info)))
+        self._accept_part('attitude', Latest(euler, msg.header.stamp, now,
+                                             receipt_ns(info)), now)
 
     def _on_rates(self, msg: Vector3Stamped, info=None):
-        if self._stamp_is_stale(msg.header.stamp):
+        now = self.get_clock().now()
+        if self._stamp_is_stale(msg.header.stamp, now):
             return
         rates = vector_xyz(msg.vector)
         try:
@@ -553,10 +571,10 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         except ValueError as error:
             self._reject('state', error, rates)
             return
-        self._accept_part('rates', Latest(rates_frd, msg.header.stamp, self.get_clock().now(),
-                                          receipt_ns(info)))
+        self._accept_part('rates', Latest(rates_frd, msg.header.stamp, now,
+                                          receipt_ns(info)), now)
 
-    def _accept_part(self, name: str, part: Latest):
+    def _accept_part(self, name: str, part: Latest, now: Time):
         """Combine the split attitude and rates into one state once both have arrived."""
         self._parts[name] = part
         self._fresh_parts.add(name)
@@ -570,22 +588,32 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         complete = len(self._fresh_parts) == 2
         if complete:
             self._fresh_parts.clear()
-        self._accept_state(state, complete)
+        self._accept_state(state, complete, now)
 
-    def _accept_state(self, state: Latest, complete: bool):
+    def _accept_state(self, state: Latest, complete: bool, now: Time):
         self._state = state
         if self._reference is None:
             self._reference = np.array([0.0, 0.0, state.value[2]])
             self._reference_source = 'hold level at first yaw'
         if complete and self._active and self._option('loop_mode') == 'per_state':
-            self._step()
+            self._step(now)
+            # the loop timer is the watchdog here: restarted by each step, it fires only
+            # when no state has come for a period, and then every period (the safe output
+            # once the state is stale), so the state -> torque path wakes for nothing else
+            self._loop_timer.reset()
 
     def _on_setpoint_euler(self, msg: Vector3Stamped):
         rpy = vector_xyz(msg.vector)
+        if rpy == self._setpoint_converted[0]:  # a setpoint stream repeats itself mostly:
+            self._set_reference(self._setpoint_converted[1])  # its conversion costs ~0.1 ms
+            return
         try:
-            self._set_reference(frames.ros_rpy_to_core_euler(rpy))
+            euler = frames.ros_rpy_to_core_euler(rpy)
         except ValueError as error:
             self._reject('setpoint', error, rpy)
+            return
+        self._setpoint_converted = (rpy, euler)
+        self._set_reference(euler)
 
     def _on_setpoint_quaternion(self, msg: QuaternionStamped):
         q = quaternion_xyzw(msg.quaternion)
@@ -600,16 +628,16 @@ class ControllerNode(lifecycle.ManagedNode, Node):
 
     # ----- the loop -----------------------------------------------------------------------
 
-    def _state_age(self) -> float:
+    def _state_age(self, now: Optional[Time] = None) -> float:
         """Return the older of the state's receive age and its stamp's age (if stamped)."""
         if self._state is None:
             return float('inf')
+        now = self.get_clock().now() if now is None else now
         return watchdog.state_age_s(stamp_ns(self._state.stamp),
-                                    self._state.received.nanoseconds,
-                                    self.get_clock().now().nanoseconds)
+                                    self._state.received.nanoseconds, now.nanoseconds)
 
-    def _state_is_stale(self) -> bool:
-        return watchdog.state_is_stale(self._state_age(), self._option('state_timeout_s'))
+    def _state_is_stale(self, now: Optional[Time] = None) -> bool:
+        return watchdog.state_is_stale(self._state_age(now), self._option('state_timeout_s'))
 
     def _on_tick(self):
         if self._option('loop_mode') == 'timer':
@@ -617,8 +645,9 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         elif self._state_is_stale():
             self._hold_safe_output()
 
-    def _step(self):
-        if self._state_is_stale():
+    def _step(self, now: Optional[Time] = None):
+        """One control step on the latest state; ``now``: the node clock, if just read."""
+        if self._state_is_stale(now):
             self._hold_safe_output()
             return
         if self._safe_since is not None:
@@ -647,7 +676,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         measured = Time.from_msg(state.stamp, clock_type=self.get_clock().clock_type)
         if measured.nanoseconds == 0:  # unstamped: the receive time is the best we know
             measured = state.received
-        now = self.get_clock().now()
+        now = self.get_clock().now()  # read again: the prediction runs to when it acts
         if hasattr(self._controller, 'set_timing'):
             return self._time_autopilot_step(state, measured, now)
         delay = self._option('actuation_delay_s')
@@ -657,12 +686,11 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         # the torques sent since the state was measured, each from when it acts
         schedule = torques_in_effect(self._commands, measured.nanoseconds,
                                      int(round(delay * NS_PER_S)))
-        try:
-            with np.errstate(all='ignore'):
-                predicted = predict_state_through(self._quad, state.value, schedule, horizon)
+        try:  # plain float math: an overflow raises, a nan or inf can still come out
+            predicted = predict_state_through(self._quad, state.value, schedule, horizon)
         except (ValueError, OverflowError):  # math.sin(inf) and the like
             predicted = None
-        if predicted is None or not np.all(np.isfinite(predicted)):
+        if predicted is None or not all(map(math.isfinite, predicted.tolist())):
             # a finite state far outside the model's range (say 1e300 rad/s) has no
             # prediction; the controller itself answers such a state with its fallback
             self._stats.compensation_skipped += 1
@@ -694,7 +722,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         """Publish the torque at once (latency ends there), then the targets."""
         stamp = state.stamp
         torque_flu = frames.body_frd_to_flu(torque)
-        if not np.all(np.isfinite(torque_flu)):
+        if not all(map(math.isfinite, torque_flu.tolist())):
             self._stats.non_finite_outputs += 1
             self._publish_safe('non-finite output', stamp)
             return
@@ -706,21 +734,34 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         else:
             state.answered = True
             self._stats.record_latency((time.time_ns() - state.receipt_ns) * 1e-9)
+        self._targets_due -= 1
+        if self._targets_due > 0:
+            return
+        self._targets_due = self._option('target_divisor')
+        mavros = self._mavros_pub is not None and self._mavros_pub.get_subscription_count()
+        attitude_wanted = self._attitude_pub.get_subscription_count()
+        rate_wanted = self._rate_pub.get_subscription_count()
+        if not (attitude_wanted or rate_wanted or mavros):
+            return
         attitude = frames.core_euler_to_ros_quaternion(info.predicted_attitude)
         rates_flu = frames.body_frd_to_flu(info.predicted_rates)
         if not (np.all(np.isfinite(attitude)) and np.all(np.isfinite(rates_flu))):
             self._stats.non_finite_outputs += 1  # the torque was finite and went out
             return
-        target = QuaternionStamped()
-        target.header.stamp, target.header.frame_id = stamp, topics.WORLD_FRAME_ID
-        target.quaternion.x, target.quaternion.y, target.quaternion.z, target.quaternion.w = (
-            float(v) for v in attitude)
-        self._publish(self._attitude_pub, target)
-        rate = Vector3Stamped()
-        rate.header.stamp, rate.header.frame_id = stamp, topics.BODY_FRAME_ID
-        rate.vector.x, rate.vector.y, rate.vector.z = (float(v) for v in rates_flu)
-        self._publish(self._rate_pub, rate)
-        if self._mavros_pub is not None:
+        if attitude_wanted:
+            target = self._attitude_msg
+            target.header.stamp = stamp
+            q = target.quaternion
+            q.x, q.y, q.z, q.w = (float(v) for v in attitude)
+            self._publish(self._attitude_pub, target)
+            self._stats.targets_published['attitude'] += 1
+        if rate_wanted:
+            rate = self._rate_msg
+            rate.header.stamp = stamp
+            rate.vector.x, rate.vector.y, rate.vector.z = (float(v) for v in rates_flu)
+            self._publish(self._rate_pub, rate)
+            self._stats.targets_published['rate'] += 1
+        if mavros:
             self._publish_mavros(attitude, rates_flu, stamp)
         self._stats.record_piece('publish_targets', started)
 
@@ -763,8 +804,8 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             self._commands.clear()  # the clock jumped back (a sim reset): the times are void
         self._commands.append(  # what acts over the next delay (safe zeros too)
             (now_ns, frames.body_flu_to_frd(torque_flu)))
-        msg = WrenchStamped()
-        msg.header.stamp, msg.header.frame_id = stamp, topics.BODY_FRAME_ID
+        msg = self._torque_msg
+        msg.header.stamp = stamp
         msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (
             float(v) for v in torque_flu)
         self._publish(self._torque_pub, msg)
@@ -913,6 +954,8 @@ class ControllerNode(lifecycle.ManagedNode, Node):
                for key, value in stats.latency_summary().items()},
             'statistics_samples': len(stats.latency_ms),
             'states_reused': stats.states_reused,
+            'targets_published.attitude': stats.targets_published['attitude'],
+            'targets_published.rate': stats.targets_published['rate'],
             'last_status': stats.last_status,
             'solver_failures': self._failures_before + self._controller.failures,
             'rejected_inputs': sum(stats.rejected.values()),

@@ -4,9 +4,10 @@ import gc
 import time
 import traceback
 
+from flmpc_ros.ros.executor import ControlExecutor
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
 INVALID_PARAMETERS = 2
@@ -43,14 +44,14 @@ def run_node(make_node, name: str, argv, spin=None) -> int:
 
 def spin_node(node, until=None):
     """
-    Spin ``node`` on a single-threaded executor until shutdown (or ``until()`` is true).
+    Spin ``node`` on a ``ControlExecutor`` until shutdown (or ``until()`` is true).
 
     An exception out of one pass (a callback's, or rclpy's own: under load, rclpy 7.1's
     ``take_message`` now and then raises "Unable to convert call argument '0' to Python
     object", seen at shutdown as in ros/joint_state_publisher#117) is logged and the loop
     goes on, so the node never dies of one bad message; at shutdown it ends the loop.
     """
-    executor = SingleThreadedExecutor()
+    executor = ControlExecutor()
     executor.add_node(node)
     failures = 0
     try:

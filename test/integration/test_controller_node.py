@@ -43,7 +43,7 @@ DIAGNOSTIC_KEYS = (
     'step_ms_max', 'last_status', 'solver_failures', 'rejected_inputs', 'state_age_s',
     'safe_output_count', 'latency_ms_p50', 'latency_ms_p99', 'latency_ms_max',
     'statistics_samples', 'states_reused', 'delay_compensation_skipped', 'publish_stalls',
-    'publish_stall_max_s')
+    'publish_stall_max_s', 'targets_published.attitude', 'targets_published.rate')
 AT_REST = (0.0, 0.0, 0.0)
 
 
@@ -422,7 +422,10 @@ def test_runtime_changes_rebuild_controller_and_timer(ros_processes, ros_client_
     [result] = s.ros.set_parameters('/controller', {'state_input': 'split'})
     assert result.successful, result.reason
     assert s.ros.spin_until(lambda: s.ros.node.count_subscribers(topics.STATE_RATES) == 1
-                            and s.ros.node.count_subscribers(topics.STATE_IMU) == 0, 5.0)
+                            and s.ros.node.count_subscribers(topics.STATE_IMU) == 0, 5.0), \
+        (s.log(), s.ros.node.count_subscribers(topics.STATE_RATES),
+         s.ros.node.count_subscribers(topics.STATE_IMU),
+         s.ros.node.count_subscribers(topics.STATE_ATTITUDE))
     [result] = s.ros.set_parameters('/controller', {'state_input': 'imu'})
     assert result.successful, result.reason
 
@@ -433,11 +436,16 @@ def test_runtime_changes_rebuild_controller_and_timer(ros_processes, ros_client_
     state_pub = s.publisher(topics.STATE_IMU, Imu)
     s.stream_states(state_pub)
     s.set_setpoint_euler((0.2, 0.0, 0.0))
-    assert s.ros.spin_until(lambda: s.commands and torque_of(s.commands[-1])[0] > 0.0, 5.0)
+    assert s.ros.spin_until(lambda: s.commands and torque_of(s.commands[-1])[0] > 0.0, 5.0), \
+        (s.log(), [torque_of(c) for c in s.commands[-5:]], latest_status(s.reports))
 
 
-def test_watchdog_zero_torque_error_and_recovery(ros_processes, ros_client_factory):
-    s = Session(ros_processes, ros_client_factory, 124)
+@pytest.mark.parametrize('loop_mode, domain_id', [('timer', 124), ('per_state', 204)])
+def test_watchdog_zero_torque_error_and_recovery(ros_processes, ros_client_factory, loop_mode,
+                                                 domain_id):
+    # per_state: the loop timer is the watchdog only, restarted by every step; it must
+    # still trip within a period of the timeout once the states stop
+    s = Session(ros_processes, ros_client_factory, domain_id, loop_mode=loop_mode)
     state_pub = s.publisher(topics.STATE_IMU, Imu)
     s.set_setpoint_euler((0.2, 0.0, 0.0))
     sent = []
@@ -486,6 +494,43 @@ def test_watchdog_zero_torque_error_and_recovery(ros_processes, ros_client_facto
     assert len(events) >= 4 and events == ['watchdog tripped', 'control resumed after'] * (
         len(events) // 2), log
     assert 'watchdog tripped (no state received yet > state_timeout_s 0.1 s)' in log
+
+
+def test_targets_go_out_every_divisor_steps_and_only_while_subscribed(
+        ros_processes, ros_client_factory):
+    s = Session(ros_processes, ros_client_factory, 205, loop_mode='per_state',
+                reliable_state=True, target_divisor=4, **PAUSE_TOLERANT)
+    state_pub = s.publisher(topics.STATE_IMU, Imu)
+    assert s.ros.wait_for_publishers(topics.RATE_TARGET, START_TIMEOUT)
+    sent = []
+    for _ in range(120):
+        sent.append(imu_msg(s.ros))
+        state_pub.publish(sent[-1])
+        s.ros.spin_for(0.01)
+    answered = {stamp_ns(m.header.stamp) for m in sent}
+    assert s.ros.spin_until(lambda: len(s.commands) >= 120, 10.0), s.log()
+    commands = [stamp_ns(c.header.stamp) for c in s.commands
+                if stamp_ns(c.header.stamp) in answered]
+    assert s.ros.spin_until(lambda: len(s.rate_targets) >= len(commands) // 4, 5.0)
+    # every 4th step's targets, carrying that step's state stamp, in order
+    for targets in (s.attitude_targets, s.rate_targets):
+        stamps = [stamp_ns(t.header.stamp) for t in targets]
+        assert stamps == commands[commands.index(stamps[0])::4][:len(stamps)]
+        assert len(stamps) in (len(commands) // 4, len(commands) // 4 + 1)
+    # no subscriber on the rate target: it stops going out, the attitude target does not
+    rate_subscription = next(sub for sub in s.ros.node.subscriptions
+                             if sub.topic_name.endswith(topics.RATE_TARGET))
+    s.ros.node.destroy_subscription(rate_subscription)
+    s.ros.spin_for(1.0)  # the node sees the reader leave
+    before = status_values(wait_for_status(s.ros, s.reports, lambda st: True))
+    s.stream_states(state_pub)
+    after = status_values(wait_for_status(
+        s.ros, s.reports, lambda st: int(status_values(st)['steps']) >=
+        int(before['steps']) + 40, timeout=5.0))
+    s.stop_states()
+    assert int(after['targets_published.attitude']) >= \
+        int(before['targets_published.attitude']) + 9
+    assert after['targets_published.rate'] == before['targets_published.rate']
 
 
 def test_watchdog_judges_the_stamp_not_only_the_arrival(ros_processes, ros_client_factory):

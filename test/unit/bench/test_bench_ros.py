@@ -1,7 +1,7 @@
-"""flmpc_ros.bench.ros's summaries: where a cycle's CPU goes, and the highest sustained rate."""
+"""flmpc_ros.bench.ros's summaries: where a cycle's CPU goes, the latency target, the best rate."""
 
 from flmpc_ros.bench.ros import (cycle_breakdown, CYCLE_COLUMNS, format_cycles,
-                                 highest_sustained_rates)
+                                 format_table, highest_sustained_rates)
 import pytest
 
 
@@ -43,3 +43,21 @@ def test_the_highest_sustained_rate_allows_no_miss_and_one_percent_late():
     # 26 late of 2500 is over 1 %, 12 of 5000 is not; a run with no states proves nothing
     assert best[('passthrough', 0)] == 500.0
     assert best[('controller', 50)] is None and best[('passthrough', 50)] is None
+
+
+def _timed(p99_ms, step_p99_ms, cpu_us):
+    return {'latency_ms': {'p50': 0.3, 'p99': p99_ms, 'max': 2.0},
+            'end_to_end_ms': {'p50': 0.4, 'p99': 1.0, 'max': 3.0}, 'missed': 0, 'late': 0,
+            'cpu_percent': 30.0, 'step_p99_ms': step_p99_ms, 'cycle_us': {'cpu': cpu_us},
+            'states': 5000}
+
+
+@pytest.mark.parametrize('controller_p99, verdict', [(0.99, 'met'), (1.01, 'MISSED')])
+def test_the_latency_target_is_the_floor_plus_the_step_plus_0_2_ms(controller_p99, verdict):
+    # the issue's bound: controller p99 <= pass-through p99 + solver p99 + 0.2 ms
+    results = {'controller@500': _timed(controller_p99, 0.3, 700.0),
+               'passthrough@500': _timed(0.5, None, 350.0)}
+    line = next(line for line in format_table(results, [500.0]).splitlines()
+                if line.startswith('500:'))
+    assert f'{controller_p99:.3f} vs 1.000 -> {verdict}' in line
+    assert 'CPU per cycle 2.00x' in line
