@@ -528,7 +528,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
                      f'{self._option("state_timeout_s")} s)', kind='stale_stamp')
         return True
 
-    def _on_imu(self, msg: Imu, info=None):
+    def _on_imu(self, msg: Imu, info):
         started = time.perf_counter_ns()
         # sensor_msgs/Imu: covariance[0] = -1 means the field holds no estimate
         if msg.orientation_covariance[0] == -1.0 or msg.angular_velocity_covariance[0] == -1.0:
@@ -548,7 +548,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._stats.record_piece('convert', started)
         self._accept_state(latest, True, now)
 
-    def _on_attitude(self, msg: QuaternionStamped, info=None):
+    def _on_attitude(self, msg: QuaternionStamped, info):
         now = self.get_clock().now()
         if self._stamp_is_stale(msg.header.stamp, now):
             return
@@ -561,7 +561,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._accept_part('attitude', Latest(euler, msg.header.stamp, now,
                                              receipt_ns(info)), now)
 
-    def _on_rates(self, msg: Vector3Stamped, info=None):
+    def _on_rates(self, msg: Vector3Stamped, info):
         now = self.get_clock().now()
         if self._stamp_is_stale(msg.header.stamp, now):
             return

@@ -21,6 +21,10 @@ It plays what PX4's uxrce_dds_client and commander do for ``px4_dds_bridge``:
   thrust_and_torque flag set and a torque setpoint within ``--offboard-loss-s``
   (zero torque otherwise). Outside offboard the state is held (the peer has no
   attitude or rate loop of its own; body_rate and attitude setpoints are counted only).
+  Each torque acts from when it arrived (the middleware's receipt time), as on a vehicle
+  whose mixer takes it at once: the plant is integrated piecewise through the torques
+  that came since the last step, so that this process's own scheduling (a late tick)
+  does not change which torque acted when.
 
 ``--lockstep-dt DT`` (s; 0: real time) makes it a lockstep peer once in offboard: it
 publishes one state, waits for the torque whose ``timestamp_sample`` names that state
@@ -36,6 +40,7 @@ and the counts, as npz. Run::
 """
 
 import argparse
+from collections import deque
 import json
 import signal
 import sys
@@ -73,6 +78,8 @@ class Px4DdsPeer:
         self.mode_at = -np.inf
         self.torque_frd = np.zeros(3)
         self.torque_at = -np.inf
+        self.arrived = deque()  # real time: (arrival, torque) not yet in effect in the plant
+        self.acting, self.acting_at = np.zeros(3), -np.inf  # the torque in the plant, since
         self.engaged_at = None
         self.steps_done = 0
         self.trace_t, self.trace_state, self.trace_torque = [], [], []
@@ -135,13 +142,23 @@ class Px4DdsPeer:
         self.counts['offboard_control_mode'] += 1
         self.mode_msg, self.mode_at = msg, time.monotonic()
 
-    def _on_torque(self, msg):
+    def _on_torque(self, msg, info):
         self.counts['torque_setpoints'] += 1
         xyz = np.asarray(msg.xyz, dtype=float)
         if xyz.shape != (3,) or not np.all(np.isfinite(xyz)) or np.any(np.abs(xyz) > 1.0):
             self.counts['bad_torque_setpoints'] += 1
             return
-        self.torque_frd, self.torque_at = xyz * self.torque_max, time.monotonic()
+        now = time.monotonic()
+        received_ns = info.get('received_timestamp') or 0
+        # the middleware's receipt (system clock) on the monotonic clock: not when this
+        # process got round to taking it
+        arrival = min(now, now - (time.time_ns() - received_ns) * 1e-9) if received_ns \
+            else now
+        self.torque_frd, self.torque_at = xyz * self.torque_max, arrival
+        if not self.lockstep:
+            if self.engaged_at is None:
+                self.arrived.clear()  # before offboard only the latest matters
+            self.arrived.append((arrival, self.torque_frd.copy()))
         if self.lockstep and self.engaged_at is not None:
             if int(msg.timestamp_sample) != self.last_sample_us:
                 self.counts['unanswered_torques'] += 1   # answers an older state
@@ -218,17 +235,31 @@ class Px4DdsPeer:
                 self._publish_state(now)
             return
         if self.engaged_at is not None:
-            count = int((now - self.engaged_at) / self.dt) - self.steps_done
-            if count > 0:
-                flying = self.flying(now)
-                torque = self.applied_torque(now)
-                states = self.plant.step_many(torque, self.dt, count) if flying else \
-                    np.repeat(self.plant.state[None, :], count, axis=0)
-                self.trace_t.extend((self.steps_done + np.arange(1, count + 1)) * self.dt)
-                self.trace_state.extend(states)
-                self.trace_torque.extend([torque] * count)
-                self.steps_done += count
+            self._run_until(now)
         self._publish_state(now)
+
+    def _run_until(self, now):
+        """Integrate the plant up to ``now``, each torque from when it arrived."""
+        target = int((now - self.engaged_at) / self.dt)
+        flying = self.flying(now)
+        while self.steps_done < target:
+            start = self.engaged_at + self.steps_done * self.dt  # this step's start
+            while self.arrived and self.arrived[0][0] <= start:
+                self.acting_at, self.acting = self.arrived.popleft()
+            # the same torque until the next one arrives or the offboard loss timeout
+            until = self.arrived[0][0] if self.arrived else now
+            if now - self.acting_at <= self.options.offboard_loss_s:
+                until = min(until, self.acting_at + self.options.offboard_loss_s)
+            count = max(1, min(target - self.steps_done,
+                               int(np.ceil((until - start) / self.dt - 1e-9))))
+            lost = start - self.acting_at > self.options.offboard_loss_s
+            torque = np.zeros(3) if (lost or not flying) else self.acting.copy()
+            states = self.plant.step_many(torque, self.dt, count) if flying else \
+                np.repeat(self.plant.state[None, :], count, axis=0)
+            self.trace_t.extend((self.steps_done + np.arange(1, count + 1)) * self.dt)
+            self.trace_state.extend(states)
+            self.trace_torque.extend([torque] * count)
+            self.steps_done += count
 
     def _publish_state(self, now):
         state = self.plant.state
