@@ -406,8 +406,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         return make_controller(settings['controller_type'], settings, quad or self._quad)
 
     def _make_publishers(self):
-        # managed: lifecycle publishers, which drop everything while the node is inactive
-        create = self.create_lifecycle_publisher if self._managed else self.create_publisher
+        create = self._create_publisher
         self._torque_pub = create(
             WrenchStamped, topics.TORQUE_COMMAND, topics.qos(topics.TORQUE_COMMAND))
         self._attitude_pub = create(
@@ -430,15 +429,20 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         # imported here, once, not in the cycle: the drop-in's fields and type_mask
         from msg_bridge.mavros_encode import attitude_target_fields
         self._mavros_fields = attitude_target_fields
-        create = self.create_lifecycle_publisher if self._managed else self.create_publisher
-        self._mavros_pub = create(attitude_target, topics.MAVROS_ATTITUDE_TARGET,
-                                  topics.qos(topics.MAVROS_ATTITUDE_TARGET))
+        self._mavros_pub = self._create_publisher(
+            attitude_target, topics.MAVROS_ATTITUDE_TARGET,
+            topics.qos(topics.MAVROS_ATTITUDE_TARGET))
         if self._managed and self._active:
             self._mavros_pub.on_activate(None)  # created while active: enable it at once
         if self._option('mavros_thrust_source') == 'topic':
             self._mavros_thrust_sub = self.create_subscription(
                 Float32, topics.THRUST_COMMAND, self._on_mavros_thrust,
                 topics.qos(topics.THRUST_COMMAND))
+
+    def _create_publisher(self, msg_type, topic, qos):
+        # managed: lifecycle publishers, which drop everything while the node is inactive
+        create = self.create_lifecycle_publisher if self._managed else self.create_publisher
+        return create(msg_type, topic, qos)
 
     def _unwire_mavros(self):
         if self._mavros_pub is not None:

@@ -58,9 +58,11 @@ class _Entities:
         # a waitable (a QoS event handler) brings entities of its own into the wait set
         extra = [0] * 6  # subscriptions, guards, timers, clients, services, events
         for node in executor.get_nodes():
-            kept = [self._entered(list(entities)) for entities in (
-                node.timers, node.subscriptions, node.guards, node.clients, node.services)]
-            waitables = self._entered_waitables(list(node.waitables))
+            kept = [self._entered(list(entities), lambda entity: entity.handle)
+                    for entities in (node.timers, node.subscriptions, node.guards,
+                                     node.clients, node.services)]
+            # a waitable is its own context manager
+            waitables = self._entered(list(node.waitables), lambda waitable: waitable)
             # (pointer, entity): the ready sets hold pointers; read once, while held
             self.per_node.append((*([(e.handle.pointer, e) for e in k] for k in kept),
                                   waitables))
@@ -93,21 +95,12 @@ class _Entities:
         self.executor_guard = executor._guard.handle.pointer
         self.waitables_due = 0.0  # monotonic time of the next wait that includes them
 
-    def _entered_waitables(self, waitables):
-        kept = []
-        for waitable in waitables:
-            try:
-                self.handles.enter_context(waitable)
-            except InvalidHandle:
-                continue
-            kept.append(waitable)
-        return kept
-
-    def _entered(self, entities):
+    def _entered(self, entities, handle_of):
+        """Hold each entity's handle; return the entities still alive, in their order."""
         kept = []
         for entity in entities:
             try:
-                self.handles.enter_context(entity.handle)
+                self.handles.enter_context(handle_of(entity))
             except InvalidHandle:
                 continue  # destroyed since it was listed
             kept.append(entity)
