@@ -27,6 +27,7 @@ requests, signing) is ``msg_bridge.link``, every message field and frame change 
   every TIMESYNC period) and ``/diagnostics`` (which report the latency and its source).
 """
 
+from collections import deque
 from dataclasses import dataclass
 import math
 import statistics
@@ -37,7 +38,7 @@ from typing import Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from flmpc_ros.core.config import config_dir, ParamSpec, read_parameter_file, Settings
 from flmpc_ros.ros import lifecycle, topics
-from flmpc_ros.ros.messages import quaternion_xyzw, vector_xyz
+from flmpc_ros.ros.messages import produced_monotonic, quaternion_xyzw, vector_xyz
 from flmpc_ros.ros.node_runner import run_node
 from flmpc_ros.ros.params import declare_schema
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
@@ -58,6 +59,7 @@ ACCEL_FRESH_S = 0.2         # HIGHRES_IMU older than this is not put into the Im
 DIAGNOSTICS_PERIOD_S = 1.0
 LINK_LATENCY_PERIOD_S = 1.0  # how often the latency is published when TIMESYNC is off
 WARN_THROTTLE_S = 5.0
+HOP_WINDOW = 1000            # setpoints in the controller -> bridge hop statistics
 
 BRIDGE_SCHEMA = (
     ParamSpec('autopilot', 'str', '-', 'which autopilot is at the other end',
@@ -176,7 +178,7 @@ def link_latency(measured: Optional[float], fallback: float):
 
 @dataclass
 class Stamped:
-    """A validated setpoint and the monotonic time it arrived."""
+    """A validated value and the monotonic time it was written (a setpoint) or arrived."""
 
     value: object
     received: float
@@ -194,6 +196,36 @@ class SetpointCache:
         self.attitude: Optional[Stamped] = None
         self.rates: Optional[Stamped] = None
         self.thrust: Optional[Stamped] = None
+        self.stale_on_arrival = 0
+        # the controller -> bridge hop of each setpoint (ms, receipt - source timestamp):
+        # a part of what the controller's actuation_delay_s stands for
+        self.hops_ms = deque(maxlen=HOP_WINDOW)
+
+    def arrival(self, value, info) -> Stamped:
+        """
+        Stamp a setpoint with when its writer wrote it (``messages.produced_monotonic``).
+
+        One older than the timeout on arrival is counted: a delivery held back, or a
+        writer whose clock is behind this machine's.
+        """
+        item = Stamped(value, produced_monotonic(info))
+        if time.monotonic() - item.received > self.timeout:
+            self.stale_on_arrival += 1
+        received, source = (info.get('received_timestamp'), info.get('source_timestamp')) \
+            if info else (None, None)
+        if received and source:
+            self.hops_ms.append((received - source) * 1e-6)
+        return item
+
+    def hop_summary(self) -> dict:
+        """p50 and p99 of the controller -> bridge hop (ms), 'none' before a setpoint."""
+        if not self.hops_ms:
+            return {'setpoint_hop_ms_p50': 'none', 'setpoint_hop_ms_p99': 'none'}
+        hops = list(self.hops_ms)
+        cuts = statistics.quantiles(hops, n=100, method='inclusive') if len(hops) > 1 \
+            else hops * 99
+        p50, p99 = cuts[49], cuts[98]
+        return {'setpoint_hop_ms_p50': f'{p50:.3f}', 'setpoint_hop_ms_p99': f'{p99:.3f}'}
 
     def _fresh(self, item: Optional[Stamped], now: float) -> bool:
         return item is not None and 0.0 <= now - item.received <= self.timeout
@@ -367,27 +399,28 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
         self.get_logger().warning(f'rejected {what}: {error}',
                                   throttle_duration_sec=WARN_THROTTLE_S)
 
-    def _on_attitude_target(self, msg: QuaternionStamped) -> None:
+    # Two parameters: rclpy passes the message info, whose source timestamp ages a setpoint.
+    def _on_attitude_target(self, msg: QuaternionStamped, info) -> None:
         try:
             encode.attitude_target_fields('attitude', quaternion_xyzw(msg.quaternion))
         except ValueError as error:
             self._reject_setpoint('attitude setpoint', error)
             return
-        self.setpoints.attitude = Stamped(quaternion_xyzw(msg.quaternion), time.monotonic())
+        self.setpoints.attitude = self.setpoints.arrival(quaternion_xyzw(msg.quaternion), info)
 
-    def _on_rate_target(self, msg: Vector3Stamped) -> None:
+    def _on_rate_target(self, msg: Vector3Stamped, info) -> None:
         try:
             encode.attitude_target_fields('rates', rates_flu=vector_xyz(msg.vector))
         except ValueError as error:
             self._reject_setpoint('rate setpoint', error)
             return
-        self.setpoints.rates = Stamped(vector_xyz(msg.vector), time.monotonic())
+        self.setpoints.rates = self.setpoints.arrival(vector_xyz(msg.vector), info)
 
-    def _on_thrust(self, msg: Float32) -> None:
+    def _on_thrust(self, msg: Float32, info) -> None:
         if not math.isfinite(msg.data):
             self._reject_setpoint('thrust', ValueError(f'thrust {msg.data!r} is not finite'))
             return
-        self.setpoints.thrust = Stamped(float(msg.data), time.monotonic())
+        self.setpoints.thrust = self.setpoints.arrival(float(msg.data), info)
 
     # ----- the stream to the autopilot ----------------------------------------------------
 
@@ -572,6 +605,8 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
             **_prefixed('rx_rate_hz', link.rx.take_rates(now)),
             **{f'stream_request.{k}': v for k, v in requests.items()},
             **self.counts,
+            'setpoints_stale_on_arrival': self.setpoints.stale_on_arrival,
+            **self.setpoints.hop_summary(),
             **stats,
             'last_error': link.last_error,
         }

@@ -18,7 +18,9 @@ topic names and QoS ``flmpc_ros.ros.topics`` (``px4_topic``, ``px4_qos``), param
   the controller's output is older than ``setpoint_timeout`` (the MAVLink bridge's rule,
   ``SetpointCache``) nothing goes out, so PX4's offboard-loss failsafe acts.
 - Out to ROS: ``autopilot/imu`` (sensor_msgs/Imu, REP 103) from VehicleAttitude +
-  VehicleAngularVelocity, one per angular-velocity sample, and ``/diagnostics`` with
+  VehicleAngularVelocity, one per angular-velocity sample; ``autopilot/engaged``
+  (std_msgs/Bool, latched, on each change) true while PX4 is armed in offboard, so the
+  controller builds nothing on an output PX4 does not apply; and ``/diagnostics`` with
   VehicleStatus's nav state, arming state and whether offboard is active.
 - Services: ``px4/arm_offboard`` and ``px4/disarm`` (std_srvs/Trigger). The node never
   arms or switches mode by itself.
@@ -47,7 +49,7 @@ from px4_msgs.msg import VehicleAttitudeSetpoint, VehicleCommand, VehicleRatesSe
 from px4_msgs.msg import VehicleStatus, VehicleThrustSetpoint, VehicleTorqueSetpoint
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
-from std_msgs.msg import Float32
+from std_msgs.msg import Bool, Float32
 from std_srvs.srv import Trigger
 
 NODE_NAME = 'px4_dds_bridge'
@@ -181,7 +183,8 @@ class Px4DdsBridge(Node):
             'offboard_mode_sent', 'setpoints_sent', 'imu_published', 'commands_sent',
             'rejected_setpoints', 'torque_clamped', 'thrust_clamped', 'not_sent_invalid',
             'rejected_attitude', 'rejected_angular_velocity', 'stale_px4_samples',
-            'unpaired_rates', 'unknown_setpoint_stamp'), 0)
+            'unpaired_rates', 'unknown_setpoint_stamp', 'engaged_published'), 0)
+        self.engaged: Optional[bool] = None
         self.sent_meter = RateMeter(time.monotonic())
         self.streaming = False
         self.not_streaming_reason = 'starting'
@@ -231,6 +234,9 @@ class Px4DdsBridge(Node):
             topics.qos(topics.AUTOPILOT_IMU, reliable_state=self.settings['reliable_state']))
         self.diagnostics_pub = self.create_publisher(
             DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
+        self.engaged_pub = self.create_publisher(
+            Bool, topics.AUTOPILOT_ENGAGED, topics.qos(topics.AUTOPILOT_ENGAGED))
+        self._publish_engaged(False)  # until PX4 says it is armed in offboard
         for msg_type, topic, callback in (
                 (VehicleAttitude, topics.PX4_VEHICLE_ATTITUDE, self._on_px4_attitude),
                 (VehicleAngularVelocity, topics.PX4_ANGULAR_VELOCITY, self._on_px4_rates),
@@ -312,6 +318,19 @@ class Px4DdsBridge(Node):
 
     def _on_px4_status(self, msg: VehicleStatus) -> None:
         self.status = msg
+        engaged = bool(self._offboard_active()) and \
+            msg.arming_state == VehicleStatus.ARMING_STATE_ARMED
+        if engaged != self.engaged:
+            self._publish_engaged(engaged)
+            self.get_logger().info('PX4 follows the setpoints (armed, offboard)' if engaged
+                                   else f'PX4 does not follow the setpoints (nav_state '
+                                        f'{msg.nav_state}, arming_state {msg.arming_state})')
+
+    def _publish_engaged(self, engaged: bool) -> None:
+        """Tell the controller whether its output flies the vehicle (latched, on change)."""
+        self.engaged = engaged
+        self.counts['engaged_published'] += 1
+        self.engaged_pub.publish(Bool(data=engaged))
 
     # ----- the controller's outputs to PX4 ------------------------------------------------
 
@@ -320,39 +339,40 @@ class Px4DdsBridge(Node):
         self.get_logger().warning(f'rejected {what}: {error}',
                                   throttle_duration_sec=WARN_THROTTLE_S)
 
-    def _on_torque(self, msg: WrenchStamped) -> None:
+    # Two parameters: rclpy passes the message info, whose source timestamp ages a setpoint.
+    def _on_torque(self, msg: WrenchStamped, info) -> None:
         try:
             torque = px4_encode.normalized_torque(vector_xyz(msg.wrench.torque),
                                                   self.settings['torque_max_nm'])
         except ValueError as error:
             self._reject_setpoint('torque', error)
             return
-        self.setpoints.torque = Stamped((torque, stamp_ns(msg.header.stamp)), time.monotonic())
+        self.setpoints.torque = self.setpoints.arrival((torque, stamp_ns(msg.header.stamp)), info)
         self._send_setpoint()
 
-    def _on_rate_target(self, msg: Vector3Stamped) -> None:
+    def _on_rate_target(self, msg: Vector3Stamped, info) -> None:
         try:
             rates = px4_encode.rates_setpoint_fields(vector_xyz(msg.vector))
         except ValueError as error:
             self._reject_setpoint('rate setpoint', error)
             return
-        self.setpoints.rates = Stamped(rates, time.monotonic())
+        self.setpoints.rates = self.setpoints.arrival(rates, info)
         self._send_setpoint()
 
-    def _on_attitude_target(self, msg: QuaternionStamped) -> None:
+    def _on_attitude_target(self, msg: QuaternionStamped, info) -> None:
         try:
             fields = px4_encode.attitude_setpoint_fields(quaternion_xyzw(msg.quaternion))
         except ValueError as error:
             self._reject_setpoint('attitude setpoint', error)
             return
-        self.setpoints.attitude = Stamped(fields, time.monotonic())
+        self.setpoints.attitude = self.setpoints.arrival(fields, info)
         self._send_setpoint()
 
-    def _on_thrust(self, msg: Float32) -> None:
+    def _on_thrust(self, msg: Float32, info) -> None:
         if not math.isfinite(msg.data):
             self._reject_setpoint('thrust', ValueError(f'thrust {msg.data!r} is not finite'))
             return
-        self.setpoints.thrust = Stamped(float(msg.data), time.monotonic())
+        self.setpoints.thrust = self.setpoints.arrival(float(msg.data), info)
 
     def _stream_blocker(self, now: float) -> str:
         if not self.time_base.synced:
@@ -487,11 +507,14 @@ class Px4DdsBridge(Node):
             'nav_state': 'none' if status is None else int(status.nav_state),
             'arming_state': 'none' if status is None else int(status.arming_state),
             'offboard_active': self._offboard_active(),
+            'engaged': self.engaged,
             'px4_time_us': self.time_base.now_us(now),
             'px4_time_resets': self.time_base.resets,
             **{f'sent_rate_hz.{name}': f'{rate:.1f}'
                for name, rate in self.sent_meter.take_rates(now).items()},
             **self.counts,
+            'setpoints_stale_on_arrival': self.setpoints.stale_on_arrival,
+            **self.setpoints.hop_summary(),
         }
 
     def _publish_diagnostics(self) -> None:

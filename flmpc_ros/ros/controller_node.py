@@ -29,6 +29,14 @@ Behaviour in brief:
   wait for the tick). It is taken once per state: a timer step on a state already
   answered (the state stream slower than the loop, or stopped) counts in
   ``states_reused`` instead, or its age would pass for latency.
+- While ``autopilot/engaged`` (px4_dds_bridge) says the autopilot does not fly the
+  controller's output (not armed in offboard), each step starts afresh and its torque
+  goes out as zero: an incremental MPC would otherwise build its increments on torques
+  nobody applied, and PX4 would get a wound-up torque the moment offboard begins. So PX4
+  takes over with zero torque, which is what the controller's memory (at rest) and its
+  delay compensation assume, however late the engagement is heard. The attitude and rate
+  targets of the fresh step still go out. Nobody publishing the topic (sim_node, MAVROS,
+  the MAVLink bridge) counts as engaged.
 - Malformed inputs are dropped and counted per reason; nothing non-finite is
   ever published.
 - ``managed: true`` makes it a lifecycle node (``flmpc_ros.ros.lifecycle``): it starts
@@ -69,10 +77,12 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import Imu
-from std_msgs.msg import Float32
+from std_msgs.msg import Bool, Float32
 
 NODE_NAME = 'controller'
 LINK_LATENCY_MAX_S = 1.0  # a longer one-way latency is a wrong estimate, not a link
+ZERO_TORQUE = np.zeros(3)  # FRD, N*m: the safe output, and the output while not engaged
+ZERO_TORQUE.setflags(write=False)
 COMMAND_HISTORY = 256  # torques kept for delay compensation (a 0.1 s window at 1 kHz fits)
 # the pieces of one control cycle the diagnostics time (cycle_us.<piece>; the bench adds
 # the process's CPU per cycle, and the rest is the executor's and the middleware's)
@@ -162,6 +172,7 @@ class StepStats:
         self.publish_stalls = 0          # publish calls that blocked the loop longer than Ts
         self.publish_stall_max_s = 0.0
         self.states_reused = 0           # timer mode: steps on a state answered before
+        self.steps_not_engaged = 0       # steps afresh, zero torque: autopilot not engaged
         self.targets_published = Counter()  # 'attitude', 'rate': targets sent (subscribed)
         self.cycle_ns = {piece: deque(maxlen=window) for piece in CYCLE_PIECES}
         self.diagnostics_ns = deque(maxlen=64)  # building and publishing one report
@@ -289,6 +300,8 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._reference_source = 'none'
         self._pending = None
         self._link_latency_s = None  # the bridge's measured one-way latency (flmpc_rate)
+        self._engaged: Optional[bool] = None  # autopilot/engaged; None: nobody says
+        self._engaged_sub = None
         self._publishers = []
         self._state_subs, self._setpoint_sub, self._latency_sub = [], None, None
         self._loop_timer = self._diagnostics_timer = None
@@ -355,10 +368,12 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             if timer is not None:
                 self.destroy_timer(timer)
         self._loop_timer = self._diagnostics_timer = None
-        for subscription in [*self._state_subs, self._setpoint_sub, self._latency_sub]:
+        for subscription in [*self._state_subs, self._setpoint_sub, self._latency_sub,
+                             self._engaged_sub]:
             if subscription is not None:
                 self.destroy_subscription(subscription)
         self._state_subs, self._setpoint_sub, self._latency_sub = [], None, None
+        self._engaged_sub, self._engaged = None, None
         self._unwire_mavros()
         for publisher in self._publishers:
             self.destroy_lifecycle_publisher(publisher)
@@ -396,6 +411,9 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._latency_sub = self.create_subscription(
             Float32, topics.AUTOPILOT_LINK_LATENCY, self._on_link_latency,
             topics.qos(topics.AUTOPILOT_LINK_LATENCY))
+        self._engaged_sub = self.create_subscription(
+            Bool, topics.AUTOPILOT_ENGAGED, self._on_engaged,
+            topics.qos(topics.AUTOPILOT_ENGAGED))
 
     # ----- set-up -------------------------------------------------------------------------
 
@@ -515,6 +533,14 @@ class ControllerNode(lifecycle.ManagedNode, Node):
                          kind='out_of_range')
             return
         self._link_latency_s = latency
+
+    def _on_engaged(self, msg: Bool):
+        engaged = bool(msg.data)
+        if engaged != self._engaged:
+            self.get_logger().info('the autopilot flies this output: control starts'
+                                   if engaged else 'the autopilot does not fly this output:'
+                                   ' zero torque, each step afresh')
+        self._engaged = engaged
 
     def _reject(self, source: str, error, numbers=None, kind=None):
         reason = f'{source}_{kind or _rejection_kind(numbers)}'
@@ -658,6 +684,11 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             self._resume_control()
         state = self._state
         stats = self._stats
+        engaged = self._engaged is not False
+        if not engaged:  # nothing sent acts: build on none of it
+            self._controller.reset()
+            self._commands.clear()
+            stats.steps_not_engaged += 1
         try:
             started = time.perf_counter_ns()
             predicted = self._compensated(state)
@@ -671,6 +702,13 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             self._publish_safe('controller error', state.stamp)
             return
         self._stats.record_step(info)
+        if not engaged:
+            # Send zero torque and keep no memory of the step: whenever the autopilot takes
+            # over, the torque it holds (zero) is the one the controller's memory (at rest)
+            # and delay compensation assume, however late the engagement is heard here.
+            # The targets still go out (a fresh step's): PX4's own loops fly those.
+            self._controller.reset()
+            torque = ZERO_TORQUE
         self._publish_outputs(torque, info, state)
 
     def _compensated(self, state: Latest) -> np.ndarray:
@@ -863,7 +901,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
 
     def _publish_safe(self, reason: str, stamp: TimeMsg):
         self._stats.record_safe(reason)
-        self._publish_torque(np.zeros(3), stamp)
+        self._publish_torque(ZERO_TORQUE, stamp)
 
     # ----- parameters ---------------------------------------------------------------------
 
@@ -973,6 +1011,8 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             'controller_errors': stats.controller_errors,
             'non_finite_outputs': stats.non_finite_outputs,
             'publish_stalls': stats.publish_stalls,
+            'autopilot_engaged': 'unknown' if self._engaged is None else self._engaged,
+            'steps_not_engaged': stats.steps_not_engaged,
             'publish_stall_max_s': f'{stats.publish_stall_max_s:.4f}',
             'reference_source': self._reference_source,
             'link_latency_s': 'none' if self._link_latency_s is None

@@ -42,3 +42,21 @@ def receipt_ns(info) -> int:
     """Return the middleware's receipt time of a message (system clock), else now."""
     received = info.get('received_timestamp') if info else None
     return received if received else time.time_ns()
+
+
+def produced_monotonic(info) -> float:
+    """
+    Return when a message was written, on this process's monotonic clock.
+
+    That is the writer's DDS source timestamp, never later than the middleware's receipt
+    (a writer's clock ahead of ours cannot make a message younger than its arrival). An
+    age from here, not from the callback, keeps a sample the middleware or the executor
+    held back (a stalled process, a dead writer's shared-memory port recovered a second
+    later) from passing as fresh. Writer and reader clocks must agree: on one machine
+    they do; across machines, synchronise them (chrony, PTP).
+    """
+    now_ns, now = time.time_ns(), time.monotonic()
+    received = receipt_ns(info)
+    source = info.get('source_timestamp') if info else None
+    produced = min(source or received, received, now_ns)
+    return now - (now_ns - produced) * 1e-9

@@ -36,6 +36,9 @@ AUTOPILOT_IMU = 'autopilot/imu'          # sensor_msgs/Imu from ATTITUDE_QUATERN
 AUTOPILOT_TARGET_ECHO = 'autopilot/attitude_target'
 # std_msgs/Float32, s: one-way link latency (TIMESYNC round trip / 2, or the fallback)
 AUTOPILOT_LINK_LATENCY = 'autopilot/link_latency'
+# std_msgs/Bool, latched: true while the autopilot flies the controller's setpoints (armed and
+# in offboard; px4_dds_bridge). The controller builds no increments on an output not applied.
+AUTOPILOT_ENGAGED = 'autopilot/engaged'
 
 # frame ids (REP 105): the body (FLU) and the world (ENU) frame of every stamped message
 BODY_FRAME_ID = 'base_link'
@@ -50,6 +53,7 @@ SIM_RESET = 'sim/reset'                  # std_srvs/Trigger
 
 SENSOR = 'sensor'
 RELIABLE = 'reliable'
+LATCHED = 'latched'  # reliable + transient local, depth 1: a late joiner gets the last state
 TOPIC_QOS = {
     STATE_IMU: SENSOR, STATE_ATTITUDE: SENSOR, STATE_RATES: SENSOR, TRUE_STATE_IMU: SENSOR,
     AUTOPILOT_IMU: SENSOR,
@@ -57,15 +61,20 @@ TOPIC_QOS = {
     ATTITUDE_TARGET: RELIABLE, RATE_TARGET: RELIABLE, THRUST_COMMAND: RELIABLE,
     AUTOPILOT_TARGET_ECHO: RELIABLE, DIAGNOSTICS: RELIABLE, CLOCK: RELIABLE,
     AUTOPILOT_LINK_LATENCY: RELIABLE, MAVROS_ATTITUDE_TARGET: RELIABLE,
+    AUTOPILOT_ENGAGED: LATCHED,
 }
 
 
 def qos(topic: str, reliable_state: bool = False):
     """Return the QoS profile for ``topic``; ``reliable_state`` makes state topics reliable too."""
-    from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile
+    from rclpy.qos import ReliabilityPolicy
     kind = TOPIC_QOS[topic]
     if kind == SENSOR and not reliable_state:
         return qos_profile_sensor_data
+    if kind == LATCHED:
+        return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
     depth = 5 if kind == SENSOR else 10
     return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
 

@@ -385,6 +385,14 @@ def command_lines(specs: Sequence[NodeSpec], lib_dir: Path, params_dir: Path,
 # ----- PX4 over uXRCE-DDS (px4_dds_bridge; docs/px4_dds.md) -------------------------------
 
 PX4_DDS_MODES = ('thrust_and_torque', 'body_rate', 'attitude')
+# Flying the torque law on PX4 (thrust_and_torque), the controller's plant is the vehicle
+# behind two more processes: the state's trip through the bridge and the torque's back to
+# PX4's mixer hold each torque a little longer than the delay compensation sees. Against
+# the real-time PX4-like peer here (docs/px4_dds.md), 2 ms of actuation delay and a back-off
+# of 0.05 rad/s on each rate bound kept case 2 inside the rate bound; 0 and 3 ms did not.
+PX4_TORQUE_ACTUATION_DELAY_S = 0.002
+PX4_TORQUE_RATE_MARGIN = 0.05   # rad/s, each axis
+
 PX4_DDS_ARGUMENTS = (
     LaunchArgument('mode', 'thrust_and_torque',
                    'what PX4 gets: the torque law itself, or its next-step rates or attitude',
@@ -397,11 +405,19 @@ PX4_DDS_ARGUMENTS = (
     LaunchArgument('controller_fifo_priority', '0',
                    'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an '
                    'rtprio limit); 0: the normal scheduler'),
+    LaunchArgument('actuation_delay_s', str(PX4_TORQUE_ACTUATION_DELAY_S),
+                   "thrust_and_torque: the controller's actuation_delay_s (s), the torque's "
+                   "trip to PX4's mixer; it wins over the parameter files"),
+    LaunchArgument('rate_margin', str(PX4_TORQUE_RATE_MARGIN),
+                   "thrust_and_torque: the controller's rate_margin (rad/s, every axis), a "
+                   "back-off of the rate bounds for the chain's timing; it wins over the files"),
 )
 
 
 def px4_dds(mode='thrust_and_torque', px4_namespace='', controller_params='flmpc.yaml',
-            namespace='', controller_fifo_priority=0, scenario='') -> Tuple[NodeSpec, ...]:
+            namespace='', controller_fifo_priority=0, scenario='',
+            actuation_delay_s=PX4_TORQUE_ACTUATION_DELAY_S,
+            rate_margin=PX4_TORQUE_RATE_MARGIN) -> Tuple[NodeSpec, ...]:
     """
     Return the controller and px4_dds_bridge that fly PX4 over uXRCE-DDS.
 
@@ -410,6 +426,8 @@ def px4_dds(mode='thrust_and_torque', px4_namespace='', controller_params='flmpc
     drives the vehicle directly, so delay compensation stays on; in the other modes PX4's
     own loops follow its targets, as in ``sitl``. ``scenario`` (a shipped name or a
     file; '' none): a reference node too, publishing that scenario's setpoint.
+    ``actuation_delay_s`` and ``rate_margin`` (one value for every axis) go to the
+    controller in thrust_and_torque only (``PX4_TORQUE_ACTUATION_DELAY_S``).
     """
     if mode not in PX4_DDS_MODES:
         raise ValueError(f'mode must be one of {", ".join(PX4_DDS_MODES)}, got {mode!r}')
@@ -418,7 +436,10 @@ def px4_dds(mode='thrust_and_torque', px4_namespace='', controller_params='flmpc
         'controller', 'controller',
         (controller_params or 'flmpc.yaml', 'quadrotor.yaml', 'controller_node.yaml'),
         MappingProxyType({'state_input': 'imu', 'loop_mode': 'timer',
-                          'delay_compensation': mode == 'thrust_and_torque'}),
+                          'delay_compensation': mode == 'thrust_and_torque',
+                          **({'actuation_delay_s': float(actuation_delay_s),
+                              'rate_margin': [float(rate_margin)] * 3}
+                             if mode == 'thrust_and_torque' else {})}),
         remappings=((topics.STATE_IMU, topics.AUTOPILOT_IMU),),
         prefix=fifo_prefix(controller_fifo_priority), namespace=namespace)
     bridge = NodeSpec('px4_dds_bridge', 'px4_dds_bridge', ('px4_dds_bridge.yaml',),
@@ -438,4 +459,6 @@ def px4_dds_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...]:
     return px4_dds(mode=values['mode'], px4_namespace=values['px4_namespace'],
                    controller_params=values['controller_params'],
                    namespace=values['namespace'],
-                   controller_fifo_priority=int(values['controller_fifo_priority']))
+                   controller_fifo_priority=int(values['controller_fifo_priority']),
+                   actuation_delay_s=float(values['actuation_delay_s']),
+                   rate_margin=float(values['rate_margin']))

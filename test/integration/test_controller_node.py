@@ -23,6 +23,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
+from std_msgs.msg import Bool
 from support.ros_helpers import executable, imu_msg, LEVEL_QUAT, publish_rate, read_log
 from support.ros_helpers import ros_client_factory_fixture, ros_processes_fixture  # noqa: F401
 from support.ros_helpers import ros_environment, stop, vector_msg
@@ -531,6 +532,65 @@ def test_targets_go_out_every_divisor_steps_and_only_while_subscribed(
     assert int(after['targets_published.attitude']) >= \
         int(before['targets_published.attitude']) + 9
     assert after['targets_published.rate'] == before['targets_published.rate']
+
+
+def test_not_engaged_zero_torque_and_no_memory_then_control_starts_from_rest(
+        ros_processes, ros_client_factory):
+    # While autopilot/engaged says the autopilot does not fly the output, an incremental
+    # MPC must not build on torques nobody applied: each step is a fresh controller's, its
+    # torque goes out as zero and its targets as they are. Once engaged, the steps are
+    # those of a controller starting at rest. The in-process controller is the reference;
+    # delay compensation is off so that a step depends on the state and the memory only.
+    s = Session(ros_processes, ros_client_factory, 213, loop_mode='per_state',
+                reliable_state=True, delay_compensation=False, **PAUSE_TOLERANT)
+    state_pub = s.publisher(topics.STATE_IMU, Imu)
+    engaged_pub = s.ros.publisher(topics.AUTOPILOT_ENGAGED, Bool,
+                                  topics.qos(topics.AUTOPILOT_ENGAGED))
+    rpy = (0.2, 0.0, 0.0)
+    s.set_setpoint_euler(rpy)
+    wait_for_status(s.ros, s.reports,
+                    lambda st: status_values(st)['autopilot_engaged'] == 'unknown')
+
+    def answered(count):
+        """Step on ``count`` states, one at a time; return their commands and rate targets."""
+        commands, rates = [], []
+        for _ in range(count):  # one state at a time: each step's memory is known
+            msg = imu_msg(s.ros)
+            state_pub.publish(msg)
+            assert s.ros.spin_until(lambda: any(
+                c.header.stamp == msg.header.stamp for c in s.commands) and any(
+                r.header.stamp == msg.header.stamp for r in s.rate_targets), 2.0), s.log()
+            commands.append(next(torque_of(c) for c in s.commands
+                                 if c.header.stamp == msg.header.stamp))
+            rates.append(next([r.vector.x, r.vector.y, r.vector.z] for r in s.rate_targets
+                              if r.header.stamp == msg.header.stamp))
+        return np.array(commands), np.array(rates)
+
+    engaged_pub.publish(Bool(data=False))
+    wait_for_status(s.ros, s.reports,
+                    lambda st: status_values(st)['autopilot_engaged'] == 'False')
+    held, held_rates = answered(5)
+    x = frames.ros_imu_to_core_state(LEVEL_QUAT, AT_REST)
+    reference = frames.ros_rpy_to_core_euler(rpy)
+    fresh = make_controller(SETTINGS['controller_type'], SETTINGS, QUAD)
+    _, fresh_info = fresh.step(x, reference)
+    np.testing.assert_array_equal(held, np.zeros((5, 3)))
+    np.testing.assert_allclose(
+        held_rates, np.tile(frames.body_frd_to_flu(fresh_info.predicted_rates), (5, 1)),
+        rtol=0.0, atol=1e-6)
+
+    engaged_pub.publish(Bool(data=True))
+    wait_for_status(s.ros, s.reports,
+                    lambda st: status_values(st)['autopilot_engaged'] == 'True')
+    flown, _ = answered(8)
+    from_rest = make_controller(SETTINGS['controller_type'], SETTINGS, QUAD)
+    expected = np.array([frames.body_frd_to_flu(from_rest.step(x, reference)[0])
+                         for _ in range(8)])
+    np.testing.assert_allclose(flown, expected, rtol=0.0, atol=1e-6)
+    assert np.max(np.abs(expected[-1] - expected[0])) > 0.1  # the steps build on each other
+    values = status_values(wait_for_status(
+        s.ros, s.reports, lambda st: int(status_values(st)['steps']) >= 13))
+    assert int(values['steps_not_engaged']) == 5, values
 
 
 def test_watchdog_judges_the_stamp_not_only_the_arrival(ros_processes, ros_client_factory):

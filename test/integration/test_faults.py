@@ -482,6 +482,43 @@ def test_controller_killed_bridge_stops_stream_and_resumes_on_restart(ros_proces
             stop(controller)
 
 
+def test_setpoints_held_back_in_a_stalled_bridge_do_not_restart_the_stream(ros_processes):
+    # The bridge is frozen (SIGSTOP) while its setpoint writer still publishes and then
+    # stops; on SIGCONT the middleware hands over samples written before the stop. Aged from
+    # their writing they are stale; aged from the callback they would restart the stream.
+    # (A dead writer's shared-memory port that Fast DDS recovers a second later does the
+    # same without any freeze.)
+    domain = 211
+    port = free_port()
+    with MavlinkPeer('udp', port=port) as peer, RosClient(domain) as ros:
+        bridge = ros_processes('mavlink_bridge', domain,
+                               params={'connection': f'udpin:{LOCALHOST}:{port}', **FAST_LINK})
+        diagnostics = bridge_diagnostics(ros)
+        source = SetpointSource(ros)
+        assert ros.spin_until(lambda: len(peer.messages('SET_ATTITUDE_TARGET')) >= 20,
+                              START_TIMEOUT), read_log(bridge)
+        os.killpg(bridge.pid, signal.SIGSTOP)
+        try:
+            ros.spin_for(0.3)  # ~30 setpoints each way, queued for the frozen reader
+            source.enabled = False
+            ros.spin_for(0.5)  # every queued setpoint is now older than the timeout
+        finally:
+            os.killpg(bridge.pid, signal.SIGCONT)
+        resumed = time.monotonic()
+        ros.spin_for(1.5)
+        # the peer reads on, so what the bridge sent before the freeze arrived long before
+        assert not peer.arrivals('SET_ATTITUDE_TARGET', since=resumed), read_log(bridge)
+        assert ros.spin_until(lambda: any(int(d.get('setpoints_stale_on_arrival', 0)) > 0
+                                          for d in diagnostics), 3.0), diagnostics[-1:]
+        assert diagnostics[-1]['streaming'] == 'False', diagnostics[-1]
+        assert bridge.poll() is None, read_log(bridge)
+        source.enabled = True  # fresh setpoints stream again
+        restarted = time.monotonic()
+        assert ros.spin_until(
+            lambda: len(peer.arrivals('SET_ATTITUDE_TARGET', since=restarted)) >= 10,
+            START_TIMEOUT), read_log(bridge)
+
+
 # ----- MAVLink input ------------------------------------------------------------------------
 
 

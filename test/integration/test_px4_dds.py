@@ -27,6 +27,7 @@ from flmpc_ros.sim.scenario import load_scenario, resolve_scenario
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import pytest
+from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 from support.ros_helpers import read_log, RosClient
 
@@ -126,6 +127,11 @@ def fly_case2(tmp: Path, domain_id: int, peer_options=(), controller=None,
             ros.node.create_subscription(WrenchStamped, topics.TORQUE_COMMAND,
                                          lambda msg: torque_times.append(time.monotonic()),
                                          topics.qos(topics.TORQUE_COMMAND))
+            engaged = []  # (arrival, data) of the bridge's autopilot/engaged
+            ros.node.create_subscription(
+                Bool, topics.AUTOPILOT_ENGAGED,
+                lambda msg: engaged.append((time.monotonic(), msg.data)),
+                topics.qos(topics.AUTOPILOT_ENGAGED))
             statuses = []
             ros.node.create_subscription(
                 px4_msgs.VehicleStatus, topics.px4_topic(topics.PX4_VEHICLE_STATUS),
@@ -137,10 +143,11 @@ def fly_case2(tmp: Path, domain_id: int, peer_options=(), controller=None,
             streaming = bridge_report(ros, START_TIMEOUT_S,
                                       lambda values: values['streaming'] == 'True')
             assert streaming is not None, logs(procs)
+            result['engaged_before_arming'] = list(engaged)
             answer = call_trigger(ros, topics.PX4_ARM_OFFBOARD)
             assert answer.success, answer.message
-            engaged = bridge_report(ros, 10.0, lambda v: v['offboard_active'] == 'True')
-            assert engaged is not None, logs(procs)
+            offboard = bridge_report(ros, 10.0, lambda v: v['offboard_active'] == 'True')
+            assert offboard is not None, logs(procs)
             duration = load_scenario(resolve_scenario('case2')).duration_s
             if lockstep_dt:   # one peer sample per plant step (and a few resends)
                 samples = ros.collect(topics.px4_topic(topics.PX4_VEHICLE_ATTITUDE),
@@ -157,7 +164,7 @@ def fly_case2(tmp: Path, domain_id: int, peer_options=(), controller=None,
             os.killpg(procs['controller'].pid, signal.SIGKILL)
             ros.spin_for(1.5)
             result.update(mode_times=mode_times, killed_at=killed_at, torque_times=torque_times,
-                          setpoint_timeout=timeout, statuses=statuses,
+                          setpoint_timeout=timeout, statuses=statuses, engaged=engaged,
                           after_kill=bridge_report(ros, 3.0))
     finally:
         processes.stop_processes(list(procs.values()))
@@ -179,12 +186,14 @@ def flown_lockstep_fixture(tmp_path_factory):
     """
     Fly case 2 with the peer in lockstep (one ts per answered torque), a step per state.
 
-    Delay compensation is off: in lockstep the plant waits for the torque.
+    Delay compensation is off: in lockstep the plant waits for the torque. No back-off of
+    the rate bounds either: the law is then the in-process lockstep reference's own.
     """
     ts = read_parameter_file(config_dir() / 'flmpc.yaml')['ts']
     return fly_case2(tmp_path_factory.mktemp('px4_dds_lockstep'), 94,
                      ('--lockstep-dt', str(ts)),
-                     {'loop_mode': 'per_state', 'delay_compensation': False}, ts)
+                     {'loop_mode': 'per_state', 'delay_compensation': False,
+                      'rate_margin': [0.0, 0.0, 0.0]}, ts)
 
 
 def settling_report(flown, tmp_path):
@@ -233,6 +242,17 @@ def test_stream_stops_within_setpoint_timeout_of_killing_the_controller(flown):
     # and the peer, as PX4 would, fell out of offboard once the stream stopped
     final = [nav for t, nav in flown['statuses'] if t > flown['killed_at'] + 1.0]
     assert final and final[-1] != px4_msgs.VehicleStatus.NAVIGATION_STATE_OFFBOARD
+
+
+def test_bridge_says_when_px4_flies_the_torque(flown):
+    # latched False from the start (a late subscriber gets it too), True once PX4 is armed
+    # in offboard, False again when it falls back to Hold after the kill
+    assert [data for _, data in flown['engaged_before_arming']] == [False]
+    assert [data for _, data in flown['engaged']] == [False, True, False]
+    became_false = flown['engaged'][-1][0]
+    assert became_false > flown['killed_at']
+    assert flown['before_kill']['engaged'] == 'True'
+    assert flown['after_kill']['engaged'] == 'False'
 
 
 def test_clean_inputs_gave_no_rejections(flown):

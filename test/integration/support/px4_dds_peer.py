@@ -7,7 +7,8 @@ It plays what PX4's uxrce_dds_client and commander do for ``px4_dds_bridge``:
   ``vehicle_thrust_setpoint``, ``vehicle_rates_setpoint``, ``vehicle_attitude_setpoint``
   and ``vehicle_command`` with PX4's QoS (best effort, volatile);
 - publishes ``/fmu/out/vehicle_attitude`` and ``vehicle_angular_velocity`` at
-  ``--publish-hz`` (250 Hz) and ``vehicle_status`` at 5 Hz, best effort + transient local,
+  ``--publish-hz`` (250 Hz) and ``vehicle_status`` at 5 Hz and at once on each change of
+  nav state or arming (as commander does), best effort + transient local,
   stamped in its own microsecond clock (time since it started, plus ``--boot-offset-s``:
   a clock that is not the bridge's);
 - PX4's offboard rule: VEHICLE_CMD_DO_SET_MODE to offboard (custom main mode 6) is taken
@@ -91,6 +92,7 @@ class Px4DdsPeer:
             'attitude_setpoints', 'commands', 'offboard_rejected', 'arm_rejected',
             'offboard_lost', 'bad_torque_setpoints', 'lockstep_steps', 'lockstep_resends',
             'unanswered_torques'), 0)
+        self.torque_hops_ms = []  # receipt - source timestamp of each torque setpoint
         self._endpoints()
 
     # ----- DDS ----------------------------------------------------------------------------
@@ -154,6 +156,9 @@ class Px4DdsPeer:
         # process got round to taking it
         arrival = min(now, now - (time.time_ns() - received_ns) * 1e-9) if received_ns \
             else now
+        source_ns = info.get('source_timestamp') or 0
+        if received_ns and source_ns:  # the bridge -> PX4 hop, as PX4's middleware saw it
+            self.torque_hops_ms.append((received_ns - source_ns) * 1e-6)
         self.torque_frd, self.torque_at = xyz * self.torque_max, arrival
         if not self.lockstep:
             if self.engaged_at is None:
@@ -183,9 +188,11 @@ class Px4DdsPeer:
                     self.counts['arm_rejected'] += 1
             else:
                 self.armed = False
+            self._publish_status()  # commander publishes a change at once
 
     def _engage(self, now):
         self.nav_state = VehicleStatus.NAVIGATION_STATE_OFFBOARD
+        self._publish_status()
         if self.engaged_at is None:
             self.engaged_at = now
             self.steps_done = 0
@@ -229,6 +236,7 @@ class Px4DdsPeer:
                 not self.stream_alive(now):
             self.nav_state = VehicleStatus.NAVIGATION_STATE_AUTO_LOITER
             self.counts['offboard_lost'] += 1
+            self._publish_status()
         if self.lockstep and self.engaged_at is not None:
             if now - self.last_sample_at > 0.1:
                 self.counts['lockstep_resends'] += 1
@@ -324,8 +332,12 @@ def main(argv=None) -> int:
     finally:
         if options.record:
             peer.save(options.record)
+        hops = peer.torque_hops_ms
         print(json.dumps({'counts': peer.counts, 'nav_state': int(peer.nav_state),
-                          'armed': peer.armed}), flush=True)
+                          'armed': peer.armed,
+                          'torque_hop_ms': {'p50': float(np.percentile(hops, 50)),
+                                            'p99': float(np.percentile(hops, 99))}
+                          if hops else None}), flush=True)
         executor.shutdown()
         node.destroy_node()
         context.try_shutdown()

@@ -10,6 +10,8 @@ def test_px4_dds_set_up():
     controller, bridge = wiring.px4_dds(px4_namespace='px4_1', namespace='uav1')
     assert controller.overrides['state_input'] == 'imu'
     assert controller.overrides['delay_compensation'] is True   # torque drives the plant
+    assert controller.overrides['actuation_delay_s'] == wiring.PX4_TORQUE_ACTUATION_DELAY_S
+    assert controller.overrides['rate_margin'] == [wiring.PX4_TORQUE_RATE_MARGIN] * 3
     assert (topics.STATE_IMU, topics.AUTOPILOT_IMU) in controller.remappings
     assert bridge.executable == 'px4_dds_bridge'
     assert bridge.parameter_files == ('px4_dds_bridge.yaml',)
@@ -21,6 +23,8 @@ def test_px4_dds_rate_and_attitude_modes_leave_delay_compensation_off():
     for mode in ('body_rate', 'attitude'):
         controller, bridge = wiring.px4_dds(mode=mode)
         assert controller.overrides['delay_compensation'] is False
+        assert 'actuation_delay_s' not in controller.overrides  # PX4's loops fly these
+        assert 'rate_margin' not in controller.overrides
         assert bridge.overrides['mode'] == mode
     with pytest.raises(ValueError):
         wiring.px4_dds(mode='position')
@@ -30,6 +34,11 @@ def test_px4_dds_from_launch_arguments_and_command_lines(tmp_path):
     values = {argument.name: argument.default for argument in wiring.PX4_DDS_ARGUMENTS}
     specs = wiring.px4_dds_from_arguments(values)
     assert [spec.name for spec in specs] == ['controller', 'px4_dds_bridge']
+    assert specs[0].overrides['actuation_delay_s'] == wiring.PX4_TORQUE_ACTUATION_DELAY_S
+    tuned = wiring.px4_dds_from_arguments({**values, 'actuation_delay_s': '0.004',
+                                           'rate_margin': '0.1'})
+    assert tuned[0].overrides['actuation_delay_s'] == 0.004
+    assert tuned[0].overrides['rate_margin'] == [0.1, 0.1, 0.1]
     lines = wiring.command_lines(specs, Path('/lib'), tmp_path, config=Path('/config'))
     bridge = lines['px4_dds_bridge']
     assert bridge[:4] == ['/lib/px4_dds_bridge', '--ros-args', '-r', '__node:=px4_dds_bridge']

@@ -131,3 +131,39 @@ def test_thrust_comes_from_its_source(thrust_source, expected):
     cache = make_cache('attitude', thrust_source)
     fill(cache, dict.fromkeys(REASONS, T0))
     assert cache.thrust_command() == (expected, False)
+
+
+def test_arrival_ages_a_setpoint_from_its_writing_and_counts_those_stale_on_arrival(
+        monkeypatch):
+    # the system and monotonic clocks stand still at the arrival; a setpoint written
+    # 0.5 s before it is 0.5 s old then, whenever the callback ran
+    system_ns, monotonic = 2_000_000_000_000, T0
+    monkeypatch.setattr('flmpc_ros.ros.messages.time.time_ns', lambda: system_ns)
+    monkeypatch.setattr('flmpc_ros.ros.messages.time.monotonic', lambda: monotonic)
+    monkeypatch.setattr('msg_bridge.bridge.time.monotonic', lambda: monotonic)
+    cache = make_cache('attitude')
+
+    def written(seconds_ago):
+        stamp = system_ns - int(seconds_ago * 1e9)
+        return {'source_timestamp': stamp, 'received_timestamp': system_ns}
+
+    cache.attitude = cache.arrival((0.0, 0.0, 0.0, 1.0), written(0.125))
+    assert cache.attitude.received == T0 - 0.125
+    assert cache.stale_reason(T0) == '' and cache.stale_on_arrival == 0
+    cache.attitude = cache.arrival((0.0, 0.0, 0.0, 1.0), written(0.5))
+    assert cache.age(T0) == 0.5
+    assert cache.stale_reason(T0) == REASONS['attitude']
+    assert cache.stale_on_arrival == 1
+    # the hop statistics: receipt - source of each, in ms
+    assert cache.hop_summary() == {'setpoint_hop_ms_p50': '312.500',
+                                   'setpoint_hop_ms_p99': '496.250'}
+
+
+def test_hop_summary_before_any_setpoint_and_after_one():
+    cache = make_cache('attitude')
+    assert cache.hop_summary() == {'setpoint_hop_ms_p50': 'none',
+                                   'setpoint_hop_ms_p99': 'none'}
+    cache.arrival(0.5, {'source_timestamp': 10_000_000, 'received_timestamp': 12_500_000})
+    cache.arrival(0.5, None)  # no info: no hop
+    assert cache.hop_summary() == {'setpoint_hop_ms_p50': '2.500',
+                                   'setpoint_hop_ms_p99': '2.500'}
