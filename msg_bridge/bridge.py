@@ -24,7 +24,9 @@ requests, signing) is ``msg_bridge.link``, every message field and frame change 
   ``autopilot/attitude_target`` (the ATTITUDE_TARGET echo), ``autopilot/link_latency``
   (std_msgs/Float32, s: the one-way link latency, half the median TIMESYNC round trip,
   or ``fallback_link_latency_s`` while the autopilot answers no TIMESYNC; published
-  every TIMESYNC period) and ``/diagnostics`` (which report the latency and its source).
+  every TIMESYNC period), ``autopilot/engaged`` (std_msgs/Bool, latched, on each change:
+  streaming to an autopilot whose HEARTBEAT says armed and in its offboard mode) and
+  ``/diagnostics`` (which report the latency and its source).
 """
 
 from collections import deque
@@ -47,7 +49,7 @@ from msg_bridge.link import (EchoRoundTrip, LinkSettings, load_signing_key, Mavl
                              RateMeter, StreamSpec)
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
-from std_msgs.msg import Float32
+from std_msgs.msg import Bool, Float32
 
 NODE_NAME = 'mavlink_bridge'
 AUTOPILOTS = ('px4', 'ardupilot')
@@ -288,8 +290,8 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
         self.setpoints = SetpointCache(self.settings)
         self.counts = dict.fromkeys((
             'sent', 'imu_published', 'echo_published', 'rejected_setpoints',
-            'rejected_telemetry', 'thrust_clamped', 'not_sent_invalid', 'latency_published'),
-            0)
+            'rejected_telemetry', 'thrust_clamped', 'not_sent_invalid', 'latency_published',
+            'engaged_published'), 0)
         self.sent_meter = RateMeter(time.monotonic())
         self.echo_round_trip = EchoRoundTrip()
         self._echo_sends_attitude = encode.uses_attitude(self.settings['mask_mode'])
@@ -316,6 +318,7 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
     def on_deactivate(self, state):
         """Stop the stream at once: the autopilot's own offboard-loss failsafe takes over."""
         self._stop_stream()
+        self._update_engaged()  # while the publisher still publishes
         self.get_logger().info('deactivated: stream stopped')
         return super().on_deactivate(state)
 
@@ -372,6 +375,9 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
             DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
         self.latency_pub = publisher(
             Float32, topics.AUTOPILOT_LINK_LATENCY, topics.qos(topics.AUTOPILOT_LINK_LATENCY))
+        self.engaged_pub = publisher(
+            Bool, topics.AUTOPILOT_ENGAGED, topics.qos(topics.AUTOPILOT_ENGAGED))
+        self.engaged = None
         subscription(QuaternionStamped, topics.ATTITUDE_TARGET, self._on_attitude_target,
                      topics.qos(topics.ATTITUDE_TARGET))
         subscription(Vector3Stamped, topics.RATE_TARGET, self._on_rate_target,
@@ -462,6 +468,22 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
         return encode.set_attitude_target_message(
             self.link.mav, fields, self.link.time_boot_ms(), target_system, target_component)
 
+    def _update_engaged(self) -> None:
+        """
+        Publish ``autopilot/engaged`` on each change.
+
+        Engaged: streaming to an autopilot armed in its offboard mode (HEARTBEAT), so the
+        controller builds on nothing the autopilot did not fly.
+        """
+        link = self.link
+        engaged = bool(self.active and link.ready and link.armed
+                       and link.flight_mode in OFFBOARD_MODES[self.settings['autopilot']])
+        if engaged == self.engaged:
+            return
+        self.engaged = engaged
+        self.engaged_pub.publish(Bool(data=engaged))
+        self.counts['engaged_published'] += 1
+
     # ----- telemetry from the autopilot ---------------------------------------------------
 
     def _on_poll(self) -> None:
@@ -476,6 +498,7 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
                 self.counts['rejected_telemetry'] += 1
                 self.get_logger().warning(f'rejected {msg.get_type()}: {error}',
                                           throttle_duration_sec=WARN_THROTTLE_S)
+        self._update_engaged()  # after this poll's HEARTBEAT, if one came
 
     def _on_attitude_quaternion(self, msg) -> None:
         reading = encode.imu_from_attitude_quaternion(msg)

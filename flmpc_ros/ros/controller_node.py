@@ -29,14 +29,14 @@ Behaviour in brief:
   wait for the tick). It is taken once per state: a timer step on a state already
   answered (the state stream slower than the loop, or stopped) counts in
   ``states_reused`` instead, or its age would pass for latency.
-- While ``autopilot/engaged`` (px4_dds_bridge) says the autopilot does not fly the
-  controller's output (not armed in offboard), each step starts afresh and its torque
+- While ``autopilot/engaged`` (from either bridge) says the autopilot does not fly the
+  controller's output (not armed in its offboard mode), each step starts afresh and its torque
   goes out as zero: an incremental MPC would otherwise build its increments on torques
   nobody applied, and PX4 would get a wound-up torque the moment offboard begins. So PX4
   takes over with zero torque, which is what the controller's memory (at rest) and its
   delay compensation assume, however late the engagement is heard. The attitude and rate
-  targets of the fresh step still go out. Nobody publishing the topic (sim_node, MAVROS,
-  the MAVLink bridge) counts as engaged.
+  targets of the fresh step still go out. Nobody publishing the topic (sim_node, MAVROS)
+  counts as engaged.
 - Malformed inputs are dropped and counted per reason; nothing non-finite is
   ever published.
 - ``managed: true`` makes it a lifecycle node (``flmpc_ros.ros.lifecycle``): it starts

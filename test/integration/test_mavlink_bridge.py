@@ -20,7 +20,7 @@ from pymavlink.generator.mavcrc import x25crc
 import pytest
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
-from std_msgs.msg import Float32
+from std_msgs.msg import Bool, Float32
 from support.autopilot_peer import AutopilotPeer
 from support.mavlink_peer import MavlinkPeer, signing_timestamp
 from support.ros_helpers import read_log, ros_processes_fixture, RosClient  # noqa: F401
@@ -205,6 +205,8 @@ def test_link_diagnostics_report_mode_armed_setpoint_age_and_echo_round_trip(ros
         proc = start_bridge(ros_processes, 173, f'udpin:{LOCALHOST}:{port}',
                             target_echo_rate_hz=ECHO_RATE_HZ, timesync_rate_hz=10.0)
         diagnostics = bridge_diagnostics(ros)
+        engaged = ros.collect(topics.AUTOPILOT_ENGAGED, Bool,
+                              topics.qos(topics.AUTOPILOT_ENGAGED))
         source = SetpointSource(ros)
         yaw = [0.0]
 
@@ -219,6 +221,7 @@ def test_link_diagnostics_report_mode_armed_setpoint_age_and_echo_round_trip(ros
         refused = next(d for d in diagnostics if d.get('flight_mode') == 'POSCTL')
         assert refused['accepting_mode'] == 'False' and refused['accepting_modes'] == 'OFFBOARD'
         assert refused['_level'] == DiagnosticStatus.WARN
+        assert [m.data for m in engaged] == [False]  # streaming, but PX4 does not fly it
 
         def settled(d):
             return d.get('accepting_mode') == 'True' and d.get('echo_round_trip_s') != 'none' \
@@ -253,6 +256,11 @@ def test_link_diagnostics_report_mode_armed_setpoint_age_and_echo_round_trip(ros
         assert report['accepting_mode'] == 'False' and report['armed'] == 'True'
         assert report['_level'] == DiagnosticStatus.WARN
         assert 'mode POSCTL, not OFFBOARD' in report['_message']
+        # autopilot/engaged followed it: OFFBOARD and armed, then disarmed (and POSCTL)
+        assert [m.data for m in engaged] == [False, True, False], [m.data for m in engaged]
+        peer.pilot(mode='OFFBOARD', armed=True)
+        assert ros.spin_until(lambda: len(engaged) == 4, 3.0), [m.data for m in engaged]
+        assert engaged[-1].data is True
 
 
 def _xyzw(q):
