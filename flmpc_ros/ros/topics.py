@@ -36,8 +36,8 @@ AUTOPILOT_IMU = 'autopilot/imu'          # sensor_msgs/Imu from ATTITUDE_QUATERN
 AUTOPILOT_TARGET_ECHO = 'autopilot/attitude_target'
 # std_msgs/Float32, s: one-way link latency (TIMESYNC round trip / 2, or the fallback)
 AUTOPILOT_LINK_LATENCY = 'autopilot/link_latency'
-# std_msgs/Bool, latched: true while the autopilot flies the controller's setpoints (armed and
-# in offboard; px4_dds_bridge). The controller builds no increments on an output not applied.
+# std_msgs/Bool, latched: true while the autopilot flies the controller's setpoints (armed in
+# its offboard mode; either bridge). The controller builds nothing on an output not flown.
 AUTOPILOT_ENGAGED = 'autopilot/engaged'
 
 # frame ids (REP 105): the body (FLU) and the world (ENU) frame of every stamped message
