@@ -51,8 +51,8 @@ def produced_monotonic(info) -> float:
     That is the writer's DDS source timestamp, never later than the middleware's receipt
     (a writer's clock ahead of ours cannot make a message younger than its arrival). An
     age from here, not from the callback, keeps a sample the middleware or the executor
-    held back (a stalled process, a dead writer's shared-memory port recovered a second
-    later) from passing as fresh. Writer and reader clocks must agree: on one machine
+    held back (a stalled process, Fast DDS waiting ~1 s on a dead peer's shared-memory
+    port) from passing as fresh. Writer and reader clocks must agree: on one machine
     they do; across machines, synchronise them (chrony, PTP).
     """
     now_ns, now = time.time_ns(), time.monotonic()

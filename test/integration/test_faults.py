@@ -486,7 +486,7 @@ def test_setpoints_held_back_in_a_stalled_bridge_do_not_restart_the_stream(ros_p
     # The bridge is frozen (SIGSTOP) while its setpoint writer still publishes and then
     # stops; on SIGCONT the middleware hands over samples written before the stop. Aged from
     # their writing they are stale; aged from the callback they would restart the stream.
-    # (A dead writer's shared-memory port that Fast DDS recovers a second later does the
+    # (Most likely, Fast DDS waiting ~1 s on a dead peer's shared-memory port does the
     # same without any freeze.)
     domain = 211
     port = free_port()
