@@ -47,6 +47,7 @@ from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
 from msg_bridge import encode
 from msg_bridge.link import (EchoRoundTrip, LinkSettings, load_signing_key, MavlinkLink,
                              RateMeter, StreamSpec)
+import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float32
@@ -223,10 +224,7 @@ class SetpointCache:
         """p50 and p99 of the controller -> bridge hop (ms), 'none' before a setpoint."""
         if not self.hops_ms:
             return {'setpoint_hop_ms_p50': 'none', 'setpoint_hop_ms_p99': 'none'}
-        hops = list(self.hops_ms)
-        cuts = statistics.quantiles(hops, n=100, method='inclusive') if len(hops) > 1 \
-            else hops * 99
-        p50, p99 = cuts[49], cuts[98]
+        p50, p99 = np.percentile(np.asarray(self.hops_ms), (50, 99))
         return {'setpoint_hop_ms_p50': f'{p50:.3f}', 'setpoint_hop_ms_p99': f'{p99:.3f}'}
 
     def _fresh(self, item: Optional[Stamped], now: float) -> bool:
