@@ -92,9 +92,12 @@ PX4_VEHICLE_COMMAND = 'fmu/in/vehicle_command'                      # px4_msgs/V
 PX4_VEHICLE_ATTITUDE = 'fmu/out/vehicle_attitude'                   # px4_msgs/VehicleAttitude
 PX4_ANGULAR_VELOCITY = 'fmu/out/vehicle_angular_velocity'           # px4_msgs/...AngularVelocity
 PX4_VEHICLE_STATUS = 'fmu/out/vehicle_status'                       # px4_msgs/VehicleStatus
+PX4_VEHICLE_ODOMETRY = 'fmu/out/vehicle_odometry'                   # px4_msgs/VehicleOdometry
+PX4_SENSOR_COMBINED = 'fmu/out/sensor_combined'                     # px4_msgs/SensorCombined
 PX4_IN_TOPICS = (PX4_OFFBOARD_CONTROL_MODE, PX4_TORQUE_SETPOINT, PX4_THRUST_SETPOINT,
                  PX4_RATES_SETPOINT, PX4_ATTITUDE_SETPOINT, PX4_VEHICLE_COMMAND)
-PX4_OUT_TOPICS = (PX4_VEHICLE_ATTITUDE, PX4_ANGULAR_VELOCITY, PX4_VEHICLE_STATUS)
+PX4_OUT_TOPICS = (PX4_VEHICLE_ATTITUDE, PX4_ANGULAR_VELOCITY, PX4_VEHICLE_STATUS,
+                  PX4_VEHICLE_ODOMETRY, PX4_SENSOR_COMBINED)
 
 # px4_dds_bridge's services (std_srvs/Trigger): the only way it arms or leaves offboard
 PX4_ARM_OFFBOARD = 'px4/arm_offboard'    # switch PX4 to offboard, then arm
