@@ -38,10 +38,6 @@ class Budget:
                 and (self.high is None or value <= self.high))
 
 
-def _growth(name: str) -> Callable[[dict], Optional[float]]:
-    return lambda report: report['rss_growth_bytes'][name]
-
-
 def _max_growth(report: dict) -> Optional[float]:
     growth = report['rss_growth_bytes'].values()
     return None if any(g is None for g in growth) else max(growth, default=0.0)
@@ -55,11 +51,9 @@ def _rate_error(rate_key: str, nominal_key: str) -> Callable[[dict], float]:
 # flmpc-bench soak: the full loop (sim_node, controller, bridge, peer) for minutes
 SOAK_BUDGETS = (
     Budget('all processes alive', lambda r: float(all(r['alive'].values())), low=1.0),
-    Budget('rss growth < 5 MB per process', _max_growth, high=5 * MB),
-    Budget('sim_node rss growth < 1 MB', _growth('sim_node'), high=1 * MB,
-           origin='test_faults.py test_sim_node_memory_bounded_in_real_time (over 8 s)'),
-    Budget('controller rss growth < 20 MB', _growth('controller'), high=20 * MB,
-           origin='test_faults.py state flood test (under a 5 kHz flood for 3 s)'),
+    # from the end of the soak's warm-up: start-up allocation is not a leak
+    Budget('rss growth after warm-up <= 1 MB per process', _max_growth, high=1 * MB,
+           origin='docs/reliability.md#soak'),
     Budget('zero cycles later than 2 Ts', lambda r: r['cycles_later_than_2_ts'], high=0),
     Budget('zero non-finite outputs', lambda r: r['non_finite_outputs'], high=0),
     Budget('latency max < 200 ms', lambda r: r['latency_ms']['max'], high=200.0,

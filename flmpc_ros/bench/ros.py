@@ -45,12 +45,14 @@ import subprocess
 import sys
 import time
 
+from flmpc_ros.bench import churn
 from flmpc_ros.bench.stats import percentiles
 from flmpc_ros.ros import processes, topics, wiring
 from flmpc_ros.ros.messages import stamp_ns
 import numpy as np
 
 PIPELINES = ('controller', 'passthrough')
+SWEEP_RATES_HZ = (100.0, 250.0, 500.0, 1000.0)
 WARMUP_S = 3.0
 ANSWER_TIMEOUT_S = 30.0
 PROBE_QUEUE_DEPTH = 1000
@@ -61,8 +63,9 @@ def build_parser():
     parser = argparse.ArgumentParser(prog='flmpc-bench ros', description=__doc__.split('\n')[1])
     parser.add_argument('--duration', type=float, default=30.0,
                         help='measured seconds per rate and pipeline (default 30)')
-    parser.add_argument('--rates', type=float, nargs='+', default=[100.0, 250.0, 500.0, 1000.0],
-                        help='state rates to sweep, Hz (default 100 250 500 1000)')
+    parser.add_argument('--rates', type=float, nargs='+', default=None,
+                        help='state rates to sweep, Hz (default 100 250 500 1000; with '
+                             '--peer-churn 100 500)')
     parser.add_argument('--domain-id', type=int, default=88)
     parser.add_argument('--fifo-priority', type=int, nargs='+', default=[0, 50],
                         metavar='P',
@@ -73,7 +76,19 @@ def build_parser():
     parser.add_argument('--profile', action='store_true',
                         help='record a py-spy flame graph of the node under test per run')
     parser.add_argument('--out', default='out/bench')
+    parser.add_argument('--peer-churn', action='store_true',
+                        help='instead: subscribers to every output started and killed '
+                             '(SIGKILL, SIGINT) every few seconds; the worst publish block '
+                             'and torque gap (--duration: seconds of churn per rate)')
+    parser.add_argument('--churn-period', type=float, default=churn.CHURN_PERIOD_S,
+                        help='--peer-churn: seconds each subscriber lives (default '
+                             f'{churn.CHURN_PERIOD_S:g})')
+    parser.add_argument('--fastdds-profile', default='', metavar='XML',
+                        help='--peer-churn: the Fast DDS profile of the loop; none: Fast DDS '
+                             "as rmw_fastrtps sets it up (default: the package's "
+                             'config/fastdds_loopback_udp.xml)')
     parser.add_argument('--passthrough-node', metavar='LATENCY_FILE', help=argparse.SUPPRESS)
+    parser.add_argument('--churn-subscriber', action='store_true', help=argparse.SUPPRESS)
     return parser
 
 
@@ -82,6 +97,12 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.passthrough_node:
         return run_passthrough(args.passthrough_node)
+    if args.churn_subscriber:
+        return churn.run_churn_subscriber()
+    if args.peer_churn:
+        args.rates = args.rates or list(churn.CHURN_RATES_HZ)
+        return churn.main_churn(args)
+    args.rates = args.rates or list(SWEEP_RATES_HZ)
     duration = 3.0 if args.quick else args.duration
     priorities = [p for p in args.fifo_priority if p == 0 or processes.fifo_allowed(p)]
     skipped = sorted(set(args.fifo_priority) - set(priorities))

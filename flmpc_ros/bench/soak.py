@@ -10,7 +10,9 @@ The peer is a minimal autopilot written here (pymavlink): it sends a heartbeat
 (armed, offboard) every second and counts the SET_ATTITUDE_TARGET it receives.
 This process subscribes to the torque and /diagnostics and reports:
 
-- the RSS growth of each process, from /proc, after a warm-up;
+- the RSS growth of each process, from /proc, from the end of the warm-up (``WARMUP_S``
+  after the processes started) to the end: start-up allocates tens of MB in its first
+  seconds (imports, the compiled kernels, the middleware's pools) and is not a leak;
 - cycles later than Ts: intervals between the controller's torque publications (their
   DDS source timestamps, so this probe's own scheduling does not count) above 1.5 Ts
   and above 2 Ts; the intervals as received here beside them;
@@ -40,7 +42,7 @@ from flmpc_ros.ros import processes, topics, wiring
 from flmpc_ros.ros.messages import stamp_s
 import numpy as np
 
-WARMUP_S = 5.0
+WARMUP_S = 10.0  # the leak measure and the cadence window start here
 RSS_SAMPLE_S = 5.0
 TS = 0.01
 BRIDGE_RATE_HZ = 50.0

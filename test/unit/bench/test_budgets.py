@@ -12,7 +12,7 @@ def soak_report(**changes):
         'alive': {'sim_node': True, 'controller': True, 'reference': True,
                   'mavlink_bridge': True},
         'rss_growth_bytes': {'sim_node': 0.5 * MB, 'controller': 1 * MB, 'reference': 0,
-                             'mavlink_bridge': 2 * MB},
+                             'mavlink_bridge': 0.3 * MB},
         'cycles_later_than_2_ts': 0, 'non_finite_outputs': 0,
         'latency_ms': {'p50': 1.0, 'p99': 5.0, 'max': 150.0},
         'torque_rate_hz': 99.0, 'loop_rate_hz': 100.0,
@@ -33,9 +33,9 @@ def test_a_report_within_every_budget_meets_them_all():
     ({'torque_rate_hz': 111.0}, 'torque cadence within 10 % of 1 / Ts'),
     ({'set_attitude_target_rate_hz': 44.0}, 'SET_ATTITUDE_TARGET rate within 10 % of rate_hz'),
     ({'rss_growth_bytes': {'sim_node': 1.5 * MB, 'controller': 0, 'reference': 0,
-                           'mavlink_bridge': 0}}, 'sim_node rss growth < 1 MB'),
-    ({'rss_growth_bytes': {'sim_node': 0, 'controller': 6 * MB, 'reference': 0,
-                           'mavlink_bridge': 0}}, 'rss growth < 5 MB per process'),
+                           'mavlink_bridge': 0}}, 'rss growth after warm-up <= 1 MB per process'),
+    ({'rss_growth_bytes': {'sim_node': 0, 'controller': 1.01 * MB, 'reference': 0,
+                           'mavlink_bridge': 0}}, 'rss growth after warm-up <= 1 MB per process'),
     ({'cycles_later_than_2_ts': 1}, 'zero cycles later than 2 Ts'),
     ({'non_finite_outputs': 3}, 'zero non-finite outputs'),
     ({'alive': {'sim_node': False, 'controller': True}}, 'all processes alive'),
@@ -51,8 +51,7 @@ def test_an_unmeasured_figure_is_missed():
     gone = soak_report(rss_growth_bytes={'sim_node': None, 'controller': 0, 'reference': 0,
                                          'mavlink_bridge': 0})
     results = budgets.verdicts(budgets.SOAK_BUDGETS, gone)
-    assert not results['sim_node rss growth < 1 MB']
-    assert not results['rss growth < 5 MB per process']
+    assert not results['rss growth after warm-up <= 1 MB per process']
 
 
 def test_parts_budget_reads_the_pieces_against_the_step():
