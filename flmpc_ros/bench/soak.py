@@ -221,9 +221,11 @@ def soak(duration_s: float, domain_id: int, priority: int = 0) -> dict:
         failures_start = int(probe.diagnostics.get('solver_failures', 0))
         safe_start = int(probe.diagnostics.get('safe_output_count', 0))
         targets_start, started = peer.targets, time.monotonic()
+        load = [os.getloadavg()[0]]  # the machine's load: the cadence depends on it
         probe.recording = True
         while time.monotonic() - started < duration_s:
             probe.spin_for(min(RSS_SAMPLE_S, duration_s - (time.monotonic() - started)))
+            load.append(os.getloadavg()[0])
             for name, proc in procs.items():
                 if proc.poll() is None:
                     rss = processes.rss_bytes(proc.pid)
@@ -239,6 +241,8 @@ def soak(duration_s: float, domain_id: int, priority: int = 0) -> dict:
                           failures_start, peer.targets - targets_start, priority)
         report['safe_outputs_in_window'] = report['safe_output_count'] - safe_start
         report['rss_samples'] = samples
+        report['load_average_1min'] = {'start': load[0], 'mean': float(np.mean(load)),
+                                       'max': max(load)}
         return report
     finally:
         peer.close()
@@ -303,6 +307,10 @@ def format_report(report) -> str:
         lines.append(f'  rss {name:<15} {start:8.1f} MB start, growth {shown}')
     interval, latency = report['interval_ms'], report['latency_ms']
     lines.append(f'  controller fifo priority: {report.get("fifo_priority", 0)}')
+    if 'load_average_1min' in report:
+        load = report['load_average_1min']
+        lines.append(f'  load average (1 min): {load["start"]:.2f} at start, '
+                     f'{load["mean"]:.2f} mean, {load["max"]:.2f} max')
     lines.append(f'  torque interval ms (published): {_triple(interval)}; as received here: '
                  f'{_triple(report["received_interval_ms"])}')
     lines.append(f'  cycles later than 1.5 Ts: {report["cycles_later_than_1_5_ts"]}, '
