@@ -37,6 +37,16 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 
+  <!-- Optional features, declared as REP 149 conditional dependencies: nothing needs them
+       unless the condition's environment variable is set, so rosdep and colcon skip them by
+       default. px4_msgs is not a rosdep key: build PX4's px4_msgs (the branch of your
+       firmware, e.g. release/1.16) in your workspace; FLMPC_WITH_PX4=1 then makes colcon
+       build it before this package. px4_dds_bridge needs it, and exits with what to install
+       when it is missing. mavros_msgs (ros-jazzy-mavros-msgs) is needed only by the
+       controller's mavros_output: FLMPC_WITH_MAVROS=1 lets rosdep install it. -->
+  <exec_depend condition="$FLMPC_WITH_PX4 == 1">px4_msgs</exec_depend>
+  <exec_depend condition="$FLMPC_WITH_MAVROS == 1">mavros_msgs</exec_depend>
+
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>

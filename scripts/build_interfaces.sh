@@ -6,6 +6,15 @@
 #
 #     bash scripts/build_interfaces.sh REPO_ROOT VENV
 #
+# A colcon user on the pip-wheel ROS builds them (or the real px4_msgs/mavros_msgs) in a
+# workspace after one step that this script also does first, pointing the message wheels'
+# CMake exports at this interpreter's include directories:
+#
+#     bash scripts/build_interfaces.sh --fix-exports "$VIRTUAL_ENV"
+#     AMENT_PREFIX_PATH="$VIRTUAL_ENV" colcon build --paths interfaces/px4_msgs \
+#         interfaces/mavros_msgs --cmake-args -DPython3_EXECUTABLE="$VIRTUAL_ENV/bin/python" \
+#         -DBUILD_TESTING=OFF
+#
 # It installs into VENV itself (CMAKE_INSTALL_PREFIX=VENV, an ament prefix), so no
 # setup file needs sourcing.  It is a no-op when the hash of interfaces/,
 # requirements.txt and this script equals VENV/.interfaces.sha256 and both packages
@@ -13,6 +22,32 @@
 # replaced or shadowed: the build is skipped for a package that the venv's python
 # already imports from outside VENV.
 set -euo pipefail
+
+# The message wheels' CMake exports name the wheel builder's Python and numpy include
+# paths (/opt/python/cp3XX-cp3XX/...), which CMake refuses as missing; point them at this
+# interpreter's.  Idempotent; needed again after any reinstall of a message wheel.
+fix_exports() {
+    local venv=$1 python=$1/bin/python py_include np_include exports
+    py_include=$("$python" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
+    np_include=$("$python" -c 'import numpy; print(numpy.get_include())')
+    exports=$(grep -l "/opt/python/" "$venv"/share/*/cmake/*Export.cmake 2>/dev/null || true)
+    if [ -n "$exports" ]; then
+        # shellcheck disable=SC2086
+        sed -i -E \
+            -e "s#/opt/python/cp3[0-9]+-cp3[0-9]+/lib/python3\.[0-9]+/site-packages/numpy/_core/include#${np_include}#g" \
+            -e "s#/opt/python/cp3[0-9]+-cp3[0-9]+/include/python3\.[0-9]+#${py_include}#g" \
+            $exports
+    fi
+}
+
+if [ "${1:-}" = "--fix-exports" ]; then
+    if [ -z "${2:-}" ] || [ ! -x "$2/bin/python" ]; then
+        echo "build_interfaces.sh: usage: build_interfaces.sh --fix-exports VENV" >&2
+        exit 1
+    fi
+    fix_exports "$(cd "$2" && pwd)"
+    exit 0
+fi
 
 root=${1:-}
 venv=${2:-}
@@ -69,18 +104,7 @@ for tool in cmake cc c++; do
     }
 done
 
-# The message wheels' CMake exports name the wheel builder's Python and numpy include
-# paths (/opt/python/cp3XX-cp3XX/...); point them at this interpreter's.  Idempotent.
-py_include=$("$python" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
-np_include=$("$python" -c 'import numpy; print(numpy.get_include())')
-exports=$(grep -l "/opt/python/" "$venv"/share/*/cmake/*Export.cmake 2>/dev/null || true)
-if [ -n "$exports" ]; then
-    # shellcheck disable=SC2086
-    sed -i -E \
-        -e "s#/opt/python/cp3[0-9]+-cp3[0-9]+/lib/python3\.[0-9]+/site-packages/numpy/_core/include#${np_include}#g" \
-        -e "s#/opt/python/cp3[0-9]+-cp3[0-9]+/include/python3\.[0-9]+#${py_include}#g" \
-        $exports
-fi
+fix_exports "$venv"
 
 work=$(mktemp -d "${TMPDIR:-/tmp}/flmpc-interfaces.XXXXXX")
 trap 'rm -rf "$work"' EXIT

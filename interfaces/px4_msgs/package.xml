@@ -2,14 +2,13 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>px4_msgs</name>
-  <version>1.15.0</version>
+  <version>1.17.0</version>
   <description>
-    Stand-in for PX4's px4_msgs, release v1.15: OffboardControlMode, VehicleTorqueSetpoint,
-    VehicleThrustSetpoint, VehicleAttitude, VehicleAngularVelocity, VehicleStatus,
-    VehicleCommand, VehicleRatesSetpoint and VehicleAttitudeSetpoint, field for field as
-    PX4 v1.15 defines them (same type names and layouts, so PX4's uXRCE-DDS bridge matches
-    them). Only for tests and machines without the real px4_msgs; flmpc_ros uses whichever
-    px4_msgs is installed.
+    Stand-in for PX4's px4_msgs covering releases v1.15, v1.16 and v1.17: the messages
+    px4_dds_bridge and its test peer use, field for field as PX4 defines them. The plain
+    names carry the newest layout (v1.17), older layouts carry PX4's versioned names
+    (VehicleStatusV0, VehicleAttitudeSetpointV0); see interfaces/README.md. Only for tests
+    and machines without the real px4_msgs; flmpc_ros uses whichever px4_msgs is installed.
   </description>
   <maintainer email="maintainers@flmpc-ros.invalid">flmpc_ros maintainers</maintainer>
   <license>Apache-2.0</license>

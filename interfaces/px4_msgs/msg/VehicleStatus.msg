@@ -1,4 +1,7 @@
-# The vehicle's system state as commander publishes it (PX4 v1.15 layout).
+# The vehicle's system state as commander publishes it: message version 1, the layout of
+# PX4 v1.16 and v1.17 (PX4 publishes it as vehicle_status_v1).
+uint32 MESSAGE_VERSION = 1
+
 uint64 timestamp                # [us] since PX4 boot
 
 uint64 armed_time               # [us] when the vehicle armed
@@ -11,7 +14,7 @@ uint8 ARMING_STATE_ARMED    = 2
 uint8 latest_arming_reason
 uint8 latest_disarming_reason
 uint8 ARM_DISARM_REASON_TRANSITION_TO_STANDBY = 0
-uint8 ARM_DISARM_REASON_RC_STICK = 1
+uint8 ARM_DISARM_REASON_STICK_GESTURE = 1
 uint8 ARM_DISARM_REASON_RC_SWITCH = 2
 uint8 ARM_DISARM_REASON_COMMAND_INTERNAL = 3
 uint8 ARM_DISARM_REASON_COMMAND_EXTERNAL = 4
@@ -127,9 +130,6 @@ bool open_drone_id_system_healthy
 
 bool parachute_system_present
 bool parachute_system_healthy
-
-bool avoidance_system_required
-bool avoidance_system_valid
 
 bool rc_calibration_in_progress
 bool calibration_enabled
