@@ -38,6 +38,7 @@ VERSIONED_TOPICS = ('offboard_control_mode', 'vehicle_torque_setpoint',
                     'vehicle_attitude_setpoint', 'vehicle_command', 'vehicle_attitude',
                     'vehicle_angular_velocity', 'vehicle_status')
 FLOAT32_MAX = float(np.finfo(np.float32).max)
+ODOMETRY_POSE_FRAMES = (1, 2)   # VehicleOdometry.POSE_FRAME_NED, POSE_FRAME_FRD
 
 
 def offboard_flags(mode: str) -> Dict[str, bool]:
@@ -119,15 +120,29 @@ class Px4State:
     angular_velocity_flu: np.ndarray
 
 
-def ros_state(q_wxyz, rates_frd) -> Px4State:
+def ros_state(q_wxyz, rates_frd, what: str = 'VehicleAttitude') -> Px4State:
     """Convert PX4's q (FRD -> NED, w x y z) and body rates (FRD) to REP 103."""
-    orientation = frames.px4_quaternion_to_ros(_finite(q_wxyz, 'VehicleAttitude.q', 4))
-    return Px4State(orientation, ros_rates(rates_frd))
+    orientation = frames.px4_quaternion_to_ros(_finite(q_wxyz, f'{what}.q', 4))
+    return Px4State(orientation, ros_rates(rates_frd, f'{what} body rates'))
 
 
-def ros_rates(rates_frd) -> np.ndarray:
-    """Convert PX4's VehicleAngularVelocity.xyz (rad/s, FRD) to FLU."""
-    return frames.body_frd_to_flu(_finite(rates_frd, 'VehicleAngularVelocity.xyz', 3))
+def ros_rates(rates_frd, what: str = 'VehicleAngularVelocity.xyz') -> np.ndarray:
+    """Convert PX4 body rates (rad/s, FRD: VehicleAngularVelocity.xyz, gyro_rad) to FLU."""
+    return frames.body_frd_to_flu(_finite(rates_frd, what, 3))
+
+
+def odometry_state(q_wxyz, angular_velocity_frd, pose_frame: int) -> Px4State:
+    """
+    Convert VehicleOdometry's q and angular_velocity (one estimator sample) to REP 103.
+
+    PX4 marks an unknown attitude or rate with NaN and a pose frame it cannot name with
+    POSE_FRAME_UNKNOWN: those are ValueErrors. POSE_FRAME_FRD (no heading reference) is
+    taken as VehicleAttitude's q is: relative to the estimator's own heading.
+    """
+    if int(pose_frame) not in ODOMETRY_POSE_FRAMES:
+        raise ValueError(f'VehicleOdometry.pose_frame {int(pose_frame)} is not NED (1) or '
+                         'FRD (2)')
+    return ros_state(q_wxyz, angular_velocity_frd, 'VehicleOdometry')
 
 
 def px4_attitude(q_ros_xyzw) -> list:
