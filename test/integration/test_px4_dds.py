@@ -43,8 +43,10 @@ LOCKSTEP_TIMEOUT_S = 300.0
 
 
 def start_peer(domain_id, record: Path, *options):
+    # vehicle_angular_velocity on, as the bridge's state still pairs it with the attitude
     return processes.start_process(
-        [sys.executable, str(PEER), '--record', str(record), *options], domain_id)
+        [sys.executable, str(PEER), '--record', str(record), '--angular-velocity-hz', '250',
+         *options], domain_id)
 
 
 def start_specs(specs, domain_id, params_dir: Path) -> dict:

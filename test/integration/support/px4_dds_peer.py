@@ -3,14 +3,22 @@ A PX4-like uXRCE-DDS peer for the tests: PX4's /fmu topics over real DDS, no PX4
 
 It plays what PX4's uxrce_dds_client and commander do for ``px4_dds_bridge``:
 
+- the topic names of ``--px4-version`` (1.15, 1.16 or 1.17: ``msg_bridge.px4_topics``,
+  e.g. ``/fmu/out/vehicle_status_v1`` from v1.16 and
+  ``/fmu/in/vehicle_attitude_setpoint_v1`` from v1.17), in ``--namespace``;
 - subscribes ``/fmu/in/offboard_control_mode``, ``vehicle_torque_setpoint``,
   ``vehicle_thrust_setpoint``, ``vehicle_rates_setpoint``, ``vehicle_attitude_setpoint``
   and ``vehicle_command`` with PX4's QoS (best effort, volatile);
-- publishes ``/fmu/out/vehicle_attitude`` and ``vehicle_angular_velocity`` at
-  ``--publish-hz`` (250 Hz) and ``vehicle_status`` at 5 Hz and at once on each change of
-  nav state or arming (as commander does), best effort + transient local,
-  stamped in its own microsecond clock (time since it started, plus ``--boot-offset-s``:
-  a clock that is not the bridge's);
+- publishes what PX4's default dds_topics.yaml publishes, best effort + transient local:
+  ``vehicle_odometry`` (``--odometry-hz``, 100: attitude and FRD body rates of one
+  sample), ``vehicle_attitude`` (``--attitude-hz``, 50), ``sensor_combined``
+  (``--sensor-hz``, 100: the gyro), and ``vehicle_status`` at 5 Hz and at once on each
+  change of nav state or arming (as commander does); ``vehicle_angular_velocity`` only
+  with ``--angular-velocity-hz`` > 0 (PX4 ships it commented out). Stamped in its own
+  microsecond clock (time since it started, plus ``--boot-offset-s``: a clock that is not
+  the bridge's). ``--latency-ms``, ``--jitter-ms`` and ``--loss`` put the /fmu/out
+  messages through a ``DelayLine`` (flmpc_ros.sim.autopilot) as a serial or UDP link
+  to the agent would; ``--silent-after-s`` stops all of them at that time (a dead link);
 - PX4's offboard rule: VEHICLE_CMD_DO_SET_MODE to offboard (custom main mode 6) is taken
   only while OffboardControlMode streams (one within ``--offboard-loss-s``, COM_OF_LOSS_T);
   arming (VEHICLE_CMD_COMPONENT_ARM_DISARM) likewise only with the stream; when the
@@ -28,10 +36,11 @@ It plays what PX4's uxrce_dds_client and commander do for ``px4_dds_bridge``:
   does not change which torque acted when.
 
 ``--lockstep-dt DT`` (s; 0: real time) makes it a lockstep peer once in offboard: it
-publishes one state, waits for the torque whose ``timestamp_sample`` names that state
-(the bridge's promise), then integrates DT with it and publishes the next state. The
-plant's time then no longer depends on how fast this machine runs (a state unanswered
-for 0.1 s is sent again under a new sample, the plant unmoved).
+publishes one state (every enabled state topic, one sample), waits for the torque
+whose ``timestamp_sample`` names that state (the bridge's promise), then integrates DT
+with it and publishes the next state. The plant's time then no longer depends on how
+fast this machine runs (a state unanswered for 0.1 s is sent again under a new sample,
+the plant unmoved).
 
 ``--record FILE`` writes, on exit (SIGINT/SIGTERM), the plant's trace from the moment it
 entered offboard: t (s), state (phi, theta, psi, p, q, r; NED/FRD), torque (N*m, FRD)
@@ -51,15 +60,19 @@ from flmpc_ros.core.config import load_quadrotor_params
 from flmpc_ros.core.model import QuadrotorPlant
 from flmpc_ros.ros import frames
 from flmpc_ros.ros import topics
+from flmpc_ros.sim.autopilot import DelayLine
+from msg_bridge import px4_topics
 import numpy as np
-from px4_msgs.msg import OffboardControlMode, VehicleAngularVelocity, VehicleAttitude
-from px4_msgs.msg import VehicleAttitudeSetpoint, VehicleCommand, VehicleRatesSetpoint
-from px4_msgs.msg import VehicleStatus, VehicleThrustSetpoint, VehicleTorqueSetpoint
+from px4_msgs.msg import OffboardControlMode, SensorCombined, VehicleAngularVelocity
+from px4_msgs.msg import VehicleAttitude, VehicleAttitudeSetpoint, VehicleCommand
+from px4_msgs.msg import VehicleOdometry, VehicleRatesSetpoint, VehicleStatus
+from px4_msgs.msg import VehicleThrustSetpoint, VehicleTorqueSetpoint
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
 OFFBOARD_MAIN_MODE = 6
 STATUS_PERIOD_S = 0.2
+LINK_TICK_S = 0.001          # how often the delayed /fmu/out messages are handed over
 
 
 class Px4DdsPeer:
@@ -91,14 +104,22 @@ class Px4DdsPeer:
             'offboard_control_mode', 'torque_setpoints', 'thrust_setpoints', 'rates_setpoints',
             'attitude_setpoints', 'commands', 'offboard_rejected', 'arm_rejected',
             'offboard_lost', 'bad_torque_setpoints', 'lockstep_steps', 'lockstep_resends',
-            'unanswered_torques'), 0)
+            'unanswered_torques', 'published', 'link_lost'), 0)
         self.torque_hops_ms = []  # receipt - source timestamp of each torque setpoint
+        self.link = DelayLine(options.latency_ms * 1e-3, options.jitter_ms * 1e-3,
+                              options.loss, seed=options.seed)
+        # state topic -> (period s, next due on the monotonic clock)
+        self.schedule = {topic: [1.0 / hz, -np.inf] for topic, hz in (
+            (topics.PX4_VEHICLE_ODOMETRY, options.odometry_hz),
+            (topics.PX4_VEHICLE_ATTITUDE, options.attitude_hz),
+            (topics.PX4_SENSOR_COMBINED, options.sensor_hz),
+            (topics.PX4_ANGULAR_VELOCITY, options.angular_velocity_hz)) if hz > 0.0}
         self._endpoints()
 
     # ----- DDS ----------------------------------------------------------------------------
 
     def _name(self, topic):
-        return topics.px4_topic(topic, self.options.namespace)
+        return px4_topics.topic_name(topic, self.options.px4_version, self.options.namespace)
 
     def _endpoints(self):
         node = self.node
@@ -112,17 +133,34 @@ class Px4DdsPeer:
         for msg_type, topic, callback in subscriptions:
             node.create_subscription(msg_type, self._name(topic), callback,
                                      topics.px4_peer_qos(topic))
-        self.attitude_pub = node.create_publisher(
-            VehicleAttitude, self._name(topics.PX4_VEHICLE_ATTITUDE),
-            topics.px4_peer_qos(topics.PX4_VEHICLE_ATTITUDE))
-        self.rates_pub = node.create_publisher(
-            VehicleAngularVelocity, self._name(topics.PX4_ANGULAR_VELOCITY),
-            topics.px4_peer_qos(topics.PX4_ANGULAR_VELOCITY))
-        self.status_pub = node.create_publisher(
-            VehicleStatus, self._name(topics.PX4_VEHICLE_STATUS),
-            topics.px4_peer_qos(topics.PX4_VEHICLE_STATUS))
-        node.create_timer(1.0 / self.options.publish_hz, self._on_tick)
+        self.publishers = {
+            topic: node.create_publisher(msg_type, self._name(topic), topics.px4_peer_qos(topic))
+            for msg_type, topic in ((VehicleOdometry, topics.PX4_VEHICLE_ODOMETRY),
+                                    (VehicleAttitude, topics.PX4_VEHICLE_ATTITUDE),
+                                    (SensorCombined, topics.PX4_SENSOR_COMBINED),
+                                    (VehicleAngularVelocity, topics.PX4_ANGULAR_VELOCITY),
+                                    (VehicleStatus, topics.PX4_VEHICLE_STATUS))
+            if topic in self.schedule or topic == topics.PX4_VEHICLE_STATUS}
+        self.counts['published'] = dict.fromkeys(
+            (self._name(topic) for topic in self.publishers), 0)
+        node.create_timer(min(period for period, _ in self.schedule.values()), self._on_tick)
         node.create_timer(STATUS_PERIOD_S, self._publish_status)
+        if self.options.latency_ms or self.options.jitter_ms:
+            node.create_timer(LINK_TICK_S, self._deliver)
+
+    def _send(self, topic, msg, now):
+        """Put one /fmu/out message on the link to the agent (at once when it has no delay)."""
+        if now - self.start >= self.options.silent_after_s:
+            return
+        if not self.link.send(now, (topic, msg)):
+            self.counts['link_lost'] += 1
+        if not (self.options.latency_ms or self.options.jitter_ms):
+            self._deliver()
+
+    def _deliver(self):
+        for _, (topic, msg) in self.link.receive(time.monotonic()):
+            self.publishers[topic].publish(msg)
+            self.counts['published'][self._name(topic)] += 1
 
     def now_us(self, now=None) -> int:
         """Return the peer's PX4 clock (us)."""
@@ -244,7 +282,9 @@ class Px4DdsPeer:
             return
         if self.engaged_at is not None:
             self._run_until(now)
-        self._publish_state(now)
+        due = self._due_topics(now)
+        if due:
+            self._publish_state(now, due)
 
     def _run_until(self, now):
         """Integrate the plant up to ``now``, each torque from when it arrived."""
@@ -269,25 +309,53 @@ class Px4DdsPeer:
             self.trace_torque.extend([torque] * count)
             self.steps_done += count
 
-    def _publish_state(self, now):
+    def _publish_state(self, now, due=None):
+        """Publish the plant's state on the state topics ``due`` (all enabled: None)."""
         state = self.plant.state
         stamp = max(self.now_us(now), self.last_sample_us + 1)
         self.last_sample_us, self.last_sample_at = stamp, now
-        q = frames.core_euler_to_mavlink_quaternion(state[0:3])
-        self.attitude_pub.publish(VehicleAttitude(
-            timestamp=stamp, timestamp_sample=stamp, q=[float(v) for v in q],
-            delta_q_reset=[0.0, 0.0, 0.0, 0.0], quat_reset_counter=0))
-        self.rates_pub.publish(VehicleAngularVelocity(
-            timestamp=stamp, timestamp_sample=stamp, xyz=[float(v) for v in state[3:6]],
-            xyz_derivative=[0.0, 0.0, 0.0]))
+        q = [float(v) for v in frames.core_euler_to_mavlink_quaternion(state[0:3])]
+        rates = [float(v) for v in state[3:6]]
+        for topic in (self.schedule if due is None else due):
+            if topic == topics.PX4_VEHICLE_ODOMETRY:
+                nan3 = [float('nan')] * 3
+                msg = VehicleOdometry(
+                    timestamp=stamp, timestamp_sample=stamp,
+                    pose_frame=VehicleOdometry.POSE_FRAME_NED, position=nan3, q=q,
+                    velocity_frame=VehicleOdometry.VELOCITY_FRAME_NED, velocity=nan3,
+                    angular_velocity=rates, position_variance=nan3,
+                    orientation_variance=[1e-4] * 3, velocity_variance=nan3)
+            elif topic == topics.PX4_VEHICLE_ATTITUDE:
+                msg = VehicleAttitude(timestamp=stamp, timestamp_sample=stamp, q=q,
+                                      delta_q_reset=[0.0, 0.0, 0.0, 0.0], quat_reset_counter=0)
+            elif topic == topics.PX4_SENSOR_COMBINED:
+                # the gyro's sample time is the message's timestamp
+                msg = SensorCombined(timestamp=stamp, gyro_rad=rates,
+                                     gyro_integral_dt=int(1e6 / self.options.sensor_hz),
+                                     accelerometer_m_s2=[0.0, 0.0, -9.81])
+            else:
+                msg = VehicleAngularVelocity(timestamp=stamp, timestamp_sample=stamp, xyz=rates,
+                                             xyz_derivative=[0.0, 0.0, 0.0])
+            self._send(topic, msg, now)
+
+    def _due_topics(self, now):
+        """Return the state topics whose period has come round (and book their next time)."""
+        due = []
+        for topic, slot in self.schedule.items():
+            period, next_at = slot
+            if now >= next_at - 0.25 * period:
+                due.append(topic)
+                slot[1] = now + period if now - next_at > period else next_at + period
+        return due
 
     def _publish_status(self):
         armed = VehicleStatus.ARMING_STATE_ARMED if self.armed else \
             VehicleStatus.ARMING_STATE_DISARMED
-        self.status_pub.publish(VehicleStatus(
+        self._send(topics.PX4_VEHICLE_STATUS, VehicleStatus(
             timestamp=self.now_us(), nav_state=self.nav_state, nav_state_user_intention=(
                 self.nav_state), arming_state=armed, system_id=1, component_id=1,
-            vehicle_type=VehicleStatus.VEHICLE_TYPE_ROTARY_WING, pre_flight_checks_pass=True))
+            vehicle_type=VehicleStatus.VEHICLE_TYPE_ROTARY_WING, pre_flight_checks_pass=True),
+            time.monotonic())
 
     def save(self, path):
         np.savez(path, t=np.asarray(self.trace_t), state=np.asarray(self.trace_state),
@@ -301,8 +369,25 @@ def parse(argv):
     parser.add_argument('--namespace', default='', help="PX4_UXRCE_DDS_NS ('' or px4_1)")
     parser.add_argument('--torque-max', type=float, nargs=3, default=(1.0, 1.0, 1.0),
                         help="N*m that PX4's normalized +-1 stands for, per axis")
+    parser.add_argument('--px4-version', default='1.15', choices=px4_topics.RELEASES,
+                        help='the release whose topic names it uses')
     parser.add_argument('--physics-hz', type=float, default=1000.0)
-    parser.add_argument('--publish-hz', type=float, default=250.0)
+    parser.add_argument('--odometry-hz', type=float, default=100.0,
+                        help='vehicle_odometry rate (0: not published)')
+    parser.add_argument('--attitude-hz', type=float, default=50.0,
+                        help='vehicle_attitude rate (0: not published)')
+    parser.add_argument('--sensor-hz', type=float, default=100.0,
+                        help='sensor_combined rate (0: not published)')
+    parser.add_argument('--angular-velocity-hz', type=float, default=0.0,
+                        help='vehicle_angular_velocity rate (0, the stock set-up: none)')
+    parser.add_argument('--latency-ms', type=float, default=0.0,
+                        help='one-way delay of the /fmu/out messages')
+    parser.add_argument('--jitter-ms', type=float, default=0.0, help='uniform jitter +- this')
+    parser.add_argument('--loss', type=float, default=0.0,
+                        help='fraction of /fmu/out messages lost, [0, 1)')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the delay and loss')
+    parser.add_argument('--silent-after-s', type=float, default=float('inf'),
+                        help='publish nothing on /fmu/out from this time on (a dead link)')
     parser.add_argument('--offboard-loss-s', type=float, default=0.5,
                         help='COM_OF_LOSS_T: no OffboardControlMode this long ends offboard')
     parser.add_argument('--boot-offset-s', type=float, default=12.5,
