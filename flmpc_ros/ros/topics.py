@@ -25,6 +25,11 @@ TORQUE_COMMAND = 'command/torque'        # geometry_msgs/WrenchStamped, torque i
 # geometry_msgs/QuaternionStamped, next-step attitude
 ATTITUDE_TARGET = 'controller/attitude_target'
 RATE_TARGET = 'controller/rate_target'   # geometry_msgs/Vector3Stamped, next-step body rates FLU
+# diagnostic_msgs/DiagnosticStatus, latched, on each change and every CONTROLLER_STATUS_PERIOD_S:
+# whether the controller's outputs are computed on a fresh state (flmpc_ros.ros.controller_status);
+# both bridges stream nothing to the autopilot unless it says so
+CONTROLLER_STATUS = 'controller/status'
+CONTROLLER_STATUS_PERIOD_S = 0.05
 THRUST_COMMAND = 'command/thrust'        # std_msgs/Float32, normalized collective thrust 0..1
 # mavros_msgs/AttitudeTarget (REP 103 frames) with mavros_output on: remap it to MAVROS's
 # /mavros/setpoint_raw/attitude
@@ -61,7 +66,7 @@ TOPIC_QOS = {
     ATTITUDE_TARGET: RELIABLE, RATE_TARGET: RELIABLE, THRUST_COMMAND: RELIABLE,
     AUTOPILOT_TARGET_ECHO: RELIABLE, DIAGNOSTICS: RELIABLE, CLOCK: RELIABLE,
     AUTOPILOT_LINK_LATENCY: RELIABLE, MAVROS_ATTITUDE_TARGET: RELIABLE,
-    AUTOPILOT_ENGAGED: LATCHED,
+    AUTOPILOT_ENGAGED: LATCHED, CONTROLLER_STATUS: LATCHED,
 }
 
 
