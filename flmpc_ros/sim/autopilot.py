@@ -11,7 +11,11 @@ models that plant, in the core frame (NED/FRD, Z-Y-X Euler angles, rates p, q, r
   - ``ideal``: omega follows the rate setpoint at once;
   - ``first_order``: omega_dot = (omega_sp - omega) / tau per axis (exact exponential);
   - ``px4_pid``: the full torque plant (``QuadrotorPlant``) under the PX4 rate PID
-    (``RatePID``, the cascaded controller's inner loop and gains), torque clipped.
+    (``RatePID``, the cascaded controller's inner loop and gains), torque clipped;
+  - ``px4_like``: the torque plant under ``PX4RateLoop``: PX4's rate PID with its default
+    gains, filtered gyro and D term, the yaw-torque low-pass, motors (``motor_tau_s``) and
+    a yaw authority of 0.3; ``yaw_time_s`` sets the yaw loop's 63 % time (None: PX4's
+    defaults, about 0.3 s).
 
   An attitude target runs the PX4 attitude P law (``attitude_rate_setpoint``, the
   cascaded controller's outer loop) at ``attitude_rate_hz``; body rates sent beside
@@ -25,6 +29,7 @@ No ROS imports: the MAVLink test peer runs the same vehicle behind a socket.
 
 from collections import deque
 from dataclasses import dataclass
+import functools
 import heapq
 import math
 import time
@@ -35,10 +40,175 @@ from flmpc_ros.core.controllers.cascaded import attitude_rate_setpoint, RatePID
 from flmpc_ros.core.model import (
     euler_to_rotation, gyroscopic_coupling, QuadrotorParams, QuadrotorPlant)
 import numpy as np
+from scipy.linalg import expm
 
-RATE_LOOPS = ('ideal', 'first_order', 'px4_pid')
+RATE_LOOPS = ('ideal', 'first_order', 'px4_pid', 'px4_like')
 MAX_SUBSTEP_S = 1e-3          # the vehicle integrates at 1 kHz or finer
 ATTITUDE_RATE_HZ = 250.0      # PX4 runs mc_att_control at the attitude estimate's rate
+
+
+# ----- a PX4-like rate loop ----------------------------------------------------------------
+# Written from PX4's parameter reference (mc_rate_control, sensors; docs/autopilot_controller.md
+# lists the parameters and the defaults used): the gyro low-passed (IMU_GYRO_CUTOFF, second
+# order), the D term on a low-passed derivative of the filtered gyro (IMU_DGYRO_CUTOFF), a
+# PID with feed-forward, gain K, a clamped integrator that stops at saturation, normalized
+# torque in [-1, 1], the yaw torque low-passed (MC_YAW_TQ_CUTOFF), then motors (a first-order
+# lag) and the airframe's torque authority, yaw a fraction of roll/pitch.
+
+PX4_RATE_P = (0.15, 0.15, 0.2)        # MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
+PX4_RATE_I = (0.2, 0.2, 0.1)          # MC_*RATE_I
+PX4_RATE_D = (0.003, 0.003, 0.0)      # MC_*RATE_D
+PX4_RATE_FF = (0.0, 0.0, 0.0)         # MC_*RATE_FF
+PX4_RATE_K = (1.0, 1.0, 1.0)          # MC_*RATE_K
+PX4_INTEGRATOR_LIMIT = (0.3, 0.3, 0.3)  # MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM
+PX4_GYRO_CUTOFF_HZ = 40.0             # IMU_GYRO_CUTOFF
+PX4_DGYRO_CUTOFF_HZ = 20.0            # IMU_DGYRO_CUTOFF
+PX4_YAW_TORQUE_CUTOFF_HZ = 2.0        # MC_YAW_TQ_CUTOFF
+MOTOR_TAU_S = 0.03                    # motors and ESCs, a first-order lag
+YAW_AUTHORITY = 0.3                   # yaw torque (rotor drag) per unit of roll/pitch torque
+STEP_RESPONSE_LEVEL = 1.0 - math.exp(-1.0)   # the 63 % of a step that names a loop's time
+
+
+def second_order_lowpass(cutoff_hz: float, h: float):
+    """Return (Ad, Bd) of a Butterworth low-pass (state y, y'), exact ZOH over h."""
+    wn = 2.0 * math.pi * cutoff_hz
+    a = np.array([[0.0, 1.0], [-wn * wn, -math.sqrt(2.0) * wn]])
+    b = np.array([0.0, wn * wn])
+    augmented = np.zeros((3, 3))
+    augmented[:2, :2], augmented[:2, 2] = a * h, b * h
+    phi = expm(augmented)
+    return phi[:2, :2], phi[:2, 2]
+
+
+class PX4RateLoop:
+    """
+    A PX4-like multicopter rate loop for three axes; ``update`` returns the airframe torque.
+
+    ``yaw_gain_scale`` speeds the yaw loop up (> 1) or slows it (< 1) in time: yaw P times
+    s, I times s^2, the yaw-torque cutoff times s (``yaw_scale_for_time`` finds the s of a
+    wanted 63 % time). ``torque_max``: N*m of a normalized torque of 1 on roll/pitch.
+    """
+
+    def __init__(self, torque_max=(1.0, 1.0, 1.0), motor_tau_s=MOTOR_TAU_S,
+                 yaw_authority=YAW_AUTHORITY, yaw_gain_scale=1.0, h=1e-3):
+        for name, value in (('motor_tau_s', motor_tau_s), ('yaw_authority', yaw_authority),
+                            ('yaw_gain_scale', yaw_gain_scale), ('h', h)):
+            zero_allowed = name == 'motor_tau_s'
+            if not (math.isfinite(value) and (value > 0.0 or (zero_allowed and value == 0.0))):
+                raise ValueError(f'{name} must be a finite number > 0 (motor_tau_s: >= 0), '
+                                 f'got {value!r}')
+        scale = float(yaw_gain_scale)
+        self.p = np.array(PX4_RATE_P) * (1.0, 1.0, scale)
+        self.i = np.array(PX4_RATE_I) * (1.0, 1.0, scale * scale)
+        self.d, self.ff, self.k = np.array(PX4_RATE_D), np.array(PX4_RATE_FF), np.array(PX4_RATE_K)
+        self.integrator_limit = np.array(PX4_INTEGRATOR_LIMIT)
+        self.authority = np.abs(np.asarray(torque_max, dtype=float)) * (1.0, 1.0, yaw_authority)
+        self.motor_tau_s, self.h = float(motor_tau_s), float(h)
+        self.yaw_cutoff_hz = PX4_YAW_TORQUE_CUTOFF_HZ * scale
+        self._discretized = {}
+        self.reset()
+
+    def _discretization(self, h):
+        """Return the filters' and lags' per-period maps for a period h (kept per h)."""
+        if h not in self._discretized:
+            self._discretized[h] = (
+                second_order_lowpass(PX4_GYRO_CUTOFF_HZ, h),
+                second_order_lowpass(PX4_DGYRO_CUTOFF_HZ, h),
+                math.exp(-2.0 * math.pi * self.yaw_cutoff_hz * h),
+                math.exp(-h / self.motor_tau_s) if self.motor_tau_s else 0.0)
+        return self._discretized[h]
+
+    def reset(self, rates=None):
+        """Start at rest on ``rates`` (filters settled there, integrator and torque zero)."""
+        rates = np.zeros(3) if rates is None else np.asarray(rates, dtype=float)
+        self.gyro_state = np.vstack((rates, np.zeros(3)))    # (y, y') per axis, columns
+        self.dgyro_state = np.zeros((2, 3))
+        self.integrator = np.zeros(3)
+        self.yaw_filtered = 0.0
+        self.motor = np.zeros(3)     # normalized torque the motors give now
+        self._prev_gyro = rates.copy()
+
+    def update(self, rate_sp, rates, h=None) -> np.ndarray:
+        """Run one period h (default: the loop's) towards ``rate_sp``; return the torque (N*m)."""
+        h = self.h if h is None else h
+        (gyro_ad, gyro_bd), (dgyro_ad, dgyro_bd), yaw_decay, motor_decay = self._discretization(h)
+        self.gyro_state = gyro_ad @ self.gyro_state + np.outer(gyro_bd, rates)
+        gyro = self.gyro_state[0]
+        derivative = (gyro - self._prev_gyro) / h
+        self._prev_gyro = gyro.copy()
+        ad, bd = dgyro_ad, dgyro_bd
+        self.dgyro_state = ad @ self.dgyro_state + np.outer(bd, derivative)
+        error = rate_sp - gyro
+        output = self.k * (self.p * error + self.integrator - self.d * self.dgyro_state[0]) \
+            + self.ff * rate_sp
+        torque = np.clip(output, -1.0, 1.0)
+        # anti-windup: the integrator stops where the output saturates in the error's way
+        pushing = ((torque >= 1.0) & (error > 0.0)) | ((torque <= -1.0) & (error < 0.0))
+        self.integrator = np.where(pushing, self.integrator,
+                                   self.integrator + self.i * error * h)
+        self.integrator = np.clip(self.integrator, -self.integrator_limit, self.integrator_limit)
+        self.yaw_filtered = yaw_decay * self.yaw_filtered + (1.0 - yaw_decay) * torque[2]
+        torque[2] = self.yaw_filtered
+        self.motor = motor_decay * self.motor + (1.0 - motor_decay) * torque
+        return self.motor * self.authority
+
+
+def rate_step_response(loop: PX4RateLoop, inertia, axis: int, duration_s: float, step=0.5,
+                       stop_at=math.inf):
+    """
+    Return (t, rate / step) of one axis's rate step through ``loop`` on a rigid body.
+
+    The other axes stay at rest; the run ends early once the response reaches ``stop_at``.
+    """
+    loop.reset()
+    count = int(round(duration_s / loop.h))
+    rate, out = np.zeros(3), [0.0]
+    setpoint = np.zeros(3)
+    setpoint[axis] = step
+    for _ in range(count):
+        torque = loop.update(setpoint, rate)
+        rate[axis] += loop.h * torque[axis] / inertia[axis]
+        out.append(rate[axis] / step)
+        if out[-1] >= stop_at:
+            break
+    return np.arange(len(out)) * loop.h, np.array(out)
+
+
+def time_to_level(t, response, level=STEP_RESPONSE_LEVEL):
+    """Return the first time a normalized response reaches ``level`` (interpolated; inf: never)."""
+    reached = np.flatnonzero(response >= level)
+    if reached.size == 0:
+        return math.inf
+    i = reached[0]
+    if i == 0:
+        return float(t[0])
+    return float(t[i - 1] + (t[i] - t[i - 1]) * (level - response[i - 1])
+                 / (response[i] - response[i - 1]))
+
+
+@functools.lru_cache(maxsize=64)
+def yaw_scale_for_time(yaw_time_s: float, inertia_z: float, torque_max_z: float,
+                       motor_tau_s: float = MOTOR_TAU_S, yaw_authority: float = YAW_AUTHORITY):
+    """Return the yaw_gain_scale whose yaw rate step reaches 63 % at ``yaw_time_s``."""
+    if not (math.isfinite(yaw_time_s) and yaw_time_s > 0.0):
+        raise ValueError(f'yaw_time_s must be a finite number > 0 s, got {yaw_time_s!r}')
+    inertia = (1.0, 1.0, inertia_z)
+
+    def t63(log_scale):
+        loop = PX4RateLoop((1.0, 1.0, torque_max_z), motor_tau_s, yaw_authority,
+                           math.exp(log_scale))
+        response = rate_step_response(loop, inertia, 2, 4.0 * yaw_time_s + 0.2,
+                                      stop_at=STEP_RESPONSE_LEVEL)
+        return time_to_level(*response)
+
+    low, high = math.log(0.05), math.log(100.0)    # t63 falls as the scale grows
+    for _ in range(18):
+        middle = 0.5 * (low + high)
+        if t63(middle) > yaw_time_s:
+            low = middle
+        else:
+            high = middle
+    return math.exp(0.5 * (low + high))
 
 
 class AutopilotVehicle:
@@ -50,7 +220,8 @@ class AutopilotVehicle:
     """
 
     def __init__(self, rate_loop='first_order', tau_s=0.03, quad=None, x0=None, rate_max=1.5,
-                 settings=None, attitude_rate_hz=ATTITUDE_RATE_HZ):
+                 settings=None, attitude_rate_hz=ATTITUDE_RATE_HZ, motor_tau_s=MOTOR_TAU_S,
+                 yaw_time_s=None):
         if rate_loop not in RATE_LOOPS:
             raise ValueError(f'rate_loop must be one of {RATE_LOOPS}, got {rate_loop!r}')
         if rate_loop == 'first_order' and not (math.isfinite(tau_s) and tau_s > 0.0):
@@ -67,13 +238,23 @@ class AutopilotVehicle:
         self.attitude_p = self.settings['cascaded.attitude_p']
         self.attitude_period_s = 1.0 / attitude_rate_hz
         self._pid = RatePID(self.settings)
+        self.motor_tau_s, self.yaw_time_s = motor_tau_s, yaw_time_s
+        if rate_loop == 'px4_like':
+            scale = 1.0 if yaw_time_s is None else yaw_scale_for_time(
+                float(yaw_time_s), float(self.quad.inertia[2]),
+                float(self.settings['torque_max'][2]), float(motor_tau_s))
+            self._pid = PX4RateLoop(self.settings['torque_max'], motor_tau_s,
+                                    yaw_gain_scale=scale)
         self._plant = QuadrotorPlant(self.quad, x0, max_substep=MAX_SUBSTEP_S)
         self._x = self._plant.state
         self._time = 0.0
         self._rates_cmd = None       # the body rates of the last command (None: not given)
         self._attitude_cmd = None    # the attitude of the last command (None: not given)
         # before any command the rate loop holds the rates it has (px4_pid: it levels them)
-        self._rate_sp = np.zeros(3) if rate_loop == 'px4_pid' else self._x[3:6].copy()
+        torque_loop = rate_loop in ('px4_pid', 'px4_like')
+        self._rate_sp = np.zeros(3) if torque_loop else self._x[3:6].copy()
+        if rate_loop == 'px4_like':
+            self._pid.reset(self._x[3:6])
         self._attitude_due_s = 0.0
         self._torque, self._rate_dot = np.zeros(3), np.zeros(3)
         self.commands = 0
@@ -134,7 +315,7 @@ class AutopilotVehicle:
             self._time += h
 
     def _substep(self, h):
-        if self.rate_loop == 'px4_pid':
+        if self.rate_loop in ('px4_pid', 'px4_like'):
             self._torque = self._pid.update(self._rate_sp, self._x[3:6], h)
             self._plant.reset(self._x, self._time)
             self._x = self._plant.step(self._torque, h)
@@ -157,8 +338,8 @@ class AutopilotVehicle:
 
     @property
     def torque(self) -> np.ndarray:
-        """Return px4_pid's last torque, or I omega_dot + omega x I omega (the lag loops)."""
-        if self.rate_loop == 'px4_pid':
+        """Return the PID loops' last torque, or I omega_dot + omega x I omega (the lags)."""
+        if self.rate_loop in ('px4_pid', 'px4_like'):
             return self._torque.copy()
         inertia = self.quad.inertia
         return inertia * (self._rate_dot - gyroscopic_coupling(self._x[3:6], inertia))

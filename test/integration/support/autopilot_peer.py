@@ -2,8 +2,9 @@
 A MAVLink autopilot for the tests and the SITL bench: PX4 or ArduPilot, on 127.0.0.1 only.
 
 It flies an ``AutopilotVehicle`` (``flmpc_ros.sim.autopilot``: the rate loop 'ideal',
-'first_order' with time constant tau, or 'px4_pid', the torque plant under a PX4-style
-rate PID), integrated at ``physics_hz`` (1 kHz) in fixed steps kept in step with the
+'first_order' with time constant tau, 'px4_pid', the torque plant under a PX4-style
+rate PID, or 'px4_like', PX4's rate loop with its filters, motors and yaw authority, the
+yaw loop's 63 % time settable), integrated at ``physics_hz`` (1 kHz) in fixed steps kept in step with the
 wall clock, from the commands as they arrive after the link delay. Import it
 (``AutopilotPeer``, a context manager running in a thread) or run it as a process::
 
@@ -156,6 +157,7 @@ class AutopilotPeer:
 
     def __init__(self, autopilot: str = 'px4', transport: str = 'udp', port: int = 0,
                  rate_loop: str = 'first_order', tau_s: float = 0.03,
+                 motor_tau_s: float = 0.03, yaw_time_s: Optional[float] = None,
                  telemetry_hz: float = 50.0, latency_s: float = 0.0, jitter_s: float = 0.0,
                  loss: float = 0.0, seed: int = 0, engage: str = 'auto',
                  offboard_loss_s: float = PX4_COM_OF_LOSS_T_S,
@@ -178,8 +180,10 @@ class AutopilotPeer:
         self.port = self._transport.port
         self.system, self.component = system, component
         self.vehicle = AutopilotVehicle(rate_loop=rate_loop, tau_s=tau_s, x0=x0,
-                                        rate_max=rate_max)
+                                        rate_max=rate_max, motor_tau_s=motor_tau_s,
+                                        yaw_time_s=yaw_time_s)
         self.rate_loop, self.tau_s = rate_loop, tau_s
+        self.motor_tau_s, self.yaw_time_s = motor_tau_s, yaw_time_s
         tcp = transport == 'tcp'
         self.uplink = LinkDirection(latency_s, jitter_s, loss, tcp, seed)          # to the peer
         self.downlink = LinkDirection(latency_s, jitter_s, loss, tcp, seed + 1)    # from it
@@ -612,6 +616,7 @@ class AutopilotPeer:
         with self._lock:
             return {'autopilot': self.autopilot, 'transport': self.transport_kind,
                     'port': self.port, 'rate_loop': self.rate_loop, 'tau_s': self.tau_s,
+                    'motor_tau_s': self.motor_tau_s, 'yaw_time_s': self.yaw_time_s,
                     'latency_s': self.latency_s, 'jitter_s': self.jitter_s, 'loss': self.loss,
                     'mode': self.mode, 'rates_hz': self.rates_hz, 'counts': dict(self.counts),
                     'uplink': self.uplink.counts(), 'downlink': self.downlink.counts(),
@@ -641,6 +646,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--rate-loop', choices=RATE_LOOPS, default='first_order')
     parser.add_argument('--tau-ms', type=float, default=30.0,
                         help='first-order rate-loop time constant (10, 30, 60 ms)')
+    parser.add_argument('--motor-ms', type=float, default=30.0,
+                        help='px4_like: motor lag time constant (15-40 ms)')
+    parser.add_argument('--yaw-time-s', type=float, default=None,
+                        help="px4_like: the yaw rate loop's 63 %% time (default: PX4's gains)")
     parser.add_argument('--telemetry-hz', type=float, default=50.0,
                         help='default rate of ATTITUDE_QUATERNION, ATTITUDE, HIGHRES_IMU '
                              '(25, 50, 100, 250); MESSAGE_INTERVAL requests override it')
@@ -681,7 +690,8 @@ def main(argv=None) -> int:
         (10.0 if args.latency_ms > 0.0 else 0.0)
     peer = AutopilotPeer(
         autopilot=args.autopilot, transport=args.transport, port=args.port,
-        rate_loop=args.rate_loop, tau_s=args.tau_ms * 1e-3, telemetry_hz=args.telemetry_hz,
+        rate_loop=args.rate_loop, tau_s=args.tau_ms * 1e-3, motor_tau_s=args.motor_ms * 1e-3,
+        yaw_time_s=args.yaw_time_s, telemetry_hz=args.telemetry_hz,
         latency_s=args.latency_ms * 1e-3, jitter_s=jitter_ms * 1e-3, loss=args.loss,
         seed=args.seed, engage=args.engage, offboard_loss_s=args.offboard_loss_s,
         guided_timeout_s=args.guided_timeout_s, guided_mode=args.guided_mode, x0=args.x0,

@@ -10,7 +10,8 @@ import math
 
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.core.model import attitude_dynamics
-from flmpc_ros.sim.autopilot import AutopilotVehicle, DelayLine, RATE_LOOPS
+from flmpc_ros.sim.autopilot import (AutopilotVehicle, DelayLine, PX4RateLoop, RATE_LOOPS,
+                                     time_to_level)
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -97,6 +98,76 @@ def test_px4_pid_matches_the_torque_plant_under_the_same_pid():
                       (0.0, h), x, method='DOP853', rtol=1e-12, atol=1e-13).y[:, -1]
     np.testing.assert_allclose(states[-1], x, atol=1e-8)
     assert np.all(np.abs(vehicle.torque) <= u_max)
+
+
+def rate_step(vehicle, axis, duration_s, step=0.5):
+    """Return (t, rate / step) of a rate step on one axis of the vehicle."""
+    setpoint = np.zeros(3)
+    setpoint[axis] = step
+    vehicle.command(rates_frd=setpoint)
+    t, states = fly(vehicle, duration_s)
+    return t, states[:, 3 + axis] / step
+
+
+def settled_after(t, response, band=0.05):
+    """Return the time after which |response - 1| <= band holds to the end."""
+    outside = np.flatnonzero(np.abs(response - 1.0) > band)
+    return 0.0 if outside.size == 0 else float(t[outside[-1] + 1])
+
+
+@pytest.mark.parametrize('axis, t63, overshoot, settle', [
+    (0, 0.08, 0.09, 0.77), (1, 0.08, 0.09, 0.77), (2, 0.30, 0.14, 2.5)])
+def test_px4_like_rate_steps_look_like_px4_defaults(axis, t63, overshoot, settle):
+    """PX4's defaults, 30 ms motors: roll/pitch 63 % at ~0.08 s, 9 % over; yaw ~0.3 s."""
+    vehicle = AutopilotVehicle('px4_like', quad=QUAD, settings=SETTINGS)
+    t, response = rate_step(vehicle, axis, 4.0)
+    assert time_to_level(t, response) == pytest.approx(t63, rel=0.1)
+    assert np.max(response) - 1.0 == pytest.approx(overshoot, abs=0.03)
+    assert settled_after(t, response) == pytest.approx(settle, rel=0.15)
+    others = [i for i in range(3) if i != axis]
+    np.testing.assert_allclose(vehicle.state[3 + np.array(others)], 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize('yaw_time_s', [0.05, 0.1, 0.3, 0.6])
+def test_px4_like_yaw_time_is_settable(yaw_time_s):
+    """yaw_time_s scales the yaw loop in time so that its rate step reaches 63 % then."""
+    vehicle = AutopilotVehicle('px4_like', quad=QUAD, settings=SETTINGS, yaw_time_s=yaw_time_s,
+                               motor_tau_s=0.015)
+    t, response = rate_step(vehicle, 2, 3.0 * yaw_time_s + 0.2)
+    assert time_to_level(t, response) == pytest.approx(yaw_time_s, rel=0.03)
+
+
+@pytest.mark.parametrize('motor_tau_s', [0.015, 0.04])
+def test_px4_like_motor_lag_slows_roll(motor_tau_s):
+    """Motors in the loop: a later 63 % and more overshoot on roll than without them."""
+    results = []
+    for tau in (0.0, motor_tau_s):
+        vehicle = AutopilotVehicle('px4_like', quad=QUAD, settings=SETTINGS, motor_tau_s=tau)
+        t, response = rate_step(vehicle, 0, 1.0)
+        results.append((time_to_level(t, response), np.max(response)))
+    assert results[1][0] > results[0][0] + 1e-3
+    assert results[1][1] > results[0][1]
+
+
+def test_px4_like_loop_pieces_by_hand():
+    """The loop's pieces against their definitions: gyro filter, yaw filter, authority, windup."""
+    loop = PX4RateLoop(torque_max=(1.0, 1.0, 1.0), motor_tau_s=0.0, h=1e-3)
+    # a held rate error: the normalized P torque K P e once the 40 Hz gyro filter settled
+    rates = np.array([0.2, -0.1, 0.0])
+    for _ in range(200):
+        torque = loop.update(np.zeros(3), rates)
+    np.testing.assert_allclose(loop.gyro_state[0], rates, atol=1e-9)
+    # the torque used the integrator before this period's update (I e h later)
+    expected_roll = -0.15 * 0.2 + loop.integrator[0] - 0.2 * (-0.2) * 1e-3
+    assert torque[0] == pytest.approx(expected_roll, abs=1e-6)
+    # a saturating yaw error: the 2 Hz low-pass reaches 63 % of +1 after 1 / (2 pi 2 Hz)
+    loop.reset()
+    steps = int(round(1.0 / (2.0 * math.pi * 2.0) / 1e-3))
+    for _ in range(steps):
+        torque = loop.update(np.array([0.0, 0.0, 20.0]), np.zeros(3))
+    assert torque[2] / 0.3 == pytest.approx(1.0 - math.exp(-1.0), abs=0.01)
+    # saturated the whole time: the integrator did not wind up beyond what P alone gave
+    assert loop.integrator[2] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_attitude_target_runs_the_p_law():
