@@ -4,8 +4,8 @@ A MAVLink autopilot for the tests and the SITL bench: PX4 or ArduPilot, on 127.0
 It flies an ``AutopilotVehicle`` (``flmpc_ros.sim.autopilot``: the rate loop 'ideal',
 'first_order' with time constant tau, 'px4_pid', the torque plant under a PX4-style
 rate PID, or 'px4_like', PX4's rate loop with its filters, motors and yaw authority, the
-yaw loop's 63 % time settable), integrated at ``physics_hz`` (1 kHz) in fixed steps kept in step with the
-wall clock, from the commands as they arrive after the link delay. Import it
+yaw loop's 63 % time settable), integrated at ``physics_hz`` (1 kHz) in fixed steps kept
+in step with the wall clock, from the commands as they arrive after the link delay. Import it
 (``AutopilotPeer``, a context manager running in a thread) or run it as a process::
 
     python test/integration/support/autopilot_peer.py --help
