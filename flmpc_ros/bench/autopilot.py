@@ -33,7 +33,8 @@ from flmpc_ros.core.config import load_controller_settings, load_quadrotor_param
 from flmpc_ros.core.controllers import make_controller
 from flmpc_ros.ros import wiring
 from flmpc_ros.sim.autopilot import AutopilotVehicle, DelayLine, run_autopilot_loop
-from flmpc_ros.sim.metrics import AXES, step_response, wrap_angle
+from flmpc_ros.sim.metrics import (
+    AXES, CONVERGED_BAND_RAD, limit_cycle_metrics, step_response, wrap_angle)
 from flmpc_ros.sim.scenario import builtin_scenario_path, load_scenario
 import numpy as np
 
@@ -44,7 +45,7 @@ JITTER_S = 0.01
 TELEMETRY_HZ = (25.0, 50.0, 100.0, 250.0)
 SCENARIOS = ('issue', 'case2', 'yaw_wrap')
 DURATION_S = 5.0
-FINAL_BAND_RAD = 0.02       # acceptance: every run ends this close to the setpoint
+FINAL_BAND_RAD = CONVERGED_BAND_RAD  # acceptance: every run ends this close to the setpoint
 DIVERGED_RAD = 0.1          # a run that ends further off than this has diverged
 RATE_TOLERANCE = 0.01       # acceptance: no sample more than 1 % over the rate bound
 # case 2 in lockstep, torque-level FLMPC (README, the result table); acceptance: 1.5 x these
@@ -145,13 +146,16 @@ def measure(result, x0, setpoint, rate_max) -> dict:
         settling[name], overshoot[name] = response['settling_time_s'], response['overshoot_pct']
     rates = np.abs(result.state[:, 3:6])
     final = float(np.max(np.abs(error[-1]))) if finite else math.inf
+    cycle = limit_cycle_metrics(result.t, error)
     return {
         'settling_s': settling, 'overshoot_pct': overshoot,
         'max_rate_ratio': float(np.max(rates / rate_max)) if finite else math.inf,
         'rate_violations': int(np.count_nonzero(np.any(
             rates > rate_max * (1.0 + RATE_TOLERANCE), axis=1))) if finite else -1,
         'final_error_rad': final, 'diverged': (not finite) or final > DIVERGED_RAD,
-        'converged': finite and final <= FINAL_BAND_RAD,
+        'crossings': cycle['crossings'],
+        'peak_to_peak_last_s_rad': cycle['peak_to_peak_last_s_rad'],
+        'converged': finite and cycle['converged'],
     }
 
 

@@ -37,6 +37,16 @@ Whole-run metrics:
     step_time_ms: mean, median, 99th percentile (numpy's linear interpolation) and
         max of the wall time of each ``controller.step`` call, in milliseconds.
 
+Limit-cycle metrics (``limit_cycle_metrics``; every autopilot and SITL result reports them):
+    crossings: per axis, the zero crossings of e after the axis first settled, i.e. after
+        the first instant with |e| <= ``CONVERGED_BAND_RAD``; a crossing is a move from
+        e >= +h to e <= -h or back (hysteresis h = ``CROSSING_HYSTERESIS_RAD``), so
+        sensor-level wobble about zero does not count and a sustained oscillation does.
+        An axis that never settles has 0 crossings (its final error says it failed).
+    peak_to_peak_last_s_rad: per axis, max e - min e over the last second of the run.
+    converged: the final |e| < ``CONVERGED_BAND_RAD`` on every axis AND at most
+        ``MAX_CROSSINGS`` crossings on every axis.
+
 All values are plain floats, ints or None, so the result dumps straight to JSON.
 """
 
@@ -47,6 +57,10 @@ import numpy as np
 AXES = ('roll', 'pitch', 'yaw')
 SETTLING_BAND = 0.02
 RISE_LOW, RISE_HIGH = 0.1, 0.9
+CONVERGED_BAND_RAD = 0.02     # a converged run ends within this of its setpoint, every axis
+MAX_CROSSINGS = 3             # ... and crosses zero at most this often after first settling
+CROSSING_HYSTERESIS_RAD = 0.002
+LAST_WINDOW_S = 1.0
 METRIC_KEYS = ('settling_time_s', 'rise_time_s', 'overshoot_pct', 'rms_error_rad',
                'peak_error_last_half_rad', 'max_abs_torque_nm', 'max_abs_rate_rad_s',
                'constraint_violations', 'solver_failures', 'step_time_ms')
@@ -62,6 +76,40 @@ def tracking_error(trace) -> np.ndarray:
     error = trace.state[:, 0:3] - trace.reference
     error[:, 2] = wrap_angle(error[:, 2])
     return error
+
+
+def zero_crossings(t, error, band=CONVERGED_BAND_RAD,
+                   hysteresis=CROSSING_HYSTERESIS_RAD) -> int:
+    """Count the zero crossings of one axis's error after it first came within ``band``."""
+    error = np.asarray(error, dtype=float)
+    settled = np.flatnonzero(np.abs(error) <= band)
+    if settled.size == 0:
+        return 0
+    count, side = 0, 0
+    for value in error[settled[0]:]:
+        now = 1 if value >= hysteresis else (-1 if value <= -hysteresis else 0)
+        if now and side and now != side:
+            count += 1
+        if now:
+            side = now
+    return count
+
+
+def limit_cycle_metrics(t, error) -> dict:
+    """Return crossings and the last second's peak-to-peak per axis, and ``converged``."""
+    t, error = np.asarray(t, dtype=float), np.asarray(error, dtype=float).reshape(len(t), -1)
+    finite = bool(np.all(np.isfinite(error))) and len(t) > 0
+    if not finite:
+        return {'crossings': dict.fromkeys(AXES),
+                'peak_to_peak_last_s_rad': dict.fromkeys(AXES),
+                'final_error_rad': None, 'converged': False}
+    last = error[t >= t[-1] - LAST_WINDOW_S]
+    crossings = [zero_crossings(t, error[:, i]) for i in range(error.shape[1])]
+    final = float(np.max(np.abs(error[-1])))
+    return {'crossings': dict(zip(AXES, crossings)),
+            'peak_to_peak_last_s_rad': _per_axis(np.ptp(last, axis=0)),
+            'final_error_rad': final,
+            'converged': final < CONVERGED_BAND_RAD and max(crossings) <= MAX_CROSSINGS}
 
 
 def compute_metrics(trace, scenario, torque_max, rate_max, tolerance: float = 0.01) -> dict:

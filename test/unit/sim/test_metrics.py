@@ -9,7 +9,8 @@ exp(-pi zeta / sqrt(1 - zeta^2)); a sine's RMS is amplitude / sqrt(2).
 import json
 import math
 
-from flmpc_ros.sim.metrics import AXES, compute_metrics, METRIC_KEYS, wrap_angle
+from flmpc_ros.sim.metrics import (AXES, compute_metrics, limit_cycle_metrics, METRIC_KEYS,
+                                   wrap_angle, zero_crossings)
 from flmpc_ros.sim.scenario import parse_scenario
 from flmpc_ros.sim.simulation import Trace
 import numpy as np
@@ -263,3 +264,34 @@ def test_bad_bounds_raise(torque_max, rate_max, tolerance):
     with pytest.raises(ValueError):
         compute_metrics(_trace(scenario, t, np.zeros((11, 3))), scenario, torque_max,
                         rate_max, tolerance)
+
+
+def test_zero_crossings_count_sign_changes_after_first_settling():
+    """A decaying cosine from 0.5 rad: its sign changes once |e| <= 0.02, above 2 mrad."""
+    t = np.arange(0.0, 10.0, 1e-3)
+    error = 0.5 * np.exp(-0.5 * t) * np.cos(2.0 * np.pi * t)
+    # by hand: the zeros of cos at t = 0.25 + k/2; count those after the first |e| <= 0.02
+    # whose neighbouring peaks exceed the 2 mrad hysteresis on both sides
+    first = t[np.flatnonzero(np.abs(error) <= 0.02)[0]]
+    zeros = 0.25 + 0.5 * np.arange(20)
+    peaks = 0.5 * np.exp(-0.5 * (zeros + 0.25))       # the peak after each zero
+    before = 0.5 * np.exp(-0.5 * (zeros - 0.25))
+    expected = int(np.count_nonzero((zeros > first) & (peaks >= 0.002) & (before >= 0.002)))
+    assert zero_crossings(t, error) == expected
+
+
+def test_limit_cycle_metrics_tell_a_cycle_from_a_settled_run():
+    """A sustained 0.05 rad oscillation fails; a step that settles with noise passes."""
+    t = np.arange(0.0, 6.0, 1e-3)
+    cycle = np.column_stack([0.05 * np.sin(2.0 * np.pi * 1.0 * t)] * 3)
+    result = limit_cycle_metrics(t, cycle)
+    assert not result['converged']
+    assert result['crossings']['roll'] >= 7
+    assert result['peak_to_peak_last_s_rad']['yaw'] == pytest.approx(0.1, rel=0.02)
+    rng = np.random.default_rng(1)
+    settled = 0.5 * np.exp(-3.0 * t)[:, None] + rng.normal(0.0, 3e-4, (len(t), 3))
+    result = limit_cycle_metrics(t, settled)
+    assert result['converged'] and max(result['crossings'].values()) == 0
+    offset = settled + 0.03
+    assert not limit_cycle_metrics(t, offset)['converged']
+    assert not limit_cycle_metrics(t, np.full((len(t), 3), np.nan))['converged']
