@@ -45,9 +45,9 @@ import subprocess
 import sys
 import time
 
-from flmpc_ros.bench import churn
+from flmpc_ros.bench import churn, fifo_loops
 from flmpc_ros.bench.stats import percentiles
-from flmpc_ros.ros import processes, topics, wiring
+from flmpc_ros.ros import processes, realtime, topics, wiring
 from flmpc_ros.ros.messages import stamp_ns
 import numpy as np
 
@@ -69,9 +69,13 @@ def build_parser():
     parser.add_argument('--domain-id', type=int, default=88)
     parser.add_argument('--fifo-priority', type=int, nargs='+', default=[0, 50],
                         metavar='P',
-                        help='run each pipeline with its node under test at each SCHED_FIFO '
-                             'priority P (chrt -f P, as a launch-file prefix would); 0: the '
-                             'normal scheduler (default: 0 50)')
+                        help='run each pipeline with the loop thread of its node under test '
+                             "at each SCHED_FIFO priority P (the controller's fifo_priority "
+                             'parameter; the middleware threads stay normal); 0: the normal '
+                             'scheduler (default: 0 50); with --fifo-loops: the priority')
+    parser.add_argument('--fifo-loops', type=int, default=0, metavar='N',
+                        help='instead: N closed loops at once, each controller asking for '
+                             'SCHED_FIFO; their rates and SIGINT exit times')
     parser.add_argument('--quick', action='store_true', help='3 s per run (proves it works)')
     parser.add_argument('--profile', action='store_true',
                         help='record a py-spy flame graph of the node under test per run')
@@ -88,6 +92,7 @@ def build_parser():
                              "as rmw_fastrtps sets it up (default: the package's "
                              'config/fastdds_loopback_udp.xml)')
     parser.add_argument('--passthrough-node', metavar='LATENCY_FILE', help=argparse.SUPPRESS)
+    parser.add_argument('--passthrough-fifo', type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument('--churn-subscriber', action='store_true', help=argparse.SUPPRESS)
     return parser
 
@@ -96,7 +101,7 @@ def main(argv=None) -> int:
     """Run every (rate, pipeline), print the table, write bench_ros.json."""
     args = build_parser().parse_args(argv)
     if args.passthrough_node:
-        return run_passthrough(args.passthrough_node)
+        return run_passthrough(args.passthrough_node, args.passthrough_fifo)
     if args.churn_subscriber:
         return churn.run_churn_subscriber()
     if args.peer_churn:
@@ -104,10 +109,12 @@ def main(argv=None) -> int:
         return churn.main_churn(args)
     args.rates = args.rates or list(SWEEP_RATES_HZ)
     duration = 3.0 if args.quick else args.duration
-    priorities = [p for p in args.fifo_priority if p == 0 or processes.fifo_allowed(p)]
+    if args.fifo_loops:
+        return fifo_loops.main_fifo_loops(args)
+    priorities = [p for p in args.fifo_priority if p == 0 or realtime.fifo_permitted(p)]
     skipped = sorted(set(args.fifo_priority) - set(priorities))
     if skipped:
-        print(f'[bench ros] SCHED_FIFO not available here (no chrt, or not permitted): '
+        print(f'[bench ros] SCHED_FIFO not permitted here: '
               f'priorities {skipped} skipped',
               file=sys.stderr, flush=True)
     out = Path(args.out)
@@ -150,9 +157,9 @@ def node_commands(pipeline, rate, latency_file, priority=0):
     commands = wiring.command_lines(specs, processes.installed_executable('sim_node').parent,
                                     Path(latency_file).parent / 'params')
     if pipeline == 'passthrough':
-        commands['passthrough'] = [*wiring.fifo_prefix(priority), sys.executable, '-m',
-                                   'flmpc_ros.bench.ros', '--passthrough-node',
-                                   str(latency_file)]
+        commands['passthrough'] = [sys.executable, '-m', 'flmpc_ros.bench.ros',
+                                   '--passthrough-node', str(latency_file),
+                                   '--passthrough-fifo', str(priority)]
         del commands['controller']
     return commands
 
@@ -169,9 +176,8 @@ def measure(pipeline, rate, duration, domain_id, priority=0, profile=None):
              for name, command in node_commands(pipeline, rate, latency_file,
                                                 priority).items()}
     context = rclpy.Context()
-    # the probe must neither be starved by the normal processes nor delay the node under
-    # test: one FIFO level below it
-    processes.set_own_fifo_priority(max(priority - 1, 0))
+    # the probe stays on the normal scheduler: a FIFO thread of its own would count as a
+    # FIFO loop, and the node under test would be refused its one
     try:
         rclpy.init(context=context, domain_id=domain_id)
         probe = _Probe(context)
@@ -196,7 +202,6 @@ def measure(pipeline, rate, duration, domain_id, priority=0, profile=None):
         if context.ok():
             rclpy.shutdown(context=context)
         processes.stop_processes(procs.values())
-        processes.set_own_fifo_priority(0)
     if pipeline == 'passthrough':
         probe.in_node_ms = _passthrough_latencies(latency_file, probe.states)
     return probe.figures(rate, cpu)
@@ -343,12 +348,13 @@ class _Probe:
         return None if value is None else float(value)
 
 
-def run_passthrough(latency_file) -> int:
+def run_passthrough(latency_file, fifo_priority: int = 0) -> int:
     """
     Answer every state with a zero torque carrying its stamp, as fast as possible.
 
     It spins as the package's nodes do (``node_runner.spin_node``), so that it is the
-    floor of the same process skeleton.
+    floor of the same process skeleton; ``fifo_priority`` > 0 raises its loop thread as
+    the controller raises its own.
 
     At exit, write each state's receipt-to-publish time in ms, keyed by stamp, as JSON.
     """
@@ -372,6 +378,9 @@ def run_passthrough(latency_file) -> int:
         latencies[_Probe._key(msg)] = (time.time_ns() - received) * 1e-6
     node.create_subscription(Imu, topics.STATE_IMU, answer, topics.qos(topics.STATE_IMU))
     settle_garbage_collector()  # as every node of the package does
+    refusal = realtime.request_fifo(fifo_priority) if fifo_priority else None
+    if refusal:
+        node.get_logger().error(f'SCHED_FIFO refused: {refusal}')
     try:
         spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -55,6 +55,17 @@ def fifo_loops_running(exclude_pid: Optional[int] = None) -> int:
     return count
 
 
+def fifo_threads(pid: int) -> int:
+    """Return how many threads of process ``pid`` run under SCHED_FIFO."""
+    count = 0
+    for task in Path(f'/proc/{pid}/task').glob('[0-9]*'):
+        fields = _stat_fields(task / 'stat')
+        if fields is not None and len(fields) >= 39 and \
+                int(fields[38]) == SCHED_FIFO_POLICY:
+            count += 1
+    return count
+
+
 def usable_cores() -> int:
     """Return how many cores this process may run on."""
     return len(os.sched_getaffinity(0))
@@ -93,6 +104,21 @@ def thread_policy(thread_id: Optional[int] = None) -> int:
     """Return a thread's scheduling policy, without the reset-on-fork flag."""
     tid = threading.get_native_id() if thread_id is None else thread_id
     return os.sched_getscheduler(tid) & ~os.SCHED_RESET_ON_FORK
+
+
+def fifo_permitted(priority: int) -> bool:
+    """Say whether this process may put a thread under SCHED_FIFO ``priority``."""
+    def attempt(result):
+        try:
+            raise_thread(priority)
+        except (OSError, ValueError):
+            return
+        result.append(True)
+    result = []
+    thread = threading.Thread(target=attempt, args=(result,))  # dies with its policy
+    thread.start()
+    thread.join()
+    return bool(result)
 
 
 def request_fifo(priority: int) -> Optional[str]:
