@@ -38,7 +38,7 @@ import time
 
 from flmpc_ros.bench.budgets import format_verdicts, SOAK_BUDGETS, verdicts
 from flmpc_ros.bench.stats import percentiles
-from flmpc_ros.ros import processes, topics, wiring
+from flmpc_ros.ros import processes, realtime, topics, wiring
 from flmpc_ros.ros.messages import stamp_s
 import numpy as np
 
@@ -54,8 +54,9 @@ def build_parser():
     parser.add_argument('--minutes', type=float, default=10.0, help='measured minutes')
     parser.add_argument('--domain-id', type=int, default=89)
     parser.add_argument('--fifo-priority', type=int, default=0, metavar='P',
-                        help='run the controller under chrt -f P (SCHED_FIFO) and this probe '
-                             'one level below; 0: the normal scheduler (default)')
+                        help="raise the controller's loop thread to SCHED_FIFO P (its "
+                             'fifo_priority parameter; the middleware threads stay normal); '
+                             '0: the normal scheduler (default)')
     parser.add_argument('--out', default='out/bench')
     return parser
 
@@ -63,8 +64,8 @@ def build_parser():
 def main(argv=None) -> int:
     """Run the soak, print the figures, write bench_soak.json; 1 when a target is missed."""
     args = build_parser().parse_args(argv)
-    if args.fifo_priority and not processes.fifo_allowed(args.fifo_priority):
-        print('flmpc-bench soak: SCHED_FIFO is not available here (no chrt, or not permitted)',
+    if args.fifo_priority and not realtime.fifo_permitted(args.fifo_priority):
+        print('flmpc-bench soak: SCHED_FIFO is not permitted here',
               file=sys.stderr)
         return 2
     report = soak(60.0 * args.minutes, args.domain_id, args.fifo_priority)
@@ -206,7 +207,6 @@ def soak(duration_s: float, domain_id: int, priority: int = 0) -> dict:
              for name, command in node_commands(bridge_port, params_dir, priority).items()}
     peer = MinimalPeer(bridge_port)
     context = rclpy.Context()
-    processes.set_own_fifo_priority(max(priority - 1, 0))
     try:
         rclpy.init(context=context, domain_id=domain_id)
         probe = _Probe(context)
@@ -249,7 +249,6 @@ def soak(duration_s: float, domain_id: int, priority: int = 0) -> dict:
         if context.ok():
             rclpy.shutdown(context=context)
         processes.stop_processes(procs.values())
-        processes.set_own_fifo_priority(0)
 
 
 def _figures(probe, peer, rss_start, rss_end, rss_max, alive, elapsed, failures_start,
