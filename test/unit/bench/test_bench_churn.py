@@ -86,3 +86,25 @@ def test_peer_churn_defaults_to_100_and_500_hz():
     args = build_parser().parse_args(['--peer-churn'])
     assert args.peer_churn and args.rates is None and args.fastdds_profile == ''
     assert churn.CHURN_RATES_HZ == (100.0, 500.0)
+
+
+def _loops(*loops):
+    return {'loops': {f'loop{i}': {'torque_rate_hz': 100.0 * fraction,
+                                   'rate_fraction': fraction, 'fifo_threads': threads,
+                                   'scheduler_log': [], 'sigint_exit_s': stop}
+                      for i, (fraction, threads, stop) in enumerate(loops, 1)},
+            'fifo_priority': 50, 'ts_s': 0.01, 'duration_s': 30.0, 'cores': 2,
+            'probe_wait_lateness_ms': {'p99': 1.0, 'max': 5.0},
+            'load_average_1min': {'start': 1.0, 'mean': 2.0, 'max': 3.0}}
+
+
+def test_each_fifo_loop_keeps_95_percent_of_its_rate_and_stops_within_5_s():
+    from flmpc_ros.bench import fifo_loops
+    report = _loops((0.99, 1, 1.2), (0.95, 0, 4.9), (0.949, 0, 5.1))
+    verdicts = fifo_loops.verdicts(report)
+    rate = ' torque >= 95 % of 1 / ts'
+    assert verdicts['loop1' + rate] and verdicts['loop2' + rate] and not verdicts['loop3' + rate]
+    assert verdicts['loop2 SIGINT exit <= 5 s'] and not verdicts['loop3 SIGINT exit <= 5 s']
+    text = fifo_loops.format_fifo_loops(report)
+    assert 'loop1: torque 99.0 Hz (99.0 % of 1 / ts), FIFO threads 1' in text
+    assert text.count('MISSED') == 2
