@@ -41,7 +41,17 @@
       s: [400.0, 1.2, 400.0, 1.2, 400.0, 1.2]  # -, [0, 1e9]: terminal weight S
       q: [100.0, 0.3, 100.0, 0.3, 100.0, 0.3]  # -, [0, 1e9]: stage weight Q
       r: [1.0, 1.0, 1.0]                       # -, (0, 1e9]: weight R on the Euler-rate command increments
-    rate_loop_tau_s: 0.025        # s, [0, 1]: autopilot rate loop as a first-order lag (0: ideal)
+      prediction_horizon: 40                   # steps, [0, 400]: Np of flmpc_rate (0: prediction_horizon)
+      control_horizon: 6                       # steps, [0, 400]: Nc of flmpc_rate (0: control_horizon)
+      reference_factor: 1.5                    # -, [0, 50]: reference time / (rate loop 63 % time x (1 + uncertainty))
+      reference_min_s: 0.05                    # s, [0, 10]: the reference time at least this
+    # the autopilot's rate loop per axis (roll, pitch, yaw): dead time, then two lags in series
+    # (docs/autopilot_controller.md; flmpc-identify fits them from a log)
+    rate_loop_tau_s: [0.025, 0.025, 0.025]   # s, [0, 2]: first lag (0 with tau2 0: ideal)
+    rate_loop_tau2_s: [0.0, 0.0, 0.0]        # s, [0, 2]: second lag (0: first order)
+    rate_loop_delay_s: [0.0, 0.0, 0.0]       # s, [0, 0.2]: dead time, rounded to Ts
+    rate_loop_uncertainty: 1.0    # -, [0, 10]: relative uncertainty of that model's time (until identified)
+    rate_loop_identify: true      # -, identify the rate loop online, use it once confident
     link_delay_s: 0.02            # s, [0, 1]: one-way link delay until the bridge measures one
     target_lookahead_s: 0.1       # s, [0, 10]: attitude target this far along the prediction (<= Np Ts)
     cascaded:
@@ -62,6 +72,20 @@
       excitation: 0.15            # -, [0, 1]: |U| / U_max from which a sample informs 1/I
       change_threshold: 6.0       # -, (0, 1e6]: innovation in std that resets the covariance
       margin_sigmas: 3.0          # -, [0, 100]: rate back-off in std of the estimate; 0 = none
+    # recovery from any attitude and spin (docs/controller.md#recovery): a supervisor around the controller
+    recovery:
+      enabled: true               # -, outside the controller's region the recovery law flies
+      pitch_entry_deg: 80.0       # deg, (0, 89.99]: |pitch| above this enters recovery
+      pitch_handback_deg: 70.0    # deg, (0, 89.99]: |pitch| below this for a hand-back (< pitch_entry_deg)
+      rate_entry_factor: 3.0      # -, [1, 1000]: a body rate beyond this times its bound enters recovery
+      rate_handback_factor: 0.5   # -, (0, 1000]: every rate within this times its bound for a hand-back
+      failure_streak: 10          # steps, [1, 1e6]: this many QP fallbacks in a row enter recovery
+      handback_attitude_error_rad: 0.2  # rad, (0, 3.141592653589793]: rotation to the reference below this for a hand-back
+      handback_dwell_s: 0.1       # s, [0, 10]: time inside the hand-back region before the hand-back
+      handback_blend_s: 0.2       # s, [0, 10]: after a hand-back, torque steps slew-limited for this long
+      handback_torque_slew_nm_s: 20.0  # N*m/s, (0, 1e6]: largest torque rate of change while blending
+      attitude_p: [6.0, 6.0, 5.0]      # 1/s, (0, 100]: recovery law's quaternion attitude P gain
+      rate_gain: [20.0, 20.0, 20.0]    # 1/s, (0, 1000]: recovery law's rate gain, U = I gain (rate_sp - rate)
     solver: daqp                  # -, daqp | osqp: the QP solver (docs/performance.md)
     daqp:
       iter_limit: 1000            # -, [1, 1e6]: DAQP iteration limit

@@ -3,7 +3,8 @@ flmpc-bench: per-step speed and closed-loop quality of every controller, in one 
 
 Usage: ``flmpc-bench [core] [--quick] [--no-peers] [--out DIR]``. The ``ros`` and
 ``soak`` modes belong to the nodes and the fault-injection work; ``parts`` splits one
-MPC step into its pieces (``bench_parts``).
+MPC step into its pieces (``bench_parts``); ``envelope`` flies every controller from
+random attitudes and spins (``bench_envelope``).
 
 Speed is measured side by side: the states of a closed-loop FLMPC run of each
 scenario are replayed in blocks of 25; each controller takes a block in turn (round
@@ -79,6 +80,9 @@ def main(argv=None) -> int:
     if argv[:1] == ['autopilot']:
         from flmpc_ros.bench import autopilot as bench_autopilot
         return bench_autopilot.main(argv[1:])
+    if argv[:1] == ['envelope']:
+        from flmpc_ros.bench import envelope as bench_envelope
+        return bench_envelope.main(argv[1:])
     if argv[:1] == ['sitl']:
         from flmpc_ros.bench import sitl as bench_sitl
         return bench_sitl.main(argv[1:])

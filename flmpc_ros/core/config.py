@@ -147,9 +147,29 @@ CONTROLLER_SCHEMA = (
     *_weights('ampc', 'AMPC'),
     # flmpc_rate: FLMPC on the plant an autopilot presents (docs/autopilot_controller.md)
     *_weights('flmpc_rate', 'FLMPC on the autopilot plant'),
-    ParamSpec('rate_loop_tau_s', 'float', 's',
-              "time constant of the autopilot's rate loop as a first-order lag (0: ideal)",
-              0.0, 1.0),
+    ParamSpec('rate_loop_tau_s', 'float_array', 's',
+              "autopilot rate loop per axis: the first lag's time constant (0: none)",
+              0.0, 2.0, length=3),
+    ParamSpec('rate_loop_tau2_s', 'float_array', 's',
+              'autopilot rate loop per axis: the second lag in series (0: first order)',
+              0.0, 2.0, length=3),
+    ParamSpec('rate_loop_delay_s', 'float_array', 's',
+              'autopilot rate loop per axis: its dead time (rounded to Ts)', 0.0, 0.2,
+              length=3),
+    ParamSpec('rate_loop_uncertainty', 'float', '-',
+              "relative uncertainty of the configured rate loop's time (slows the outer loop)",
+              0.0, 10.0),
+    ParamSpec('rate_loop_identify', 'bool', '-',
+              'identify the rate loop online and use it once confident'),
+    ParamSpec('flmpc_rate.prediction_horizon', 'int', 'steps',
+              'flmpc_rate prediction horizon (0: prediction_horizon)', 0, 400),
+    ParamSpec('flmpc_rate.control_horizon', 'int', 'steps',
+              'flmpc_rate control horizon: moves planned, then held (0: control_horizon)', 0, 400),
+    ParamSpec('flmpc_rate.reference_factor', 'float', '-',
+              'attitude reference trajectory time = this x the rate loop 63 % time x (1 + '
+              'uncertainty) (0: a step)', 0.0, 50.0),
+    ParamSpec('flmpc_rate.reference_min_s', 'float', 's',
+              'the reference trajectory time at least this', 0.0, 10.0),
     ParamSpec('link_delay_s', 'float', 's',
               'one-way link delay to the autopilot, used until the bridge measures one',
               0.0, 1.0),
@@ -194,6 +214,41 @@ CONTROLLER_SCHEMA = (
     ParamSpec('rls.margin_sigmas', 'float', '-',
               'rate back-off in std of the 1/I estimate (Ts U_max sigma per std); 0 = none',
               0.0, 100.0),
+    # ----- recovery from any attitude and spin (docs/controller.md#recovery) -----
+    ParamSpec('recovery.enabled', 'bool', '-',
+              'supervise the controller: outside its region the recovery law flies'),
+    ParamSpec('recovery.pitch_entry_deg', 'float', 'deg',
+              '|pitch| above which the recovery law takes over (the FL law is singular at 90)',
+              0.0, 89.99, low_open=True),
+    ParamSpec('recovery.pitch_handback_deg', 'float', 'deg',
+              '|pitch| below which control may be handed back (< pitch_entry_deg)',
+              0.0, 89.99, low_open=True),
+    ParamSpec('recovery.rate_entry_factor', 'float', '-',
+              'a body rate beyond this times its bound (rate_min/rate_max) enters recovery',
+              1.0, 1000.0),
+    ParamSpec('recovery.rate_handback_factor', 'float', '-',
+              'every body rate within this times its bound for a hand-back '
+              '(< rate_entry_factor)', 0.0, 1000.0, low_open=True),
+    ParamSpec('recovery.failure_streak', 'int', 'steps',
+              'this many steps in a row on a QP fallback enter recovery', 1, 1000000),
+    ParamSpec('recovery.handback_attitude_error_rad', 'float', 'rad',
+              'rotation to the reference below which control may be handed back',
+              0.0, math.pi, low_open=True),
+    ParamSpec('recovery.handback_dwell_s', 'float', 's',
+              'time the state must stay inside the hand-back region before the hand-back',
+              0.0, 10.0),
+    ParamSpec('recovery.handback_blend_s', 'float', 's',
+              'after a hand-back, time over which the torque steps are slew-limited',
+              0.0, 10.0),
+    ParamSpec('recovery.handback_torque_slew_nm_s', 'float', 'N*m/s',
+              'largest torque rate of change per axis while blending after a hand-back',
+              0.0, 1e6, low_open=True),
+    ParamSpec('recovery.attitude_p', 'float_array', '1/s',
+              'recovery law: quaternion attitude P gain (roll, pitch, yaw)', 0.0, 100.0,
+              low_open=True, length=3),
+    ParamSpec('recovery.rate_gain', 'float_array', '1/s',
+              'recovery law: rate loop gain, torque = I gain (rate_sp - rate), saturated',
+              0.0, 1000.0, low_open=True, length=3),
     ParamSpec('solver', 'str', '-',
               'QP solver: osqp (persistent, sparse ADMM) or daqp (dense active set)',
               choices=('osqp', 'daqp')),
@@ -341,6 +396,11 @@ def check_controller_settings(settings: Settings):
         raise ValueError(
             f"control_horizon (Nc={settings['control_horizon']}) must not exceed "
             f"prediction_horizon (Np={settings['prediction_horizon']})")
+    for inner, outer in (('recovery.pitch_handback_deg', 'recovery.pitch_entry_deg'),
+                         ('recovery.rate_handback_factor', 'recovery.rate_entry_factor')):
+        if settings[inner] >= settings[outer]:
+            raise ValueError(f'{inner}={settings[inner]} must be below {outer}={settings[outer]}'
+                             ' (the hand-back region lies inside the entry region)')
     for low, high in (('torque_min', 'torque_max'), ('rate_min', 'rate_max')):
         lo, hi = settings[low], settings[high]
         if np.any(lo >= hi):

@@ -6,6 +6,7 @@ from flmpc_ros.core.controllers.autopilot import RateFLMPC
 from flmpc_ros.core.controllers.base import AttitudeController, StepInfo
 from flmpc_ros.core.controllers.cascaded import CascadedController
 from flmpc_ros.core.controllers.mpc import AMPC, FLMPC, LMPC
+from flmpc_ros.core.controllers.recovery import RecoverySupervisor
 import numpy as np
 
 _REGISTRY = {'flmpc': FLMPC, 'lmpc': LMPC, 'ampc': AMPC, 'cascaded': CascadedController,
@@ -16,7 +17,12 @@ _warmed_up = set()
 
 
 def make_controller(name: str, settings, quad) -> AttitudeController:
-    """Build the controller called ``name`` (flmpc, lmpc, ampc, cascaded or flmpc_rate)."""
+    """
+    Build the controller called ``name`` (flmpc, lmpc, ampc, cascaded or flmpc_rate).
+
+    With ``recovery.enabled`` it comes inside a ``RecoverySupervisor`` (controllers/recovery.py),
+    which has the same interface and is the controller itself inside its region.
+    """
     try:
         cls = _REGISTRY[name]
     except (KeyError, TypeError):
@@ -28,7 +34,10 @@ def make_controller(name: str, settings, quad) -> AttitudeController:
     if COMPILED and code_path not in _warmed_up:  # once per process and code path
         _warm_up(cls(settings, quad))
         _warmed_up.add(code_path)
-    return cls(settings, quad)
+    controller = cls(settings, quad)
+    if settings['recovery.enabled']:
+        return RecoverySupervisor(controller, settings, quad)
+    return controller
 
 
 def _warm_up(controller: AttitudeController):
@@ -46,4 +55,4 @@ def _warm_up(controller: AttitudeController):
         _warm_up(relaxed)
 
 
-__all__ = ['AttitudeController', 'StepInfo', 'make_controller']
+__all__ = ['AttitudeController', 'RecoverySupervisor', 'StepInfo', 'make_controller']

@@ -24,6 +24,12 @@ class StepInfo:
     # (p, q, r) at k+1
     predicted_rates: np.ndarray = field(default_factory=lambda: np.zeros(3))
     cost: float = 0.0                  # the MPC objective J at the solution (0 for cascaded)
+    # the recovery supervisor (controllers/recovery.py): the law that produced this step
+    # (the wrapped controller's name, or 'recovery'), its entries and time so far
+    mode: str = 'nominal'
+    recovery_entries: int = 0
+    recovery_time_s: float = 0.0
+    entered_recovery: bool = False     # this step entered recovery: the node warns once
 
 
 def check_state_and_reference(state, reference):
@@ -46,6 +52,31 @@ def check_state_and_reference(state, reference):
 def _all_finite(vector: np.ndarray) -> bool:
     # for six numbers, math on a list is cheaper than np.isfinite(...).all()
     return all(map(math.isfinite, vector.tolist()))
+
+
+HALF_PI, TWO_PI = 0.5 * math.pi, 2.0 * math.pi
+
+
+def canonical_attitude(phi: float, theta: float, psi: float, wrap_yaw: bool = True):
+    """
+    Return the same attitude's Z-Y-X angles with roll in [-pi, pi] and pitch in [-pi/2, pi/2].
+
+    An attitude has no turn count: a plant integrating Euler rates, or an estimate kept
+    continuous, may give roll and pitch any number of turns, and a pitch beyond +-90 deg
+    is the attitude (phi + pi, pi - theta, psi + pi). Yaw is taken into [-pi, pi] too
+    unless ``wrap_yaw`` is false (then it moves by pi where the pitch is mapped).
+    Angles already in range come back unchanged, bit for bit.
+    """
+    if not -math.pi <= theta <= math.pi:
+        theta = math.remainder(theta, TWO_PI)
+    if theta > HALF_PI or theta < -HALF_PI:
+        theta = math.copysign(math.pi, theta) - theta
+        phi, psi = phi + math.pi, psi + math.pi
+    if not -math.pi <= phi <= math.pi:
+        phi = math.remainder(phi, TWO_PI)
+    if wrap_yaw and not -math.pi <= psi <= math.pi:
+        psi = math.remainder(psi, TWO_PI)
+    return phi, theta, psi
 
 
 def wrap_yaw_reference(yaw: float, yaw_ref: float) -> float:
@@ -90,6 +121,12 @@ class AttitudeController(ABC):
 
     def _prepare(self, state, reference):
         x, ref = check_state_and_reference(state, reference)
+        # the measured attitude without turns, so that a spin is never unwound: roll and
+        # pitch canonical, yaw too before it is made continuous below
+        phi, theta, psi = x[0], x[1], x[2]
+        canonical = canonical_attitude(phi, theta, psi, self._yaw_wrap)
+        if canonical != (phi, theta, psi):
+            x[0], x[1], x[2] = canonical
         if self._yaw_wrap:
             # yaw measured in (-pi, pi] jumps by 2 pi; keep it continuous, and chase the
             # reference the shortest way round
