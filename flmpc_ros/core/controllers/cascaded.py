@@ -7,34 +7,87 @@ is blended in with weight K_yaw / K_roll. The rate setpoint is clipped to the
 rate bounds. Inner loop: the PX4 rate PID, derivative on the measured rate,
 with an integrator that is clamped and frozen while the output saturates in the
 direction the error pushes (anti-windup). Torques are clipped to the bounds.
+
+The law runs on plain-float quaternions (x, y, z, w, scipy's order): a step is a few
+dozen multiplications, and scipy's ``Rotation`` objects cost more to build than that.
 """
 
+import math
 import time
 
 from flmpc_ros.core.controllers.base import AttitudeController, StepInfo
-from flmpc_ros.core.model import euler_to_rotation  # Z-Y-X (phi, theta, psi): body-to-world
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+# below this distance from pi (rad) between the thrust axes the half-angle form of the
+# tilt loses its axis; there scipy's align_vectors picks one, as the law always did
+TILT_FLIP_TOLERANCE = 1e-3
 
 
 def attitude_rate_setpoint(attitude: Rotation, setpoint: Rotation, gains) -> np.ndarray:
     """PX4 AttitudeControl::update: body-rate setpoint from the attitude error."""
-    e_z = attitude.apply([0.0, 0.0, 1.0])
-    e_z_d = setpoint.apply([0.0, 0.0, 1.0])
-    tilt = Rotation.align_vectors([e_z_d], [e_z])[0]  # shortest rotation e_z -> e_z_d
-    reduced = tilt * attitude
-    yaw_weight = float(np.clip(gains[2] / gains[0], 0.0, 1.0)) if gains[0] > 0 else 0.0
-    mix = (reduced.inv() * setpoint).as_quat()  # x, y, z, w (scalar last)
+    return np.array(quaternion_rate_setpoint(attitude.as_quat().tolist(),
+                                             setpoint.as_quat().tolist(), gains))
+
+
+def euler_quaternion(phi: float, theta: float, psi: float) -> tuple:
+    """Return the unit quaternion (x, y, z, w) of Z-Y-X Euler angles (body to world)."""
+    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
+    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
+    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+
+
+def _product(p, q) -> tuple:
+    """Hamilton product p q of (x, y, z, w) quaternions: q first, then p."""
+    px, py, pz, pw = p
+    qx, qy, qz, qw = q
+    return (pw * qx + px * qw + py * qz - pz * qy, pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw, pw * qw - px * qx - py * qy - pz * qz)
+
+
+def _conjugate(q) -> tuple:
+    return (-q[0], -q[1], -q[2], q[3])
+
+
+def _unit(q) -> tuple:
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+
+
+def _thrust_axis(q) -> tuple:
+    """Return body z in the world frame: the third column of the rotation matrix of q."""
+    x, y, z, w = q
+    return (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
+def _tilt(e_z, e_z_d) -> tuple:
+    """Return the shortest rotation taking the unit vector e_z to the unit vector e_z_d."""
+    cross = (e_z[1] * e_z_d[2] - e_z[2] * e_z_d[1], e_z[2] * e_z_d[0] - e_z[0] * e_z_d[2],
+             e_z[0] * e_z_d[1] - e_z[1] * e_z_d[0])
+    dot = e_z[0] * e_z_d[0] + e_z[1] * e_z_d[1] + e_z[2] * e_z_d[2]
+    angle = math.atan2(math.sqrt(cross[0] ** 2 + cross[1] ** 2 + cross[2] ** 2), dot)
+    if math.pi - angle < TILT_FLIP_TOLERANCE:  # (near) opposite axes: any normal axis will do
+        return tuple(Rotation.align_vectors([e_z_d], [e_z])[0].as_quat().tolist())
+    # (cross, 1 + dot) is (axis sin(angle), 1 + cos(angle)), the half-angle quaternion scaled
+    return _unit((cross[0], cross[1], cross[2], 1.0 + dot))
+
+
+def quaternion_rate_setpoint(attitude, setpoint, gains) -> tuple:
+    """``attitude_rate_setpoint`` on unit quaternions (x, y, z, w); returns (p, q, r)."""
+    attitude, setpoint = _unit(attitude), _unit(setpoint)
+    reduced = _product(_tilt(_thrust_axis(attitude), _thrust_axis(setpoint)), attitude)
+    yaw_weight = min(max(gains[2] / gains[0], 0.0), 1.0) if gains[0] > 0 else 0.0
+    mix = _product(_conjugate(reduced), setpoint)
     if mix[3] < 0:
-        mix = -mix
-    yaw_part = Rotation.from_quat([
-        0.0, 0.0, np.sin(yaw_weight * np.arcsin(np.clip(mix[2], -1, 1))),
-        np.cos(yaw_weight * np.arccos(np.clip(mix[3], -1, 1)))])
-    blended = reduced * yaw_part
-    error = (attitude.inv() * blended).as_quat()
-    sign = 1.0 if error[3] >= 0 else -1.0
-    rate_sp = 2.0 * sign * error[:3] * np.array([gains[0], gains[1], gains[0]])
-    return rate_sp
+        mix = (-mix[0], -mix[1], -mix[2], -mix[3])
+    yaw_part = _unit((0.0, 0.0, math.sin(yaw_weight * math.asin(min(max(mix[2], -1.0), 1.0))),
+                      math.cos(yaw_weight * math.acos(min(max(mix[3], -1.0), 1.0)))))
+    error = _product(_conjugate(attitude), _product(reduced, yaw_part))
+    scale = 2.0 if error[3] >= 0 else -2.0
+    return (scale * error[0] * gains[0], scale * error[1] * gains[1],
+            scale * error[2] * gains[0])
 
 
 class RatePID:
@@ -81,7 +134,7 @@ class CascadedController(AttitudeController):
     def __init__(self, settings, quad):
         super().__init__(settings, quad)
         self.ts = settings['ts']
-        self.attitude_p = settings['cascaded.attitude_p']
+        self.attitude_p = tuple(float(g) for g in settings['cascaded.attitude_p'])
         self.rate_pid = RatePID(settings)
         self.rate_min, self.rate_max = settings['rate_min'], settings['rate_max']
         self.reset()
@@ -93,9 +146,10 @@ class CascadedController(AttitudeController):
     def step(self, state, reference):
         start = time.perf_counter()
         x, ref = self._prepare(state, reference)
-        rate_sp = attitude_rate_setpoint(euler_to_rotation(x[0:3]), euler_to_rotation(ref),
-                                         self.attitude_p)
-        rate_sp = np.clip(rate_sp, self.rate_min, self.rate_max)
+        rate_sp = np.clip(quaternion_rate_setpoint(euler_quaternion(x[0], x[1], x[2]),
+                                                   euler_quaternion(ref[0], ref[1], ref[2]),
+                                                   self.attitude_p),
+                          self.rate_min, self.rate_max)
         torque = self.rate_pid.update(rate_sp, x[3:6], self.ts)
         info = StepInfo(status='n/a', predicted_attitude=ref.copy(), predicted_rates=rate_sp)
         info.step_time_s = time.perf_counter() - start
