@@ -19,3 +19,4 @@
     lockstep_wait_subscribers: 0    # -, [0, 100]: lockstep: matched subscribers of sim/true_imu before t = 0
     realtime_wait_subscribers: 0    # -, [0, 100]: real time: hold the run until state/imu has this many subscribers and command/torque a publisher
     max_sim_time_s: 0.0             # s, [0, 1e7]: stop (exit code 0) at this plant time; 0 = run forever
+    torque_timeout_s: 0.1           # s, [0, 600]: real time: no torque command for this long -> zero torque (counted); 0 = hold forever

@@ -149,9 +149,18 @@ SIM_SCHEMA = (
               0, 100),
     ParamSpec('max_sim_time_s', 'float', 's',
               'stop (exit code 0) at this plant time; 0 = run forever', 0.0, 1e7),
+    ParamSpec('torque_timeout_s', 'float', 's',
+              'real time: wall time without a torque command after which the applied torque '
+              "is zero (an ESC's or an autopilot's offboard loss); 0 = hold it forever",
+              0.0, 600.0),
 )
 FIXED_DEFAULTS = load_node_defaults('sim_node.yaml', '/**/sim_node', SIM_SCHEMA)
 SCENARIO_SPEC = SIM_SCHEMA[0]
+
+
+def timed_out(last_command_s, now_s: float, timeout_s: float) -> bool:
+    """Return whether the last torque command (monotonic time, None: none yet) is too old."""
+    return timeout_s > 0.0 and last_command_s is not None and now_s - last_command_s > timeout_s
 
 
 def scenario_defaults(scenario) -> dict:
@@ -233,7 +242,8 @@ class SimNode(Node):
         self.settings = self._read_parameters()
         self.finished = Future()
         self.counters = {'bad_commands': 0, 'stale_commands': 0, 'resends': 0,
-                         'clock_resends': 0, 'dropped_steps': 0, 'diverged': 0}
+                         'clock_resends': 0, 'dropped_steps': 0, 'diverged': 0,
+                         'torque_timeouts': 0}
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = None
         self._setup_plant()
@@ -319,6 +329,7 @@ class SimNode(Node):
         self._noise.reset()
         self._disturbance.reset()
         self._torque = np.zeros(3)
+        self._last_command_s = None  # real time: monotonic time of the last good command
         self._step_index = 0
         self._phase = 'starting'
         self._deadline = None
@@ -438,6 +449,7 @@ class SimNode(Node):
             self.get_logger().warn(f'behind real time: dropped {dropped} plant steps',
                                    throttle_duration_sec=LOG_THROTTLE_S)
             due = limit
+        self._apply_torque_timeout()
         if not self._integrate(self._torque, due):
             return
         self._steps_done += due
@@ -445,6 +457,20 @@ class SimNode(Node):
         self._publish(self._measure(stamp_from_ns(self._stamp_base_ns + plant_ns)))
         if self._at_end(self.plant.time):
             self._finish()
+
+    def _apply_torque_timeout(self):
+        """Real time: a controller silent for torque_timeout_s no longer drives the plant."""
+        timeout = self.settings['torque_timeout_s']
+        if not timed_out(self._last_command_s, time.monotonic(), timeout):
+            return
+        # as an ESC or an autopilot's offboard loss: the motors no longer take that torque
+        self._torque = np.zeros(3)
+        self._last_command_s = None  # counted once per silence: the next command re-arms it
+        self.counters['torque_timeouts'] += 1
+        self.get_logger().warn(
+            f'no torque command for {timeout:g} s: applying zero torque '
+            f'({self.counters["torque_timeouts"]} timeouts so far)',
+            throttle_duration_sec=LOG_THROTTLE_S)
 
     # ----- lockstep -----------------------------------------------------------------------
 
@@ -532,6 +558,7 @@ class SimNode(Node):
         if not self.settings['lockstep']:
             if torque is not None:
                 self._torque = torque
+                self._last_command_s = time.monotonic()
             return
         if self._phase != 'command' or stamp_ns(msg.header.stamp) != self._t_ns():
             self.counters['stale_commands'] += 1
