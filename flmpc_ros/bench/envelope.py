@@ -118,7 +118,7 @@ def fly_torque_controller(name, settings, quad, x0, duration_s):
 
 
 def fly_rate_controller(settings, quad, x0, duration_s):
-    """Fly flmpc_rate on the autopilot vehicle (PX4 rate PID); return (t, states, targets, entries)."""
+    """Fly flmpc_rate on the autopilot vehicle (PX4 rate PID): t, states, targets, entries."""
     from flmpc_ros.sim.autopilot import AutopilotVehicle, run_autopilot_loop
     controller = make_controller('flmpc_rate', settings, quad)
     vehicle = AutopilotVehicle('px4_pid', quad=quad, x0=x0, rate_max=settings['rate_max'],

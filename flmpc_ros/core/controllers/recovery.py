@@ -37,39 +37,26 @@ import time
 
 from flmpc_ros.core.controllers.base import (
     canonical_attitude, check_state_and_reference, StepInfo)
+from flmpc_ros.core.controllers.cascaded import _conjugate, _product, euler_quaternion
 from flmpc_ros.core.model import quaternion_to_euler
 import numpy as np
 
 RECOVERY = 'recovery'
 
 
-def euler_to_quaternion(phi: float, theta: float, psi: float) -> tuple:
-    """Return the unit quaternion (w, x, y, z) of Z-Y-X Euler angles, body to world."""
-    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
-    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-
-
 def attitude_error(attitude, reference) -> tuple:
     """
-    Return q_e = q^-1 q_d (w, x, y, z) with w >= 0: the body-frame shortest rotation.
+    Return q_e = q^-1 q_d (x, y, z, w) with w >= 0: the body-frame shortest rotation.
 
     ``attitude``, ``reference``: Z-Y-X Euler (phi, theta, psi), any number of turns.
     """
-    w1, x1, y1, z1 = euler_to_quaternion(*attitude)
-    w2, x2, y2, z2 = euler_to_quaternion(*reference)
-    w = w1 * w2 + x1 * x2 + y1 * y2 + z1 * z2  # conjugate of the first times the second
-    x = w1 * x2 - x1 * w2 - y1 * z2 + z1 * y2
-    y = w1 * y2 + x1 * z2 - y1 * w2 - z1 * x2
-    z = w1 * z2 - x1 * y2 + y1 * x2 - z1 * w2
-    return (w, x, y, z) if w >= 0.0 else (-w, -x, -y, -z)
+    error = _product(_conjugate(euler_quaternion(*attitude)), euler_quaternion(*reference))
+    return error if error[3] >= 0.0 else (-error[0], -error[1], -error[2], -error[3])
 
 
 def rotation_angle(error) -> float:
-    """Return the angle (rad, [0, pi]) of a quaternion with w >= 0."""
-    w, x, y, z = error
+    """Return the angle (rad, [0, pi]) of a quaternion (x, y, z, w) with w >= 0."""
+    x, y, z, w = error
     return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
 
 
@@ -86,7 +73,7 @@ class RecoveryLaw:
 
     def rate_setpoint(self, attitude, reference) -> list:
         """Return omega_sp (rad/s, body FRD) towards the reference, within the rate bounds."""
-        _, *vector = attitude_error(attitude, reference)
+        vector = attitude_error(attitude, reference)[:3]
         setpoint = [2.0 * gain * value for gain, value in zip(self.attitude_p, vector)]
         scale = 1.0  # keep the direction: the rotation stays about the error's axis
         for value, low, high in zip(setpoint, self.rate_min, self.rate_max):
@@ -97,7 +84,7 @@ class RecoveryLaw:
         return [scale * value for value in setpoint]
 
     def torque(self, rates, rate_sp) -> list:
-        """Return the saturated rate-loop torque (N*m) for the rates and the setpoint."""
+        """Return the saturated rate-loop torques towards the rate setpoint, N*m."""
         return [min(max(inertia * gain * (sp - rate), low), high) for inertia, gain, sp, rate,
                 low, high in zip(self.inertia, self.rate_gain, rate_sp, rates, self.torque_min,
                                  self.torque_max)]
@@ -268,12 +255,10 @@ class RecoverySupervisor:
 
     def _attitude_ahead(self, attitude, rate_sp) -> np.ndarray:
         """Return the attitude the rate target leads to ``target_lookahead_s`` ahead."""
-        w, x, y, z = euler_to_quaternion(*attitude)
+        q = euler_quaternion(*attitude)
         rx, ry, rz = (self.lookahead * value for value in rate_sp)
         angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-        if angle > 0.0:  # q times exp(angle about the body axis)
+        if angle > 0.0:  # q times the turn about the body axis
             s = math.sin(0.5 * angle) / angle
-            c, bx, by, bz = math.cos(0.5 * angle), s * rx, s * ry, s * rz
-            w, x, y, z = (w * c - x * bx - y * by - z * bz, w * bx + x * c + y * bz - z * by,
-                          w * by - x * bz + y * c + z * bx, w * bz + x * by - y * bx + z * c)
-        return np.array(quaternion_to_euler((x, y, z, w)))
+            q = _product(q, (s * rx, s * ry, s * rz, math.cos(0.5 * angle)))
+        return np.array(quaternion_to_euler(q))

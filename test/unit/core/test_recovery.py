@@ -1,0 +1,254 @@
+"""
+Recovery from any attitude and spin (controllers/recovery.py, bench/envelope.py).
+
+- An attitude has no turns: the same state with whole turns added to roll, pitch or yaw,
+  or written with pitch beyond 90 deg, gives the same torques.
+- From a spin of 200 rad/s the vehicle is stopped and brought back the short way (at
+  most a half turn after the spin is stopped), not by unwinding the turns it made.
+- The envelope with fixed seeds: every controller recovers from random attitudes and
+  spins within the bound |I omega_0| / U_max + pi / omega_max + 1.5 s, with finite
+  outputs within their bounds (flmpc_rate: rate targets within the rate bounds).
+- The supervisor: it never engages in the paper's cases, the mismatch family or the
+  harshest cells of the autopilot matrix; it enters on a streak of QP failures, warns
+  once per entry (``entered_recovery``), and hands back without a torque jump.
+"""
+
+import math
+
+from flmpc_ros.bench import autopilot as bench_autopilot
+from flmpc_ros.bench import envelope
+from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
+from flmpc_ros.core.controllers import make_controller, RecoverySupervisor
+from flmpc_ros.core.controllers.base import canonical_attitude
+from flmpc_ros.core.controllers.recovery import attitude_error, rotation_angle
+from flmpc_ros.core.model import euler_to_rotation, QuadrotorPlant
+from flmpc_ros.sim.scenario import builtin_scenario_path, expand_family, load_scenario
+from flmpc_ros.sim.simulation import run_closed_loop
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+QUAD = load_quadrotor_params()
+SETTINGS = load_controller_settings()
+TS = SETTINGS['ts']
+TORQUE_NAMES = ('flmpc', 'lmpc', 'ampc', 'cascaded')
+
+
+def settings_for(name, **overrides):
+    return SETTINGS.updated({'controller_type': name, **overrides})
+
+
+def fly(controller, x0, steps, reference=(0.0, 0.0, 0.0)):
+    """Fly the torque plant at 1 kHz; return states (steps + 1, 6), torques, StepInfos."""
+    plant = QuadrotorPlant(QUAD, x0)
+    states, torques, infos = [plant.state], [], []
+    for _ in range(steps):
+        torque, info = controller.step(states[-1], np.array(reference))
+        plant.step_many(torque, 1e-3, int(round(TS / 1e-3)))
+        states.append(plant.state)
+        torques.append(torque)
+        infos.append(info)
+    return np.array(states), np.array(torques), infos
+
+
+# ----- shortest rotations ---------------------------------------------------------------
+
+def test_canonical_attitude_is_the_same_rotation_and_leaves_canonical_angles_alone():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        angles = rng.uniform(-40.0, 40.0, 3)
+        canonical = canonical_attitude(*angles)
+        assert -math.pi <= canonical[0] <= math.pi and -math.pi <= canonical[2] <= math.pi
+        assert -math.pi / 2 <= canonical[1] <= math.pi / 2
+        difference = euler_to_rotation(canonical).inv() * euler_to_rotation(angles)
+        assert difference.magnitude() < 1e-9
+        assert canonical_attitude(*canonical) == canonical  # bit for bit
+    assert canonical_attitude(0.3, -1.2, 2.5) == (0.3, -1.2, 2.5)
+
+
+def test_the_attitude_error_is_the_shortest_body_frame_rotation():
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        a, b = rng.uniform(-4.0, 4.0, 3), rng.uniform(-4.0, 4.0, 3)
+        error = attitude_error(a, b)
+        expected = euler_to_rotation(a).inv() * euler_to_rotation(b)
+        assert error[3] >= 0.0
+        assert np.allclose(np.abs(np.dot(error, expected.as_quat())), 1.0)
+        assert rotation_angle(error) == pytest.approx(expected.magnitude(), abs=1e-9)
+
+
+@pytest.mark.parametrize('name', TORQUE_NAMES + ('flmpc_rate',))
+def test_turns_before_a_state_do_not_change_the_torques_after_it(name):
+    """The same states with whole turns (or pitch beyond 90 deg) give the same torques."""
+    settings = settings_for(name, **{'recovery.enabled': False})
+    states, _, _ = fly(make_controller(name, settings, QUAD),
+                       [0.4, -0.3, 2.9, 0.5, -0.4, 0.6], 120, reference=(0.1, 0.2, -2.8))
+    states = states[:-1]
+    shifted = states.copy()
+    shifted[:, 0] += 2.0 * math.pi * 3
+    shifted[:, 1] -= 2.0 * math.pi * 2
+    shifted[:, 2] += 2.0 * math.pi * 5
+    mapped = states.copy()  # the same attitude with pitch beyond 90 deg
+    mapped[:, 0] += math.pi
+    mapped[:, 1] = math.pi - mapped[:, 1]
+    mapped[:, 2] -= math.pi
+    runs = []
+    for sequence in (states, shifted, mapped):
+        controller = make_controller(name, settings, QUAD)
+        runs.append(np.array([controller.step(x, np.array([0.1, 0.2, -2.8]))[0]
+                              for x in sequence]))
+    assert np.max(np.abs(runs[0])) > 0.05  # the sequence does move the vehicle
+    np.testing.assert_allclose(runs[1], runs[0], rtol=0.0, atol=1e-8)
+    np.testing.assert_allclose(runs[2], runs[0], rtol=0.0, atol=1e-8)
+
+
+@pytest.mark.parametrize('name', ('flmpc', 'lmpc', 'ampc'))
+@pytest.mark.parametrize('spin', ([200.0, 0.0, 0.0], [0.0, 100.0, 0.0]))
+def test_a_spin_is_stopped_and_the_rest_is_at_most_a_half_turn(name, spin):
+    states, torques, infos = fly(make_controller(name, settings_for(name), QUAD),
+                                 [0.0, 0.0, 0.0, *spin], 600)
+    speed = np.linalg.norm(states[:, 3:6], axis=1)
+    stopped = int(np.argmax(speed <= SETTINGS['rate_max'][0]))
+    assert stopped > 0
+    # the rotation after the stop: the path length, at least the net rotation
+    path = np.sum(0.5 * (speed[stopped:-1] + speed[stopped + 1:])) * TS
+    assert path <= math.pi
+    end = Rotation.from_euler('ZYX', states[-1, [2, 1, 0]])
+    assert end.magnitude() < envelope.ANGLE_TOLERANCE_RAD
+    assert speed[-1] < envelope.RATE_TOLERANCE_RAD_S
+    assert infos[0].entered_recovery and infos[0].mode == 'recovery'
+    assert infos[-1].mode == name and infos[-1].recovery_entries == 1
+    assert sum(info.entered_recovery for info in infos) == 1  # warned once
+    assert infos[-1].recovery_time_s == pytest.approx(
+        TS * sum(info.mode == 'recovery' for info in infos))
+    assert np.all(np.abs(torques) <= 1.0 + 1e-12)
+
+
+# ----- the envelope with fixed seeds ----------------------------------------------------
+
+def assert_cell_recovers(name, rate_radius, count, seed):
+    settings = settings_for(name)
+    starts = envelope.initial_states(count, rate_radius, seed)
+    bounds = [envelope.bound_time_s(x0, QUAD, settings) for x0 in starts]
+    runs = envelope.run_cell(name, settings, QUAD, starts, duration_s=max(bounds) + 0.5)
+    for run in runs:
+        where = f'{name} from {np.round(run.x0, 3).tolist()}'
+        assert run.outputs_finite and run.outputs_within_bounds, where
+        assert run.recovered, where
+        assert run.recovery_time_s <= run.bound_s, where
+
+
+@pytest.mark.parametrize('rate_radius', (0.0, 20.0, 50.0, 100.0, 200.0))
+def test_flmpc_recovers_from_random_attitudes_and_spins_within_the_bound(rate_radius):
+    assert_cell_recovers('flmpc', rate_radius, 4, seed=11)
+
+
+@pytest.mark.parametrize('name', ('lmpc', 'ampc', 'cascaded'))
+def test_the_baselines_recover_from_random_spins_within_the_bound(name):
+    assert_cell_recovers(name, 200.0, 2, seed=12)
+
+
+def test_flmpc_rate_brings_the_autopilot_vehicle_back_with_rate_targets_within_the_bound():
+    assert_cell_recovers('flmpc_rate', 100.0, 2, seed=13)
+
+
+def test_the_bound_is_the_stop_time_plus_a_half_turn_plus_margin():
+    x0 = [0.0, 0.0, 0.0, 200.0, 0.0, 0.0]
+    stop = 200.0 * QUAD.ixx / 1.0
+    assert envelope.bound_time_s(x0, QUAD, SETTINGS) == pytest.approx(
+        stop + math.pi / 1.5 + 1.5)
+
+
+def test_recovery_time_is_when_the_run_stays_inside_to_the_end():
+    t = np.arange(5) * 0.1
+    states = np.zeros((5, 6))
+    states[1, 0] = 0.05           # out at 0.1 s, in from 0.2 s
+    assert envelope.recovery_time(t, states, np.zeros(3)) == pytest.approx(0.2)
+    states[4, 5] = 0.1            # out at the end: not recovered
+    assert math.isnan(envelope.recovery_time(t, states, np.zeros(3)))
+
+
+# ----- the supervisor -------------------------------------------------------------------
+
+@pytest.mark.parametrize('case', (1, 2, 3))
+@pytest.mark.parametrize('name', TORQUE_NAMES)
+def test_the_supervisor_never_engages_in_the_paper_cases(case, name):
+    controller = make_controller(name, settings_for(name), QUAD)
+    assert isinstance(controller, RecoverySupervisor)
+    trace = run_closed_loop(load_scenario(builtin_scenario_path(case)), controller, QUAD, TS)
+    assert controller.entries == 0 and controller.recovery_time_s == 0.0
+    assert 'recovery' not in set(trace.status)
+
+
+def test_the_supervisor_never_engages_in_the_mismatch_family():
+    family = load_scenario(builtin_scenario_path('mismatch_family'))
+    for variant, scale, run in expand_family(family, QUAD):
+        names = TORQUE_NAMES if scale in (0.7, 1.3) else ('flmpc',)
+        for name in names:
+            controller = make_controller(name, settings_for(name), QUAD)
+            run_closed_loop(run, controller, QUAD, TS)
+            assert controller.entries == 0, (variant, scale, name)
+
+
+def test_the_supervisor_never_engages_in_the_harshest_autopilot_cells(monkeypatch):
+    built = []
+
+    def recording(name, settings, quad):
+        built.append(make_controller(name, settings, quad))
+        return built[-1]
+    monkeypatch.setattr(bench_autopilot, 'make_controller', recording)
+    for scenario in bench_autopilot.SCENARIOS:
+        for loop, tau in (('px4_pid', 0.0), ('first_order', 0.06)):
+            cell = bench_autopilot.Cell(loop, tau, 0.1, 25.0, scenario)
+            bench_autopilot.run_cell(cell, 'new', duration_s=3.0)
+    assert len(built) == 6 and all(controller.entries == 0 for controller in built)
+
+
+def test_a_streak_of_qp_failures_enters_recovery_and_the_vehicle_is_brought_back():
+    # an iteration limit of 1 fails every QP of a large step (and its soft-bound twin)
+    settings = settings_for('flmpc', **{'daqp.iter_limit': 1})
+    controller = make_controller('flmpc', settings, QUAD)
+    states, torques, infos = fly(controller, [1.0, -0.6, 2.0, 0.0, 0.0, 0.0], 400)
+    streak = settings['recovery.failure_streak']
+    assert all(info.fallback_used for info in infos[:streak])
+    assert infos[streak].entered_recovery and infos[streak].mode == 'recovery'
+    assert controller.entries >= 1
+    assert np.all(np.isfinite(torques))
+
+
+@pytest.mark.parametrize('name', ('flmpc', 'lmpc', 'ampc'))
+def test_the_hand_back_has_no_torque_jump_beyond_the_slew_limit(name):
+    settings = settings_for(name)
+    states, torques, infos = fly(make_controller(name, settings, QUAD),
+                                 [2.5, 0.3, -1.0, 30.0, -20.0, 10.0], 500)
+    modes = [info.mode for info in infos]
+    first = modes.index(name)
+    assert first > 0 and modes[first - 1] == 'recovery'
+    slew = settings['recovery.handback_torque_slew_nm_s'] * TS
+    blend = int(round(settings['recovery.handback_blend_s'] / TS))
+    steps = np.abs(np.diff(torques[first - 1:first + blend], axis=0))
+    assert np.all(steps <= slew + 1e-12)
+    assert 'recovery' not in modes[first:]  # hysteresis: no chattering back
+
+
+def test_the_supervisor_has_the_inner_controllers_interface():
+    controller = make_controller('flmpc', SETTINGS, QUAD)
+    assert controller.name == 'flmpc' and controller.failures == 0
+    assert hasattr(controller, 'seed') and not hasattr(
+        make_controller('cascaded', settings_for('cascaded'), QUAD), 'seed')
+    controller.prev_state = None  # attributes it does not own are the inner controller's
+    assert controller.inner.prev_state is None
+    unsupervised = make_controller('flmpc', settings_for('flmpc', **{'recovery.enabled': False}),
+                                   QUAD)
+    assert not isinstance(unsupervised, RecoverySupervisor)
+    _, info = controller.step(np.zeros(6), np.zeros(3))
+    assert info.mode == 'flmpc' and info.recovery_entries == 0 and not info.entered_recovery
+    with pytest.raises(ValueError, match='non-finite'):
+        controller.step([math.nan] * 6, np.zeros(3))
+
+
+def test_hand_back_region_must_lie_inside_the_entry_region():
+    with pytest.raises(ValueError, match='pitch_handback_deg'):
+        SETTINGS.updated({'recovery.pitch_handback_deg': 85.0})
+    with pytest.raises(ValueError, match='rate_handback_factor'):
+        SETTINGS.updated({'recovery.rate_handback_factor': 3.5})
