@@ -47,6 +47,8 @@ from flmpc_ros.core.model import (
     affine_model_kernel, dynamics_coefficients, euler_rate_matrix, euler_rate_matrix_inverse,
     euler_rates_from_trig, gyroscopic_coupling, matvec)
 from flmpc_ros.core.prediction import incremental_prediction
+from flmpc_ros.core.rate_loop import (
+    extended_model, lag_input, RateLoopIdentifier, RateLoopModel)
 import numpy as np
 
 # RK4 substeps of at most 5 ms on Phi_dot = W omega, omega exact: the prediction's error
@@ -81,21 +83,23 @@ def lag_model(tau_s: float, ts: float):
     return ad, bd
 
 
-def lag_kinematics_step(x, rate_cmd, tau_s: float, h: float) -> list:
+def lag_kinematics_step(x, rate_cmd, tau_s, h: float) -> list:
     """
     Advance x = (phi, theta, psi, p, q, r) by h under the lag with ``rate_cmd`` held.
 
     omega(s) = cmd + (omega_0 - cmd) exp(-s / tau) exactly (omega = cmd at tau = 0);
-    Phi by one RK4 step of Phi_dot = W(Phi) omega(s). Plain floats: a 6-vector.
+    Phi by one RK4 step of Phi_dot = W(Phi) omega(s). ``tau_s``: one for all axes or
+    one per axis. Plain floats: a 6-vector.
     """
     x = [float(value) for value in x]
     cmd = [float(value) for value in rate_cmd]
+    taus = [float(tau_s)] * 3 if np.ndim(tau_s) == 0 else [float(t) for t in tau_s]
     gap = [x[3 + i] - cmd[i] for i in range(3)]
-    decay_half = math.exp(-0.5 * h / tau_s) if tau_s > 0.0 else 0.0
-    decay_end = decay_half * decay_half
-    rates = ([x[3 + i] for i in range(3)] if tau_s > 0.0 else cmd,
-             [cmd[i] + gap[i] * decay_half for i in range(3)],
-             [cmd[i] + gap[i] * decay_end for i in range(3)])
+    decay_half = [math.exp(-0.5 * h / tau) if tau > 0.0 else 0.0 for tau in taus]
+    decay_end = [d * d for d in decay_half]
+    rates = ([x[3 + i] if taus[i] > 0.0 else cmd[i] for i in range(3)],
+             [cmd[i] + gap[i] * decay_half[i] for i in range(3)],
+             [cmd[i] + gap[i] * decay_end[i] for i in range(3)])
 
     def kinematics(attitude, omega):
         phi, theta = attitude[0], attitude[1]
@@ -112,7 +116,7 @@ def lag_kinematics_step(x, rate_cmd, tau_s: float, h: float) -> list:
     return attitude + rates[2]
 
 
-def predict_through_lag(x, schedule, horizon_s: float, tau_s: float,
+def predict_through_lag(x, schedule, horizon_s: float, tau_s,
                         max_substep: float = COMPENSATION_MAX_SUBSTEP_S) -> np.ndarray:
     """
     Return the state ``horizon_s`` after x, each rate command of ``schedule`` held in turn.
@@ -172,7 +176,8 @@ def rate_change_bounds(tau_s: float, ts: float, torque_min, torque_max, inertia,
     Over Ts the lag changes omega by (1 - a)(omega_cmd - omega); the torque that takes is
     I ((1 - a) / Ts (omega_cmd - omega) - sigma(omega)) (eq. 2), within [U_min, U_max].
     """
-    a, _, _ = lag_discretization(tau_s, ts)
+    taus = np.broadcast_to(np.asarray(tau_s, dtype=float), (3,))
+    a = np.array([lag_discretization(float(tau), ts)[0] for tau in taus])
     reach = ts / (1.0 - a)  # tau for tau >> Ts, Ts for the ideal loop
     sigma = gyroscopic_coupling(np.asarray(rates, dtype=float), inertia)
     inertia = np.asarray(inertia, dtype=float)
@@ -187,10 +192,24 @@ class RateFLMPC(IncrementalMPC):
     rate_rows = np.array([1, 3, 5])  # Euler-angle rates in z
 
     def __init__(self, settings, quad):
-        self.tau = settings['rate_loop_tau_s']
+        # its own horizons: a slow rate loop needs a prediction long enough to see it
+        horizon = settings['flmpc_rate.prediction_horizon'] or settings['prediction_horizon']
+        moves = settings['flmpc_rate.control_horizon'] or settings['control_horizon']
+        settings = settings.replace(prediction_horizon=horizon,
+                                    control_horizon=min(moves, horizon))
+        self.prior_model = RateLoopModel(settings['rate_loop_tau_s'],
+                                         settings['rate_loop_tau2_s'],
+                                         settings['rate_loop_delay_s'])
+        self.prior_uncertainty = settings['rate_loop_uncertainty']
+        self.reference_factor = settings['flmpc_rate.reference_factor']
+        self.reference_min = settings['flmpc_rate.reference_min_s']
         self.default_link_delay = settings['link_delay_s']
         self.lookahead = settings['target_lookahead_s']
         self.theta_guard = math.radians(settings['theta_guard_deg'])
+        self.identifier = RateLoopIdentifier(self.prior_model) \
+            if settings['rate_loop_identify'] else None
+        self.model = None
+        self.tau = np.array(self.prior_model.tau1_s)
         super().__init__(settings, quad)
         self._inertia = quad.inertia
         self._coefficients = np.array(dynamics_coefficients(quad.inertia))
@@ -199,21 +218,58 @@ class RateFLMPC(IncrementalMPC):
         # overshoots its setpoint), the same rows for the predicted rates and the commands
         self._rate_lo, self._rate_hi = rate_bounds_with_margin(
             self.rate_min, self.rate_max, self.manual_margin)
-        ad, bd = lag_model(self.tau, self.ts)
-        self._a = lag_discretization(self.tau, self.ts)[0]
-        p, i_bar, h = incremental_prediction(ad, bd, self.np_, self.nc)
-        self._set_prediction_model(p, i_bar, h)
-        # the positional free response: z[k+i] = Ad^i z[k] + S_{i-1} Bd w[k-1]
-        self.free_state = np.vstack([np.linalg.matrix_power(ad, i)
-                                     for i in range(1, self.np_ + 1)])
-        self.free_input = h[:, :3].copy()
         self.z_desired = np.empty(self.np_ * 6)
+        self._set_rate_model(self.prior_model, np.full(3, self.prior_uncertainty))
         self.tril = np.tril(np.ones((self.nc, self.nc)))
         # placeholders: every entry of the rate-change rows may be non-zero
         self.a_dense[self.rows_change, :self.n_dv] = 1.0
         input_mask = np.kron(self.tril, W_INV_PATTERN) != 0
         rate_mask = np.ones((3 * self.np_, self.n_dv), dtype=bool)
         self._setup_solver(input_mask, rate_mask, matrices_change=True)
+
+    def _set_rate_model(self, model, uncertainty):
+        """
+        Predict with ``model`` (a RateLoopModel) from now on; ``uncertainty``: per axis.
+
+        Builds the extended prediction (z, the lag states, the dead-time buffers) and
+        keeps its z rows for the QP; the reference trajectory's time follows the model's
+        63 % time, stretched by the uncertainty.
+        """
+        self.model, self.uncertainty = model, np.asarray(uncertainty, dtype=float)
+        self.tau = np.array(model.tau1_s)                      # the lag the FL law inverts
+        self.tau_total = self.tau + np.array(model.tau2_s)     # the torque rows' lag
+        self._a = np.exp(-self.ts / np.where(self.tau_total > 0, self.tau_total, np.inf))
+        self._a[self.tau_total == 0.0] = 0.0
+        self.time_to_63 = model.time_to_63()
+        stretched = self.reference_factor * self.time_to_63 * (1.0 + self.uncertainty)
+        self.reference_time = np.maximum(self.reference_min, stretched) \
+            if self.reference_factor > 0.0 else np.zeros(3)
+        ad, bd, self.delay_steps = extended_model(model, self.ts)
+        n = ad.shape[0]
+        _, _, h_ext = incremental_prediction(ad, bd, self.np_, self.nc)
+        rows = (np.arange(self.np_)[:, None] * n + np.arange(6)[None, :]).reshape(-1)
+        h = h_ext[rows]
+        self._set_prediction_model(np.zeros((self.np_ * 6, 6)), np.tile(np.eye(6), (self.np_, 1)),
+                                   h)
+        # the positional free response: z[k+i] = C Ad^i zeta[k] + C S_{i-1} Bd w[k-1]
+        powers, power = [], np.eye(n)
+        for _ in range(self.np_):
+            power = power @ ad
+            powers.append(power[:6])
+        self.free_state = np.vstack(powers)
+        self.free_input = h[:, :3].copy()
+        self.n_extended = n
+        times = self.ts * np.arange(1, self.np_ + 1)
+        with np.errstate(divide='ignore', over='ignore'):
+            self._reference_decay = np.where(
+                self.reference_time > 0.0,
+                np.exp(-times[:, None] / np.where(self.reference_time > 0.0,
+                                                  self.reference_time, 1.0)), 0.0)
+        if hasattr(self, 'qp'):
+            self.qp.update(p_dense=self.hessian)
+        relaxed = getattr(self, 'relaxed', None)
+        if relaxed is not None:
+            relaxed._set_rate_model(model, uncertainty)
 
     def _layout_rows(self):
         """Lay out IncrementalMPC's rows, then 3 Nc rows for the rate change (hard)."""
@@ -246,8 +302,10 @@ class RateFLMPC(IncrementalMPC):
         self._now_given = None
         self._report = {'state_age_s': 0.0, 'link_delay_s': self.default_link_delay,
                         'compensation_s': 0.0, 'commands_in_window': 0,
-                        'rate_loop_tau_s': self.tau, 'clock_faults': 0}
+                        'rate_loop_tau_s': self.tau.tolist(), 'clock_faults': 0}
         self.clock_faults = 0
+        self._extended = None      # the lag states and dead-time buffers at the plan's start
+        self._echoed = False       # whether the autopilot's own setpoint echo feeds the fit
 
     def set_timing(self, state_age_s: float, link_delay_s=None, now_s=None):
         """
@@ -310,19 +368,94 @@ class RateFLMPC(IncrementalMPC):
         schedule = self._schedule(stamp, horizon)
         self._state_age = 0.0  # set_timing's age is for one step
         self._report = {'state_age_s': age, 'link_delay_s': delay, 'compensation_s': horizon,
-                        'commands_in_window': len(schedule), 'rate_loop_tau_s': self.tau,
+                        'commands_in_window': len(schedule), 'rate_loop_tau_s': self.tau.tolist(),
                         'clock_faults': self.clock_faults}
-        if horizon <= 0.0:
-            return x
-        return predict_through_lag(x, schedule, horizon, self.tau)
+        if self.model.first_order:
+            self._extended = None
+            if horizon <= 0.0:
+                return x
+            return predict_through_lag(x, schedule, horizon, self.tau)
+        return self._compensate_extended(x, stamp, horizon)
+
+    def _compensate_extended(self, x, stamp, horizon):
+        """
+        Predict x through dead time and both lags to when this command acts.
+
+        The lag state x_i is a function of the commands alone (``lag_input``); the rates
+        follow it through tau1 (``lag_kinematics_step``, x held over each substep at its
+        midpoint value). Also sets the buffers of commands still in the dead time.
+        """
+        delay = self._link_delay
+        entries = list(self.history)
+        sent = np.array([entry[0] for entry in entries])
+        commands = np.array([entry[1] for entry in entries]).reshape(-1, 3)
+        effect = [sent + delay + steps * self.ts for steps in self.delay_steps]
+        tau2 = self.model.tau2_s
+        base = np.array(x[3:6], dtype=float)
+        state = [float(v) for v in x]
+        if horizon > 0.0:
+            count = max(1, int(math.ceil(horizon / COMPENSATION_MAX_SUBSTEP_S - 1e-9)))
+            h = horizon / count
+            for i in range(count):
+                lag = lag_input(effect, commands, stamp + (i + 0.5) * h, tau2, base)
+                state = lag_kinematics_step(state, lag, self.tau, h)
+        lag_now = lag_input(effect, commands, stamp + max(horizon, 0.0), tau2, base)
+        held = commands[-1] if len(commands) else base
+        buffers = []
+        for steps in self.delay_steps:       # newest first, padded with the oldest known
+            recent = [commands[-1 - j] if j < len(commands) else
+                      (commands[0] if len(commands) else held) for j in range(steps)]
+            buffers.append(recent)
+        self._extended = (lag_now, buffers)
+        return np.array(state)
 
     # ----- the step -----------------------------------------------------------------------
+
+    def observe_rate_setpoint(self, stamp_s: float, rates_frd) -> None:
+        """
+        Take the rate setpoint the autopilot says it flies (ATTITUDE_TARGET's body rates).
+
+        ``stamp_s`` on the clock of ``set_timing``'s now_s. From the first one on, the
+        identification fits these instead of this controller's own commands.
+        """
+        if self.identifier is not None:
+            self._echoed = True
+            self.identifier.add_setpoint(float(stamp_s), rates_frd)
+
+    def estimator_report(self) -> dict:
+        """Return the rate-loop model in use and the identification's state."""
+        report = {'estimator': 'rate_loop', 'rate_margin': self.margin.tolist(),
+                  'rate_loop_model': self.model.as_dict(),
+                  'rate_loop_time_to_63_s': self.time_to_63.tolist(),
+                  'rate_loop_uncertainty': self.uncertainty.tolist(),
+                  'reference_time_s': self.reference_time.tolist(),
+                  'rate_loop_identify': self.identifier is not None}
+        if self.identifier is not None:
+            report.update(self.identifier.report())
+            report['rate_loop_setpoint_source'] = 'echo' if self._echoed else 'commands'
+        return report
+
+    def reset_estimator(self):
+        """Forget what was identified: predict with the configured rate loop again."""
+        if self.identifier is not None:
+            self.identifier.reset()
+        self._set_rate_model(self.prior_model, np.full(3, self.prior_uncertainty))
+
+    def _identify(self, measured, now):
+        """Feed the identification (the measured rates, at their stamp) and use a new fit."""
+        if self.identifier is None:
+            return
+        self.identifier.add_rate(now - self._report['state_age_s'], measured[3:6])
+        if self.identifier.update(now):
+            self._set_rate_model(self.identifier.model,
+                                 self.identifier.uncertainty(self.prior_uncertainty))
 
     def step(self, state, reference):
         start = time.perf_counter()
         measured, ref = self._prepare(state, reference)
         now = self._advance_clock()
         x = self._compensate(measured, now)
+        self._identify(measured, now)
         if not np.all(np.isfinite(x)):
             x = measured
         held = x[3:6] if self.prev_command is None else self.prev_command
@@ -355,6 +488,9 @@ class RateFLMPC(IncrementalMPC):
             self.plan = plan if ok else self.shifted_plan()
             self.prev_command = command
             self.history.append((now, command.copy()))
+            if self.identifier is not None and not self._echoed:
+                # no echo from the autopilot: the command as it arrives there
+                self.identifier.add_setpoint(now + self._link_delay, command)
         duals = result.y if result.ok and result.y is not None else self._no_duals
         active = int(np.count_nonzero(np.abs(duals) > self.qp.dual_zero))
         info = StepInfo(qp_time_s=result.step_time_s, status=status,
@@ -381,7 +517,17 @@ class RateFLMPC(IncrementalMPC):
         w_dot_omega = euler_rate_derivative(np.array([x[0], theta, *x[2:6]]),
                                             self._coefficients, self._jacobian)[0]
         w_prev = w_now @ held + self.tau * w_dot_omega
-        free = self.free_state @ z + self.free_input @ w_prev
+        zeta = np.zeros(self.n_extended)
+        zeta[:6] = z
+        if self._extended is not None:   # the lag states and the commands in the dead time
+            lag, buffers = self._extended
+            zeta[6:9] = w_now @ lag + self.tau * w_dot_omega
+            offset = 9
+            for axis, buffer in enumerate(buffers):
+                for j, command in enumerate(buffer):
+                    zeta[offset + j] = (w_now @ command + self.tau * w_dot_omega)[axis]
+                offset += len(buffer)
+        free = self.free_state @ zeta + self.free_input @ w_prev
         shifted = np.zeros(self.n_dv)
         shifted[:-3] = plan[3:]
         guess = (free + self.h @ shifted).reshape(self.np_, 6)
@@ -400,8 +546,14 @@ class RateFLMPC(IncrementalMPC):
     def _plan(self, x, ref, held, plan):
         """Write and solve this step's QP; return (QPResult, linearization or None)."""
         _, w_prev, free, w_inv, rates, correction = lin = self._linearization(x, held, plan)
-        desired = np.array([ref[0], 0.0, ref[1], 0.0, ref[2], 0.0])
-        self.z_desired[:] = np.tile(desired, self.np_)
+        # the reference trajectory: from the attitude now to the setpoint in reference_time
+        # per axis, the outer loop's bandwidth kept below the rate loop's
+        gap = x[0:3] - ref
+        desired = self.z_desired.reshape(self.np_, 6)
+        desired[:, 0::2] = ref + gap * self._reference_decay
+        speed = np.divide(-gap, self.reference_time, out=np.zeros(3),
+                          where=self.reference_time > 0.0)
+        desired[:, 1::2] = speed * self._reference_decay
         error = free - self.z_desired
         self.q_vector[:self.n_dv] = self.weighted_h @ error
         nc, n_dv = self.nc, self.n_dv
@@ -429,8 +581,8 @@ class RateFLMPC(IncrementalMPC):
         start_matrix = np.zeros((3 * nc, n_dv))
         start_matrix[3:] = rate_matrix[:3 * (nc - 1)]
         start_offset = np.concatenate((x[3:6], rate_offset[:3 * (nc - 1)]))
-        low, high = rate_change_bounds(self.tau, self.ts, self.torque_min, self.torque_max,
-                                       self._inertia, rates[:nc])
+        low, high = rate_change_bounds(self.tau_total, self.ts, self.torque_min,
+                                       self.torque_max, self._inertia, rates[:nc])
         self.a_dense[self.rows_change, :n_dv] = cmd_matrix - start_matrix
         self.lower[self.rows_change] = low.reshape(-1) - (cmd_offset - start_offset)
         self.upper[self.rows_change] = high.reshape(-1) - (cmd_offset - start_offset)

@@ -1,0 +1,385 @@
+"""
+The autopilot's rate loop as flmpc_rate predicts it, and its identification.
+
+Per axis i the body rate follows the rate setpoint u_i through a dead time d_i and two
+first-order lags (docs/autopilot_controller.md):
+
+    x_i' = (u_i(t - d_i) - x_i) / tau2_i       (tau2_i = 0: x_i = u_i(t - d_i))
+    omega_i' = (x_i - omega_i) / tau1_i        (tau1_i = 0: omega_i = x_i)
+
+A second-order response with its own delay: it stands for PX4's 0.08 s roll/pitch loop
+(gyro and D filters, motors) and its slow yaw loop (the yaw-torque low-pass in series with
+the P loop) alike. ``RateLoopModel`` holds the per-axis vectors, ``time_to_63`` the time
+the model's step response takes to 63 %, the figure a loop is named by.
+
+Identification (``fit_rate_loop``): the model's response to the recorded setpoint,
+held between samples, against the measured rate, by bounded least squares over
+(tau1, tau2, d) per axis, from several starts; the fit quality is the normalized RMS
+error and the parameters' standard deviations from the Jacobian. ``RateLoopIdentifier``
+runs that fit online on a window of (setpoint, rate) pairs with the same guards as the
+inertia estimator (flmpc_ros.core.estimator): an excitation gate (the setpoint must move),
+bounds, forgetting (the window, weighted towards the newest samples), non-finite samples
+dropped, and an estimate used only once it is confident.
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+from scipy.optimize import brentq, least_squares
+from scipy.signal import lfilter
+
+STEP_LEVEL = 1.0 - math.exp(-1.0)
+TAU_BOUNDS_S = (0.002, 2.0)        # a rate loop faster than 2 ms or slower than 2 s: no fit
+DELAY_BOUNDS_S = (0.0, 0.2)
+FIT_DT_S = 0.005                   # the fit resamples setpoint and rate on this grid
+
+
+@dataclass(frozen=True)
+class RateLoopModel:
+    """Per-axis rate loop: lags tau1, tau2 and dead time delay (s, 3-vectors)."""
+
+    tau1_s: tuple
+    tau2_s: tuple = (0.0, 0.0, 0.0)
+    delay_s: tuple = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        for name in ('tau1_s', 'tau2_s', 'delay_s'):
+            values = np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (3,))
+            if not (np.all(np.isfinite(values)) and np.all(values >= 0.0)):
+                raise ValueError(f'{name} must be 3 finite numbers >= 0 s, got {values!r}')
+            object.__setattr__(self, name, tuple(float(v) for v in values))
+
+    @property
+    def first_order(self) -> bool:
+        """Say whether the model is the one lag without dead time (the exact FL case)."""
+        return not any(self.tau2_s) and not any(self.delay_s)
+
+    def time_to_63(self) -> np.ndarray:
+        """Return per axis the time the step response takes to reach 63 % (s)."""
+        return np.array([step_time(t1, t2, d, STEP_LEVEL)
+                         for t1, t2, d in zip(self.tau1_s, self.tau2_s, self.delay_s)])
+
+    def as_dict(self) -> dict:
+        return {'rate_loop_tau_s': list(self.tau1_s), 'rate_loop_tau2_s': list(self.tau2_s),
+                'rate_loop_delay_s': list(self.delay_s)}
+
+
+def step_response(t, tau1, tau2, delay=0.0):
+    """Return the unit step response of d + two lags at times t (closed form)."""
+    s = np.maximum(np.asarray(t, dtype=float) - delay, 0.0)
+    tau1, tau2 = max(tau1, tau2), min(tau1, tau2)
+    if tau1 == 0.0:
+        return np.where(np.asarray(t) >= delay, 1.0, 0.0)
+    if tau2 == 0.0:
+        return 1.0 - np.exp(-s / tau1)
+    if abs(tau1 - tau2) < 1e-9 * tau1:
+        return 1.0 - (1.0 + s / tau1) * np.exp(-s / tau1)
+    return 1.0 - (tau1 * np.exp(-s / tau1) - tau2 * np.exp(-s / tau2)) / (tau1 - tau2)
+
+
+def step_time(tau1, tau2, delay, level=STEP_LEVEL) -> float:
+    """Return the time at which the step response first reaches ``level``."""
+    if tau1 == 0.0 and tau2 == 0.0:
+        return float(delay)
+    span = 20.0 * (tau1 + tau2)
+    return float(delay + brentq(lambda s: float(step_response(s, tau1, tau2)) - level,
+                                0.0, span, xtol=1e-9))
+
+
+def axis_blocks(tau1, tau2, ts):
+    """
+    Return (a, b) of one axis over Ts with the lag input held: state (angle, rate, x).
+
+    Exact ZOH: angle' = rate, rate' = (x - rate) / tau1, x' = (u - x) / tau2; a zero tau
+    is the limit (the state follows its input within the period: rate = x, x = u).
+    """
+    from flmpc_ros.core.prediction import zoh
+    if tau1 == 0.0 and tau2 == 0.0:
+        return np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]), \
+            np.array([ts, 1.0, 1.0])
+    if tau2 == 0.0:
+        a1 = math.exp(-ts / tau1)
+        beta = tau1 * (1.0 - a1)
+        return np.array([[1.0, beta, 0.0], [0.0, a1, 0.0], [0.0, 0.0, 0.0]]), \
+            np.array([ts - beta, 1.0 - a1, 1.0])
+    if tau1 == 0.0:   # the one lag is tau2: rate = x
+        a2 = math.exp(-ts / tau2)
+        beta = tau2 * (1.0 - a2)
+        return np.array([[1.0, 0.0, beta], [0.0, 0.0, a2], [0.0, 0.0, a2]]), \
+            np.array([ts - beta, 1.0 - a2, 1.0 - a2])
+    a = np.array([[0.0, 1.0, 0.0], [0.0, -1.0 / tau1, 1.0 / tau1], [0.0, 0.0, -1.0 / tau2]])
+    b = np.array([[0.0], [0.0], [1.0 / tau2]])
+    ad, bd = zoh(a, b, ts)
+    return ad, bd[:, 0]
+
+
+def extended_model(model: RateLoopModel, ts: float):
+    """
+    Return (Ad, Bd, delay_steps) of z = (phi, phi', theta, theta', psi, psi') extended.
+
+    The state is z, then the three lag states x_i, then per axis its dead-time buffer
+    (the commands of the last n_i periods, newest first; n_i = round(d_i / Ts)). The
+    input is the Euler-rate command of this period.
+    """
+    steps = [int(round(d / ts)) for d in model.delay_s]
+    n = 9 + sum(steps)
+    ad, bd = np.zeros((n, n)), np.zeros((n, 3))
+    offset = 9
+    for axis in range(3):
+        a, b = axis_blocks(model.tau1_s[axis], model.tau2_s[axis], ts)
+        rows = [2 * axis, 2 * axis + 1, 6 + axis]
+        ad[np.ix_(rows, rows)] = a
+        if steps[axis] == 0:
+            bd[rows, axis] = b
+        else:
+            buffer = list(range(offset, offset + steps[axis]))
+            ad[rows, buffer[-1]] = b           # the oldest command acts now
+            bd[buffer[0], axis] = 1.0          # this period's command enters the buffer
+            for newer, older in zip(buffer[:-1], buffer[1:]):
+                ad[older, newer] = 1.0
+            offset += steps[axis]
+        if model.tau1_s[axis] == 0.0 and model.tau2_s[axis] == 0.0:
+            ad[rows[1], :], ad[rows[2], :] = 0.0, 0.0   # rate = x = the input in effect
+    return ad, bd, steps
+
+
+def lag_input(effect_times, commands, t, tau2, base):
+    """
+    Return x(t) per axis: the commands (effect times ascending, (n, 3)) through lag tau2.
+
+    Before the first effect time x is ``base`` (the measured rate: the command in effect
+    then is unknown); each command is held until the next takes effect.
+    """
+    out = np.array(base, dtype=float)
+    if len(effect_times) == 0:
+        return out
+    for axis in range(3):
+        times = effect_times[axis]
+        live = times <= t
+        if not np.any(live):
+            continue
+        values = commands[live, axis]
+        steps = np.diff(np.concatenate(([out[axis]], values)))
+        if tau2[axis] > 0.0:
+            weights = 1.0 - np.exp(-(t - times[live]) / tau2[axis])
+            out[axis] = out[axis] + float(steps @ weights)
+        else:
+            out[axis] = values[-1]
+    return out
+
+
+# ----- identification ----------------------------------------------------------------------
+
+def simulate_axis(t, setpoint, tau1, tau2, delay):
+    """Return the model's rate at t (uniform grid) from rest at 0, the setpoint held."""
+    dt = t[1] - t[0]
+    out = np.interp(t - delay, t, setpoint, left=setpoint[0])
+    for tau in (tau2, tau1):
+        if tau > 0.0:
+            a = math.exp(-dt / tau)
+            out = lfilter([0.0, 1.0 - a], [1.0, -a], out)
+    return out
+
+
+@dataclass
+class AxisFit:
+    """One axis's identified loop: parameters, their std, and the fit's quality."""
+
+    tau1_s: float
+    tau2_s: float
+    delay_s: float
+    time_to_63_s: float
+    std: tuple            # std of (tau1, tau2, delay) from the Jacobian, s
+    time_to_63_std_s: float
+    nrmse: float          # RMS(measured - model) / RMS(measured - its mean)
+    samples: int
+
+    def relative_uncertainty(self) -> float:
+        """Return the 63 % time's relative std."""
+        return float(self.time_to_63_std_s / max(self.time_to_63_s, 1e-6))
+
+    def as_dict(self) -> dict:
+        return {'tau1_s': self.tau1_s, 'tau2_s': self.tau2_s, 'delay_s': self.delay_s,
+                'time_to_63_s': self.time_to_63_s, 'std_s': list(self.std),
+                'nrmse': self.nrmse, 'samples': self.samples,
+                'relative_uncertainty': self.relative_uncertainty()}
+
+
+def resample(t, values, dt=FIT_DT_S):
+    """Return a uniform grid over t and the values held (previous sample) on it."""
+    t = np.asarray(t, dtype=float)
+    grid = np.arange(t[0], t[-1], dt)
+    index = np.clip(np.searchsorted(t, grid, side='right') - 1, 0, len(t) - 1)
+    return grid, np.asarray(values, dtype=float)[index]
+
+
+def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S):
+    """
+    Fit one axis's loop to (setpoint, rate) samples; return an AxisFit or None.
+
+    None: too few samples, or a setpoint that hardly moves (nothing to learn from).
+    ``weights_tau``: forgetting, the residual weights exp(-(t_end - t) / weights_tau).
+    """
+    ok_sp = np.isfinite(t_sp) & np.isfinite(setpoint)
+    ok_rate = np.isfinite(t_rate) & np.isfinite(rate)
+    t_sp, setpoint = np.asarray(t_sp)[ok_sp], np.asarray(setpoint)[ok_sp]
+    t_rate, rate = np.asarray(t_rate)[ok_rate], np.asarray(rate)[ok_rate]
+    if len(t_sp) < 2 or len(t_rate) < 20:
+        return None
+    start, end = max(t_sp[0], t_rate[0]), min(t_sp[-1], t_rate[-1])
+    if end - start < 20 * dt:
+        return None
+    grid = np.arange(start, end, dt)
+    index = np.clip(np.searchsorted(t_sp, grid, side='right') - 1, 0, len(t_sp) - 1)
+    u = setpoint[index]
+    y = np.interp(grid, t_rate, rate)
+    spread = float(np.std(y - np.mean(y)))
+    if np.ptp(u) < 1e-3 or spread < 1e-4:
+        return None
+    weights = np.ones_like(grid) if weights_tau is None else \
+        np.sqrt(np.exp(-(grid[-1] - grid) / weights_tau))
+    rate0 = y[0]
+
+    def model(p):
+        response = simulate_axis(grid, u - u[0], p[0], p[1], p[2])
+        # the loop starts where the rate is, relaxing towards the setpoint through the lags
+        start = simulate_axis(grid, np.full_like(grid, rate0 - u[0]), p[0], p[1], 0.0)
+        return u[0] + response + (rate0 - u[0]) - start
+
+    def residual(p):
+        return weights * (model(p) - y)
+
+    lower = [TAU_BOUNDS_S[0], 0.0, DELAY_BOUNDS_S[0]]
+    upper = [TAU_BOUNDS_S[1], TAU_BOUNDS_S[1], DELAY_BOUNDS_S[1]]
+    best = None
+    for guess in ((0.03, 0.005, 0.005), (0.1, 0.05, 0.01), (0.3, 0.1, 0.02)):
+        try:
+            result = least_squares(residual, guess, bounds=(lower, upper), x_scale=0.05)
+        except (ValueError, FloatingPointError):
+            continue
+        if np.all(np.isfinite(result.x)) and (best is None or result.cost < best.cost):
+            best = result
+    if best is None:
+        return None
+    tau1, tau2 = max(best.x[0], best.x[1]), min(best.x[0], best.x[1])
+    error = model(best.x) - y
+    nrmse = float(np.sqrt(np.mean(error ** 2)) / max(spread, 1e-12))
+    dof = max(len(grid) - 3, 1)
+    sigma2 = 2.0 * best.cost / dof
+    t63 = step_time(tau1, tau2, float(best.x[2]))
+    try:
+        covariance = np.linalg.pinv(best.jac.T @ best.jac) * sigma2
+        std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+        # the 63 % time's std by the delta method: its gradient in (tau1, tau2, delay)
+        gradient = np.array([(step_time(*(best.x + step)) - t63) / 1e-5
+                             for step in 1e-5 * np.eye(3)])
+        t63_std = float(np.sqrt(max(gradient @ covariance @ gradient, 0.0)))
+    except (np.linalg.LinAlgError, ValueError):
+        std, t63_std = np.full(3, np.inf), math.inf
+    return AxisFit(float(tau1), float(tau2), float(best.x[2]), t63,
+                   tuple(float(s) for s in std), t63_std, nrmse, int(len(grid)))
+
+
+def fit_rate_loop(t_sp, setpoint, t_rate, rate, weights_tau=None) -> list:
+    """Fit the three axes; return a list of AxisFit (or None per axis)."""
+    setpoint, rate = np.asarray(setpoint, dtype=float), np.asarray(rate, dtype=float)
+    return [fit_axis(t_sp, setpoint[:, i], t_rate, rate[:, i], weights_tau) for i in range(3)]
+
+
+class RateLoopIdentifier:
+    """
+    Online identification of the rate loop from (setpoint, rate) pairs, per axis.
+
+    ``add_setpoint(t, rates)`` / ``add_rate(t, rates)`` take samples (non-finite ones are
+    dropped and counted); ``update(t)`` refits every ``period_s`` on the last
+    ``window_s`` (forgetting: weights decaying with ``forgetting_s``) when the setpoint
+    moved by at least ``excitation`` rad/s on that axis; an axis is confident once its
+    fit's normalized error is below ``max_nrmse`` and its 63 % time's relative std below
+    ``max_uncertainty``; ``model`` then carries it (clipped to the bounds).
+    """
+
+    def __init__(self, prior: RateLoopModel, window_s=3.0, period_s=0.5, forgetting_s=3.0,
+                 excitation=0.2, max_nrmse=0.25, max_uncertainty=0.15):
+        self.prior = prior
+        self.window_s, self.period_s, self.forgetting_s = window_s, period_s, forgetting_s
+        self.excitation, self.max_nrmse, self.max_uncertainty = \
+            excitation, max_nrmse, max_uncertainty
+        self.reset()
+
+    def reset(self):
+        self.setpoints, self.rates = [], []
+        self.fits = [None, None, None]
+        self.confident = [False, False, False]
+        self.rejected_samples = 0
+        self.fits_run = 0
+        self._next_fit = None
+
+    def _add(self, store, t, values):
+        values = np.asarray(values, dtype=float).reshape(-1)
+        if values.shape != (3,) or not (math.isfinite(t) and np.all(np.isfinite(values))):
+            self.rejected_samples += 1
+            return
+        if store and t <= store[-1][0]:
+            return
+        store.append((float(t), values))
+        horizon = t - self.window_s - 1.0
+        while store and store[0][0] < horizon:
+            store.pop(0)
+
+    def add_setpoint(self, t, rates):
+        self._add(self.setpoints, t, rates)
+
+    def add_rate(self, t, rates):
+        self._add(self.rates, t, rates)
+
+    def update(self, t) -> bool:
+        """Refit if due; return whether the model changed."""
+        if self._next_fit is None:
+            self._next_fit = t + self.period_s
+        if t < self._next_fit or len(self.setpoints) < 2 or len(self.rates) < 20:
+            return False
+        self._next_fit = t + self.period_s
+        t_sp = np.array([s[0] for s in self.setpoints])
+        sp = np.array([s[1] for s in self.setpoints])
+        t_r = np.array([s[0] for s in self.rates])
+        r = np.array([s[1] for s in self.rates])
+        keep_sp, keep_r = t_sp >= t - self.window_s, t_r >= t - self.window_s
+        changed = False
+        for axis in range(3):
+            if keep_sp.sum() < 2 or np.ptp(sp[keep_sp, axis]) < self.excitation:
+                continue   # the excitation gate
+            fit = fit_axis(t_sp[keep_sp], sp[keep_sp, axis], t_r[keep_r], r[keep_r, axis],
+                           self.forgetting_s)
+            self.fits_run += 1
+            if fit is None:
+                continue
+            good = fit.nrmse <= self.max_nrmse and \
+                fit.relative_uncertainty() <= self.max_uncertainty
+            if good:
+                self.fits[axis] = fit
+                changed = True
+                self.confident[axis] = True
+        return changed
+
+    @property
+    def model(self) -> RateLoopModel:
+        """Return the prior with every confident axis replaced by its fit."""
+        tau1, tau2, delay = (list(v) for v in (self.prior.tau1_s, self.prior.tau2_s,
+                                               self.prior.delay_s))
+        for axis, fit in enumerate(self.fits):
+            if fit is not None and self.confident[axis]:
+                tau1[axis], tau2[axis], delay[axis] = fit.tau1_s, fit.tau2_s, fit.delay_s
+        return RateLoopModel(tuple(tau1), tuple(tau2), tuple(delay))
+
+    def uncertainty(self, prior_uncertainty: float) -> np.ndarray:
+        """Per axis: the relative uncertainty of the 63 % time (the prior's where unfitted)."""
+        return np.array([fit.relative_uncertainty() if fit is not None and self.confident[i]
+                         else prior_uncertainty for i, fit in enumerate(self.fits)])
+
+    def report(self) -> dict:
+        return {'rate_loop_confident': list(self.confident),
+                'rate_loop_time_to_63_s': self.model.time_to_63().tolist(),
+                'rate_loop_fits': [None if f is None else f.as_dict() for f in self.fits],
+                'rate_loop_rejected_samples': self.rejected_samples,
+                'rate_loop_fits_run': self.fits_run}
