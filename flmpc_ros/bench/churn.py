@@ -122,7 +122,8 @@ class Churner:
     def stop(self):
         """Stop churning (the last subscriber is killed too)."""
         self._stop.set()
-        self._thread.join(timeout=2 * self.period_s + 10.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=2 * self.period_s + 10.0)
 
     def _run(self):
         # a user's process: the LOCALHOST rule and Fast DDS's own transports, no profile
