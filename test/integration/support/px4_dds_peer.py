@@ -18,7 +18,9 @@ It plays what PX4's uxrce_dds_client and commander do for ``px4_dds_bridge``:
   microsecond clock (time since it started, plus ``--boot-offset-s``: a clock that is not
   the bridge's). ``--latency-ms``, ``--jitter-ms`` and ``--loss`` put the /fmu/out
   messages through a ``DelayLine`` (flmpc_ros.sim.autopilot) as a serial or UDP link
-  to the agent would; ``--silent-after-s`` stops all of them at that time (a dead link);
+  to the agent would; ``--silent-after-s`` stops all of them at that time (a dead link),
+  ``--state-gap START LENGTH`` only the state topics for a while (from START after the
+  first OffboardControlMode);
 - PX4's offboard rule: VEHICLE_CMD_DO_SET_MODE to offboard (custom main mode 6) is taken
   only while OffboardControlMode streams (one within ``--offboard-loss-s``, COM_OF_LOSS_T);
   arming (VEHICLE_CMD_COMPONENT_ARM_DISARM) likewise only with the stream; when the
@@ -90,6 +92,7 @@ class Px4DdsPeer:
         self.armed = False
         self.mode_msg = None
         self.mode_at = -np.inf
+        self.first_mode_at = None   # the first OffboardControlMode: when a stream began
         self.torque_frd = np.zeros(3)
         self.torque_at = -np.inf
         self.arrived = deque()  # real time: (arrival, torque) not yet in effect in the plant
@@ -143,7 +146,8 @@ class Px4DdsPeer:
             if topic in self.schedule or topic == topics.PX4_VEHICLE_STATUS}
         self.counts['published'] = dict.fromkeys(
             (self._name(topic) for topic in self.publishers), 0)
-        node.create_timer(min(period for period, _ in self.schedule.values()), self._on_tick)
+        periods = [period for period, _ in self.schedule.values()] + [STATUS_PERIOD_S]
+        node.create_timer(min(periods), self._on_tick)
         node.create_timer(STATUS_PERIOD_S, self._publish_status)
         if self.options.latency_ms or self.options.jitter_ms:
             node.create_timer(LINK_TICK_S, self._deliver)
@@ -151,6 +155,10 @@ class Px4DdsPeer:
     def _send(self, topic, msg, now):
         """Put one /fmu/out message on the link to the agent (at once when it has no delay)."""
         if now - self.start >= self.options.silent_after_s:
+            return
+        gap_start, gap_length = self.options.state_gap
+        if topic in self.schedule and self.first_mode_at is not None and \
+                0.0 <= now - self.first_mode_at - gap_start < gap_length:
             return
         if not self.link.send(now, (topic, msg)):
             self.counts['link_lost'] += 1
@@ -181,6 +189,8 @@ class Px4DdsPeer:
     def _on_mode(self, msg):
         self.counts['offboard_control_mode'] += 1
         self.mode_msg, self.mode_at = msg, time.monotonic()
+        if self.first_mode_at is None:
+            self.first_mode_at = self.mode_at
 
     def _on_torque(self, msg, info):
         self.counts['torque_setpoints'] += 1
@@ -388,6 +398,11 @@ def parse(argv):
     parser.add_argument('--seed', type=int, default=0, help='seed of the delay and loss')
     parser.add_argument('--silent-after-s', type=float, default=float('inf'),
                         help='publish nothing on /fmu/out from this time on (a dead link)')
+    parser.add_argument('--state-gap', type=float, nargs=2, default=(0.0, 0.0),
+                        metavar=('START_S', 'LENGTH_S'),
+                        help='no state topics (vehicle_status goes on) for LENGTH_S from '
+                             'START_S after the first OffboardControlMode: an estimator '
+                             'that stops')
     parser.add_argument('--offboard-loss-s', type=float, default=0.5,
                         help='COM_OF_LOSS_T: no OffboardControlMode this long ends offboard')
     parser.add_argument('--boot-offset-s', type=float, default=12.5,
