@@ -27,8 +27,6 @@ from typing import Callable, Optional
 from flmpc_ros.ros import topics
 from flmpc_ros.ros.messages import imu_message, stamp_from_ns
 from msg_bridge import px4_encode, px4_topics
-from px4_msgs.msg import SensorCombined, VehicleAngularVelocity, VehicleAttitude
-from px4_msgs.msg import VehicleOdometry
 
 AUTO_POLL_S = 0.5        # how often auto looks at the graph
 AUTO_WARN_S = 5.0        # auto warns once when nothing settled by then
@@ -100,6 +98,10 @@ class Px4StateInput:
 
     def _make_state_inputs(self, subscribe) -> None:
         """Subscribe the topics of ``state_source``; ``subscribe(type, topic, callback)``."""
+        # imported here, not at the top: without px4_msgs the node's main says what to
+        # install instead of failing on an import
+        from px4_msgs.msg import SensorCombined, VehicleAngularVelocity, VehicleAttitude
+        from px4_msgs.msg import VehicleOdometry
         self._reset_state()
         handlers = {
             topics.PX4_VEHICLE_ODOMETRY: (VehicleOdometry, self._on_px4_odometry),
@@ -138,7 +140,7 @@ class Px4StateInput:
         self.get_logger().warning(f'rejected {what}: {error}',
                                   throttle_duration_sec=WARN_THROTTLE_S)
 
-    def _on_px4_odometry(self, msg: VehicleOdometry) -> None:
+    def _on_px4_odometry(self, msg) -> None:
         try:
             state = px4_encode.odometry_state(msg.q, msg.angular_velocity, msg.pose_frame)
         except ValueError as error:
@@ -149,7 +151,7 @@ class Px4StateInput:
                            'odometry'):
             self._publish_state(state, sample)
 
-    def _on_px4_attitude(self, msg: VehicleAttitude) -> None:
+    def _on_px4_attitude(self, msg) -> None:
         try:
             orientation = px4_encode.ros_state(msg.q, (0.0, 0.0, 0.0)).orientation_xyzw
         except ValueError as error:
@@ -160,12 +162,12 @@ class Px4StateInput:
                            'attitude'):
             self._attitude = (sample, orientation)
 
-    def _on_px4_gyro(self, msg: SensorCombined) -> None:
+    def _on_px4_gyro(self, msg) -> None:
         # SensorCombined's timestamp is the gyro sample's own time
         self._on_body_rates(topics.PX4_SENSOR_COMBINED, int(msg.timestamp),
                             int(msg.timestamp), msg.gyro_rad, 'SensorCombined.gyro_rad')
 
-    def _on_px4_rates(self, msg: VehicleAngularVelocity) -> None:
+    def _on_px4_rates(self, msg) -> None:
         self._on_body_rates(topics.PX4_ANGULAR_VELOCITY, int(msg.timestamp),
                             int(msg.timestamp_sample) or int(msg.timestamp), msg.xyz,
                             'VehicleAngularVelocity.xyz')
