@@ -81,6 +81,7 @@
       rate_handback_factor: 0.5   # -, (0, 1000]: every rate within this times its bound for a hand-back
       failure_streak: 10          # steps, [1, 1e6]: this many QP fallbacks in a row enter recovery
       handback_attitude_error_rad: 0.2  # rad, (0, 3.141592653589793]: rotation to the reference below this for a hand-back
+      attitude_entry_rad: 2.0     # rad, (0, 3.141592653589793]: a rotation to the reference above this enters recovery
       handback_dwell_s: 0.1       # s, [0, 10]: time inside the hand-back region before the hand-back
       handback_blend_s: 0.2       # s, [0, 10]: after a hand-back, torque steps slew-limited for this long
       handback_torque_slew_nm_s: 20.0  # N*m/s, (0, 1e6]: largest torque rate of change while blending

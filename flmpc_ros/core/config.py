@@ -234,6 +234,9 @@ CONTROLLER_SCHEMA = (
     ParamSpec('recovery.handback_attitude_error_rad', 'float', 'rad',
               'rotation to the reference below which control may be handed back',
               0.0, math.pi, low_open=True),
+    ParamSpec('recovery.attitude_entry_rad', 'float', 'rad',
+              'a rotation to the reference above this enters recovery (> the hand-back one)',
+              0.0, math.pi, low_open=True),
     ParamSpec('recovery.handback_dwell_s', 'float', 's',
               'time the state must stay inside the hand-back region before the hand-back',
               0.0, 10.0),
@@ -397,6 +400,7 @@ def check_controller_settings(settings: Settings):
             f"control_horizon (Nc={settings['control_horizon']}) must not exceed "
             f"prediction_horizon (Np={settings['prediction_horizon']})")
     for inner, outer in (('recovery.pitch_handback_deg', 'recovery.pitch_entry_deg'),
+                         ('recovery.handback_attitude_error_rad', 'recovery.attitude_entry_rad'),
                          ('recovery.rate_handback_factor', 'recovery.rate_entry_factor')):
         if settings[inner] >= settings[outer]:
             raise ValueError(f'{inner}={settings[inner]} must be below {outer}={settings[outer]}'

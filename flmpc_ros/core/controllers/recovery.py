@@ -20,7 +20,9 @@ PX4's attitude controller:
   which stops any spin in about |I omega| / U_max.
 
 Entry (any of): |theta| (canonical) above ``pitch_entry_deg``; a body rate beyond
-``rate_entry_factor`` times its bound; ``failure_streak`` steps in a row on a fallback.
+``rate_entry_factor`` times its bound; ``failure_streak`` steps in a row on a fallback; a
+rotation to the reference above ``attitude_entry_rad`` (the MPC's Euler-angle path and its
+rate bounds make a turn that large slower than the shortest rotation).
 Hand-back (all of, for ``handback_dwell_s``): |theta| below ``pitch_handback_deg``, every
 rate within ``rate_handback_factor`` times its bound, the rotation to the reference
 below ``handback_attitude_error_rad``. The wrapped controller then restarts from the
@@ -36,7 +38,7 @@ import math
 import time
 
 from flmpc_ros.core.controllers.base import (
-    canonical_attitude, check_state_and_reference, StepInfo)
+    canonical_attitude, check_state_and_reference, HALF_PI, StepInfo, TWO_PI)
 from flmpc_ros.core.controllers.cascaded import _conjugate, _product, euler_quaternion
 from flmpc_ros.core.model import quaternion_to_euler
 import numpy as np
@@ -101,8 +103,9 @@ class RecoverySupervisor:
     _OWN = frozenset((
         'inner', 'law', 'ts', 'rates_out', 'entry_pitch', 'handback_pitch', 'entry_low',
         'entry_high', 'handback_low', 'handback_high', 'failure_streak', 'handback_error',
-        'dwell_steps', 'blend_steps', 'slew_step', 'lookahead', 'recovering', 'entries',
-        'recovery_steps', 'streak', 'inside_steps', 'blend_left', 'last_output', '_seedable'))
+        'entry_error', 'dwell_steps', 'blend_steps', 'slew_step', 'lookahead', 'recovering',
+        'entries', 'recovery_steps', 'streak', 'inside_steps', 'blend_left', 'last_output',
+        '_seedable'))
 
     def __init__(self, inner, settings, quad):
         set_own = object.__setattr__
@@ -126,6 +129,7 @@ class RecoverySupervisor:
             'handback_high': (handback * settings['rate_max']).tolist(),
             'failure_streak': settings['recovery.failure_streak'],
             'handback_error': settings['recovery.handback_attitude_error_rad'],
+            'entry_error': settings['recovery.attitude_entry_rad'],
             'dwell_steps': max(1, int(math.ceil(settings['recovery.handback_dwell_s'] / ts
                                                 - 1e-9))),
             'blend_steps': int(math.ceil(settings['recovery.handback_blend_s'] / ts - 1e-9)),
@@ -175,16 +179,33 @@ class RecoverySupervisor:
 
     def step(self, state, reference):
         """Return (torque, StepInfo) from the inner controller or, outside its region, recovery."""
+        # plain floats: this check runs every step, beside a step of tens of microseconds
         try:
-            phi, theta, psi, p, q, r = (float(value) for value in state)
-        except (TypeError, ValueError):  # not 6 numbers: the inner controller says why
+            values = state.tolist() if type(state) is np.ndarray else [float(v) for v in state]
+            target = reference.tolist() if type(reference) is np.ndarray else \
+                [float(v) for v in reference]
+            phi, theta, psi, p, q, r = values
+            roll_ref, pitch_ref, yaw_ref = target
+            pitch = theta if -HALF_PI <= theta <= HALF_PI else \
+                canonical_attitude(phi, theta, psi, False)[1]
+        except (TypeError, ValueError):  # not 6 finite numbers: the inner controller says why
             return self.inner.step(state, reference)
-        theta = canonical_attitude(phi, theta, psi)[1]
         entered = False
         if not self.recovering:
             # NaN compares false: a non-finite state goes to the inner check, which refuses it
-            outside = (abs(theta) > self.entry_pitch or self.streak >= self.failure_streak
-                       or self._beyond((p, q, r), self.entry_low, self.entry_high))
+            low, high = self.entry_low, self.entry_high
+            outside = (pitch > self.entry_pitch or pitch < -self.entry_pitch
+                       or self.streak >= self.failure_streak
+                       or p > high[0] or p < low[0] or q > high[1] or q < low[1]
+                       or r > high[2] or r < low[2])
+            if not outside:
+                # the rotation is at most the sum of the Euler angles' differences (each a
+                # rotation about one axis): below the threshold no quaternion is needed
+                bound = (abs(math.remainder(phi - roll_ref, TWO_PI))
+                         + abs(math.remainder(theta - pitch_ref, TWO_PI))
+                         + abs(math.remainder(psi - yaw_ref, TWO_PI)))
+                outside = bound > self.entry_error and self.entry_error < rotation_angle(
+                    attitude_error((phi, theta, psi), target))
             if not outside:
                 return self._nominal(state, reference)
             self.recovering, self.inside_steps, entered = True, 0, True

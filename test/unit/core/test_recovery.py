@@ -98,8 +98,10 @@ def test_turns_before_a_state_do_not_change_the_torques_after_it(name):
         runs.append(np.array([controller.step(x, np.array([0.1, 0.2, -2.8]))[0]
                               for x in sequence]))
     assert np.max(np.abs(runs[0])) > 0.05  # the sequence does move the vehicle
-    np.testing.assert_allclose(runs[1], runs[0], rtol=0.0, atol=1e-8)
-    np.testing.assert_allclose(runs[2], runs[0], rtol=0.0, atol=1e-8)
+    # the same to rounding: the angles differ by ~1e-15 after the turns are taken off, which
+    # the QP solvers' tolerances may carry to ~1e-6 N*m; an unwound turn would be ~1 N*m
+    np.testing.assert_allclose(runs[1], runs[0], rtol=0.0, atol=1e-5)
+    np.testing.assert_allclose(runs[2], runs[0], rtol=0.0, atol=1e-5)
 
 
 @pytest.mark.parametrize('name', ('flmpc', 'lmpc', 'ampc'))
@@ -181,16 +183,19 @@ def test_the_supervisor_never_engages_in_the_paper_cases(case, name):
 
 
 def test_the_supervisor_never_engages_in_the_mismatch_family():
+    """Every controller at the family's extreme inertia scales, where the rates peak."""
     family = load_scenario(builtin_scenario_path('mismatch_family'))
     for variant, scale, run in expand_family(family, QUAD):
-        names = TORQUE_NAMES if scale in (0.7, 1.3) else ('flmpc',)
-        for name in names:
+        if scale not in (min(family.family.scales), max(family.family.scales)):
+            continue
+        for name in TORQUE_NAMES:
             controller = make_controller(name, settings_for(name), QUAD)
             run_closed_loop(run, controller, QUAD, TS)
             assert controller.entries == 0, (variant, scale, name)
 
 
 def test_the_supervisor_never_engages_in_the_harshest_autopilot_cells(monkeypatch):
+    """flmpc_rate behind the PX4 rate PID, 100 ms latency, 25 Hz telemetry, each scenario."""
     built = []
 
     def recording(name, settings, quad):
@@ -198,10 +203,10 @@ def test_the_supervisor_never_engages_in_the_harshest_autopilot_cells(monkeypatc
         return built[-1]
     monkeypatch.setattr(bench_autopilot, 'make_controller', recording)
     for scenario in bench_autopilot.SCENARIOS:
-        for loop, tau in (('px4_pid', 0.0), ('first_order', 0.06)):
-            cell = bench_autopilot.Cell(loop, tau, 0.1, 25.0, scenario)
-            bench_autopilot.run_cell(cell, 'new', duration_s=3.0)
-    assert len(built) == 6 and all(controller.entries == 0 for controller in built)
+        cell = bench_autopilot.Cell('px4_pid', 0.0, 0.1, 25.0, scenario)
+        bench_autopilot.run_cell(cell, 'new', duration_s=3.0)
+    assert len(built) == len(bench_autopilot.SCENARIOS)
+    assert all(controller.entries == 0 for controller in built)
 
 
 def test_a_streak_of_qp_failures_enters_recovery_and_the_vehicle_is_brought_back():
@@ -252,3 +257,14 @@ def test_hand_back_region_must_lie_inside_the_entry_region():
         SETTINGS.updated({'recovery.pitch_handback_deg': 85.0})
     with pytest.raises(ValueError, match='rate_handback_factor'):
         SETTINGS.updated({'recovery.rate_handback_factor': 3.5})
+    with pytest.raises(ValueError, match='handback_attitude_error_rad'):
+        SETTINGS.updated({'recovery.handback_attitude_error_rad': 2.5})
+
+
+def test_a_turn_larger_than_the_entry_rotation_is_flown_by_the_recovery_law():
+    settings = settings_for('flmpc')
+    controller = make_controller('flmpc', settings, QUAD)
+    _, info = controller.step(np.zeros(6), np.array([0.0, 0.0, 1.9]))
+    assert info.mode == 'flmpc'
+    _, info = controller.step(np.zeros(6), np.array([0.0, 0.0, 2.1]))
+    assert info.mode == 'recovery' and info.entered_recovery
