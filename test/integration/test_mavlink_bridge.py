@@ -11,8 +11,9 @@ import math
 import socket
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from flmpc_ros.ros import frames, topics
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from flmpc_ros.ros import controller_status, frames, topics
+from flmpc_ros.ros.controller_status import ControllerStatus
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -88,7 +89,12 @@ def bridge_diagnostics(ros: RosClient) -> list:
 
 
 class SetpointSource:
-    """Publishes the controller's next-step setpoint topics at 100 Hz, as it would."""
+    """
+    Publishes the controller's next-step setpoint topics at 100 Hz, as it would.
+
+    And its ``controller/status`` (controlling on a fresh state) all along: without it
+    the bridge streams nothing (its stream rule).
+    """
 
     def __init__(self, ros: RosClient, q_ros_xyzw=ROS_FACING_EAST, rates_flu=(0.0, 0.0, 0.0)):
         self.q, self.rates = q_ros_xyzw, rates_flu
@@ -99,6 +105,13 @@ class SetpointSource:
         self.rate_pub = ros.publisher(topics.RATE_TARGET, Vector3Stamped,
                                       topics.qos(topics.RATE_TARGET))
         ros.node.create_timer(0.01, self._publish)
+        self.status_pub = ros.publisher(topics.CONTROLLER_STATUS, DiagnosticStatus,
+                                        topics.qos(topics.CONTROLLER_STATUS))
+        ros.node.create_timer(topics.CONTROLLER_STATUS_PERIOD_S, self._publish_status)
+
+    def _publish_status(self):
+        self.status_pub.publish(controller_status.to_message(
+            ControllerStatus(True, False, 0.005, None, False), DiagnosticStatus, KeyValue))
 
     def _publish(self):
         if not self.enabled:
