@@ -11,8 +11,9 @@ The peer is a minimal autopilot written here (pymavlink): it sends a heartbeat
 This process subscribes to the torque and /diagnostics and reports:
 
 - the RSS growth of each process, from /proc, from the end of the warm-up (``WARMUP_S``
-  after the processes started) to the end: start-up allocates tens of MB in its first
-  seconds (imports, the compiled kernels, the middleware's pools) and is not a leak;
+  after the first torque reached this probe: the loop runs) to the end: start-up and the
+  first steps allocate tens of MB (imports, the compiled kernels, the middleware's pools),
+  on a loaded machine well after the processes started, and that is not a leak;
 - cycles later than Ts: intervals between the controller's torque publications (their
   DDS source timestamps, so this probe's own scheduling does not count) above 1.5 Ts
   and above 2 Ts; the intervals as received here beside them;
@@ -42,7 +43,8 @@ from flmpc_ros.ros import processes, realtime, topics, wiring
 from flmpc_ros.ros.messages import stamp_s
 import numpy as np
 
-WARMUP_S = 10.0  # the leak measure and the cadence window start here
+WARMUP_S = 10.0  # of a running loop: the leak measure and the cadence window start here
+START_TIMEOUT_S = 60.0  # for the loop's first torque
 RSS_SAMPLE_S = 5.0
 TS = 0.01
 BRIDGE_RATE_HZ = 50.0
@@ -161,6 +163,7 @@ class _Probe:
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.recording = False
+        self.running = False  # a torque has arrived
         self.arrivals, self.published, self.latencies = [], [], []
         self.non_finite = 0
         self.out_of_bounds = 0
@@ -171,6 +174,7 @@ class _Probe:
                                       topics.qos(topics.DIAGNOSTICS))
 
     def _on_torque(self, msg, info):
+        self.running = True
         if not self.recording:
             return
         now = time.monotonic()
@@ -210,6 +214,9 @@ def soak(duration_s: float, domain_id: int, priority: int = 0) -> dict:
     try:
         rclpy.init(context=context, domain_id=domain_id)
         probe = _Probe(context)
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not probe.running and time.monotonic() < deadline:
+            probe.spin_for(0.1)
         probe.spin_for(WARMUP_S)
         dead = [name for name, proc in procs.items() if proc.poll() is not None]
         if dead:
