@@ -64,8 +64,10 @@ def test_a_vehicle_spinning_at_100_rad_s_is_brought_back_within_the_bound(tmp_pa
     assert 'recovery_entries' in diagnostics, \
         f'/diagnostics has no recovery figures: {sorted(diagnostics)}'
     assert int(diagnostics['recovery_entries']) >= 1, diagnostics
-    assert float(diagnostics['recovery_time_s']) > 0.0, diagnostics
-    assert 'recovery' in read_controller_log(out), 'no warning on entering recovery' + logs
+    assert float(diagnostics['time_in_recovery_s']) > 0.0, diagnostics
+    assert diagnostics['mode'] == 'flmpc', diagnostics  # handed back by the end
+    assert read_controller_log(out).count('entered recovery') == \
+        int(diagnostics['recovery_entries']), 'not one warning per entry' + logs
 
 
 def read_controller_log(out: Path) -> str:
