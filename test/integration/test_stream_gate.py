@@ -25,6 +25,7 @@ from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 import pytest
 from support.mavlink_peer import MavlinkPeer
 from support.ros_helpers import read_log, ros_processes_fixture, RosClient  # noqa: F401
+from test_mavlink_bridge import free_port
 
 px4_msgs = pytest.importorskip('px4_msgs.msg')
 
@@ -268,9 +269,10 @@ MAVLINK_TIMEOUT_S = 0.2
 
 def test_mavlink_bridge_stops_for_each_cause_and_resumes(ros_processes):
     domain_id = 97
-    with MavlinkPeer(transport='udp', port=0, attitude_rate_hz=50.0) as peer:
+    port = free_port()
+    with MavlinkPeer(transport='udp', port=port, attitude_rate_hz=50.0) as peer:
         proc = ros_processes('mavlink_bridge', domain_id, params={
-            'connection': f'udpin:127.0.0.1:{peer.port}', 'rate_hz': MAVLINK_RATE_HZ,
+            'connection': f'udpin:127.0.0.1:{port}', 'rate_hz': MAVLINK_RATE_HZ,
             'setpoint_timeout': MAVLINK_TIMEOUT_S, 'state_timeout': MAVLINK_TIMEOUT_S,
             'heartbeat_timeout': 1.5})
         with RosClient(domain_id) as ros:
@@ -327,10 +329,11 @@ def test_mavlink_bridge_stops_for_each_cause_and_resumes(ros_processes):
 
 def test_mavlink_bridge_never_streams_without_a_state(ros_processes):
     domain_id = 98
-    with MavlinkPeer(transport='udp', port=0, attitude_rate_hz=50.0) as peer:
+    port = free_port()
+    with MavlinkPeer(transport='udp', port=port, attitude_rate_hz=50.0) as peer:
         peer.pause('ATTITUDE_QUATERNION')
         proc = ros_processes('mavlink_bridge', domain_id, params={
-            'connection': f'udpin:127.0.0.1:{peer.port}', 'rate_hz': MAVLINK_RATE_HZ,
+            'connection': f'udpin:127.0.0.1:{port}', 'rate_hz': MAVLINK_RATE_HZ,
             'setpoint_timeout': MAVLINK_TIMEOUT_S, 'state_timeout': MAVLINK_TIMEOUT_S,
             'heartbeat_timeout': 1.5})
         with RosClient(domain_id) as ros:
