@@ -49,6 +49,7 @@ setup(
             'px4_dds_bridge = msg_bridge.px4_dds_bridge:main',
             'recorder = flmpc_ros.ros.recorder:main',
             'flmpc-replay = flmpc_ros.replay.cli:main',
+            'flmpc-identify = flmpc_ros.identify.cli:main',
         ],
     },
 )

@@ -33,6 +33,10 @@ STEP_LEVEL = 1.0 - math.exp(-1.0)
 TAU_BOUNDS_S = (0.002, 2.0)        # a rate loop faster than 2 ms or slower than 2 s: no fit
 DELAY_BOUNDS_S = (0.0, 0.2)
 FIT_DT_S = 0.005                   # the fit resamples setpoint and rate on this grid
+ONLINE_FIT_DT_S = 0.01             # online: a coarser grid and fewer evaluations, a bounded cost
+ONLINE_MAX_NFEV = 40
+BURN_IN_S = 0.3                    # the start of a window that is not fitted (unknown lag state)
+MODEL_UNCERTAINTY_FLOOR = 0.25     # a fit's 63 % time is never trusted closer than this
 
 
 @dataclass(frozen=True)
@@ -214,17 +218,18 @@ def resample(t, values, dt=FIT_DT_S):
     return grid, np.asarray(values, dtype=float)[index]
 
 
-def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S):
+def axis_data(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S):
     """
-    Fit one axis's loop to (setpoint, rate) samples; return an AxisFit or None.
+    Return (grid, u, y, weights) of one axis on a uniform grid, or None if unusable.
 
-    None: too few samples, or a setpoint that hardly moves (nothing to learn from).
+    None: too few finite samples, or a setpoint that hardly moves (nothing to learn).
     ``weights_tau``: forgetting, the residual weights exp(-(t_end - t) / weights_tau).
     """
+    t_sp, setpoint = np.asarray(t_sp, dtype=float), np.asarray(setpoint, dtype=float)
+    t_rate, rate = np.asarray(t_rate, dtype=float), np.asarray(rate, dtype=float)
     ok_sp = np.isfinite(t_sp) & np.isfinite(setpoint)
     ok_rate = np.isfinite(t_rate) & np.isfinite(rate)
-    t_sp, setpoint = np.asarray(t_sp)[ok_sp], np.asarray(setpoint)[ok_sp]
-    t_rate, rate = np.asarray(t_rate)[ok_rate], np.asarray(rate)[ok_rate]
+    t_sp, setpoint, t_rate, rate = t_sp[ok_sp], setpoint[ok_sp], t_rate[ok_rate], rate[ok_rate]
     if len(t_sp) < 2 or len(t_rate) < 20:
         return None
     start, end = max(t_sp[0], t_rate[0]), min(t_sp[-1], t_rate[-1])
@@ -234,18 +239,49 @@ def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S):
     index = np.clip(np.searchsorted(t_sp, grid, side='right') - 1, 0, len(t_sp) - 1)
     u = setpoint[index]
     y = np.interp(grid, t_rate, rate)
-    spread = float(np.std(y - np.mean(y)))
-    if np.ptp(u) < 1e-3 or spread < 1e-4:
+    if np.ptp(u) < 1e-3 or float(np.std(y)) < 1e-4:
         return None
     weights = np.ones_like(grid) if weights_tau is None else \
         np.sqrt(np.exp(-(grid[-1] - grid) / weights_tau))
-    rate0 = y[0]
+    # the lags' state at the window's start is unknown: its first part only sets it up
+    weights[grid < start + BURN_IN_S] = 0.0
+    return grid, u, y, weights
+
+
+def axis_response(data, params):
+    """Return the model's rate on the data's grid: from the measured start, the lags' way."""
+    grid, u, y, _ = data
+    tau1, tau2, delay = params
+    response = simulate_axis(grid, u - u[0], tau1, tau2, delay)
+    start = simulate_axis(grid, np.full_like(grid, y[0] - u[0]), tau1, tau2, 0.0)
+    return u[0] + response + (y[0] - u[0]) - start
+
+
+def axis_nrmse(data, params) -> float:
+    """Return RMS(measured - model) / RMS(measured - its mean) on the data's fitted part."""
+    fitted = data[3] > 0.0
+    error = (axis_response(data, params) - data[2])[fitted]
+    return float(np.sqrt(np.mean(error ** 2)) / max(float(np.std(data[2][fitted])), 1e-12))
+
+
+GUESSES = ((0.03, 0.005, 0.005), (0.1, 0.05, 0.01), (0.3, 0.1, 0.02))
+
+
+def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S, guesses=GUESSES,
+             max_nfev=None):
+    """
+    Fit one axis's loop to (setpoint, rate) samples; return an AxisFit or None.
+
+    None: no usable data (``axis_data``) or no finite fit. The fit starts from each of
+    ``guesses`` ((tau1, tau2, delay) s) and keeps the best.
+    """
+    data = axis_data(t_sp, setpoint, t_rate, rate, weights_tau, dt)
+    if data is None:
+        return None
+    grid, u, y, weights = data
 
     def model(p):
-        response = simulate_axis(grid, u - u[0], p[0], p[1], p[2])
-        # the loop starts where the rate is, relaxing towards the setpoint through the lags
-        start = simulate_axis(grid, np.full_like(grid, rate0 - u[0]), p[0], p[1], 0.0)
-        return u[0] + response + (rate0 - u[0]) - start
+        return axis_response(data, p)
 
     def residual(p):
         return weights * (model(p) - y)
@@ -253,9 +289,11 @@ def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S):
     lower = [TAU_BOUNDS_S[0], 0.0, DELAY_BOUNDS_S[0]]
     upper = [TAU_BOUNDS_S[1], TAU_BOUNDS_S[1], DELAY_BOUNDS_S[1]]
     best = None
-    for guess in ((0.03, 0.005, 0.005), (0.1, 0.05, 0.01), (0.3, 0.1, 0.02)):
+    for guess in guesses:
+        guess = np.clip(guess, lower, np.array(upper) - 1e-9)
         try:
-            result = least_squares(residual, guess, bounds=(lower, upper), x_scale=0.05)
+            result = least_squares(residual, guess, bounds=(lower, upper), x_scale=0.05,
+                                   max_nfev=max_nfev)
         except (ValueError, FloatingPointError):
             continue
         if np.all(np.isfinite(result.x)) and (best is None or result.cost < best.cost):
@@ -263,8 +301,7 @@ def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S):
     if best is None:
         return None
     tau1, tau2 = max(best.x[0], best.x[1]), min(best.x[0], best.x[1])
-    error = model(best.x) - y
-    nrmse = float(np.sqrt(np.mean(error ** 2)) / max(spread, 1e-12))
+    nrmse = axis_nrmse(data, best.x)
     dof = max(len(grid) - 3, 1)
     sigma2 = 2.0 * best.cost / dof
     t63 = step_time(tau1, tau2, float(best.x[2]))
@@ -278,7 +315,7 @@ def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S):
     except (np.linalg.LinAlgError, ValueError):
         std, t63_std = np.full(3, np.inf), math.inf
     return AxisFit(float(tau1), float(tau2), float(best.x[2]), t63,
-                   tuple(float(s) for s in std), t63_std, nrmse, int(len(grid)))
+                   tuple(float(v) for v in std), t63_std, nrmse, int(len(grid)))
 
 
 def fit_rate_loop(t_sp, setpoint, t_rate, rate, weights_tau=None) -> list:
@@ -299,9 +336,10 @@ class RateLoopIdentifier:
     ``max_uncertainty``; ``model`` then carries it (clipped to the bounds).
     """
 
-    def __init__(self, prior: RateLoopModel, window_s=3.0, period_s=0.5, forgetting_s=3.0,
-                 excitation=0.2, max_nrmse=0.25, max_uncertainty=0.15):
+    def __init__(self, prior: RateLoopModel, window_s=3.0, period_s=0.2, forgetting_s=3.0,
+                 excitation=0.2, max_nrmse=0.25, max_uncertainty=0.15, min_span_s=2.0):
         self.prior = prior
+        self.min_span_s = min_span_s
         self.window_s, self.period_s, self.forgetting_s = window_s, period_s, forgetting_s
         self.excitation, self.max_nrmse, self.max_uncertainty = \
             excitation, max_nrmse, max_uncertainty
@@ -314,6 +352,7 @@ class RateLoopIdentifier:
         self.rejected_samples = 0
         self.fits_run = 0
         self._next_fit = None
+        self._axis = 2
 
     def _add(self, store, t, values):
         values = np.asarray(values, dtype=float).reshape(-1)
@@ -339,28 +378,45 @@ class RateLoopIdentifier:
             self._next_fit = t + self.period_s
         if t < self._next_fit or len(self.setpoints) < 2 or len(self.rates) < 20:
             return False
+        if t - max(self.setpoints[0][0], self.rates[0][0]) < self.min_span_s:
+            return False    # a short window: the slow part of the response unseen
         self._next_fit = t + self.period_s
         t_sp = np.array([s[0] for s in self.setpoints])
         sp = np.array([s[1] for s in self.setpoints])
         t_r = np.array([s[0] for s in self.rates])
         r = np.array([s[1] for s in self.rates])
         keep_sp, keep_r = t_sp >= t - self.window_s, t_r >= t - self.window_s
-        changed = False
-        for axis in range(3):
-            if keep_sp.sum() < 2 or np.ptp(sp[keep_sp, axis]) < self.excitation:
-                continue   # the excitation gate
-            fit = fit_axis(t_sp[keep_sp], sp[keep_sp, axis], t_r[keep_r], r[keep_r, axis],
-                           self.forgetting_s)
-            self.fits_run += 1
-            if fit is None:
-                continue
-            good = fit.nrmse <= self.max_nrmse and \
-                fit.relative_uncertainty() <= self.max_uncertainty
-            if good:
-                self.fits[axis] = fit
-                changed = True
-                self.confident[axis] = True
-        return changed
+        if keep_sp.sum() < 2:
+            return False
+        for _ in range(3):    # one axis per update (round robin): a bounded cost per step
+            axis = self._axis = (self._axis + 1) % 3
+            if np.ptp(sp[keep_sp, axis]) >= self.excitation:   # the excitation gate
+                break
+        else:
+            return False
+        fit = self.fits[axis]
+        if fit is not None and self.confident[axis]:
+            data = axis_data(t_sp[keep_sp], sp[keep_sp, axis], t_r[keep_r], r[keep_r, axis],
+                             None, ONLINE_FIT_DT_S)
+            params = (fit.tau1_s, fit.tau2_s, fit.delay_s)
+            if data is None or axis_nrmse(data, params) <= self.max_nrmse:
+                return False    # the model still explains the window: nothing to refit
+            guesses = (params,)
+        else:
+            guesses = GUESSES[:1] + ((self.prior.tau1_s[axis], self.prior.tau2_s[axis],
+                                      self.prior.delay_s[axis]),)
+        fit = fit_axis(t_sp[keep_sp], sp[keep_sp, axis], t_r[keep_r], r[keep_r, axis],
+                       self.forgetting_s, ONLINE_FIT_DT_S, guesses, ONLINE_MAX_NFEV)
+        self.fits_run += 1
+        if fit is None:
+            return False
+        good = fit.nrmse <= self.max_nrmse and \
+            fit.relative_uncertainty() <= self.max_uncertainty
+        if not good:
+            return False
+        self.fits[axis] = fit
+        self.confident[axis] = True
+        return True
 
     @property
     def model(self) -> RateLoopModel:
@@ -374,8 +430,9 @@ class RateLoopIdentifier:
 
     def uncertainty(self, prior_uncertainty: float) -> np.ndarray:
         """Per axis: the relative uncertainty of the 63 % time (the prior's where unfitted)."""
-        return np.array([fit.relative_uncertainty() if fit is not None and self.confident[i]
-                         else prior_uncertainty for i, fit in enumerate(self.fits)])
+        return np.array([max(fit.relative_uncertainty(), MODEL_UNCERTAINTY_FLOOR)
+                         if fit is not None and self.confident[i] else prior_uncertainty
+                         for i, fit in enumerate(self.fits)])
 
     def report(self) -> dict:
         return {'rate_loop_confident': list(self.confident),

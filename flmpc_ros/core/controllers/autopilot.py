@@ -445,7 +445,7 @@ class RateFLMPC(IncrementalMPC):
         """Feed the identification (the measured rates, at their stamp) and use a new fit."""
         if self.identifier is None:
             return
-        self.identifier.add_rate(now - self._report['state_age_s'], measured[3:6])
+        self.identifier.add_rate(now - self._state_age, measured[3:6])
         if self.identifier.update(now):
             self._set_rate_model(self.identifier.model,
                                  self.identifier.uncertainty(self.prior_uncertainty))
@@ -454,8 +454,8 @@ class RateFLMPC(IncrementalMPC):
         start = time.perf_counter()
         measured, ref = self._prepare(state, reference)
         now = self._advance_clock()
+        self._identify(measured, now)     # a new model first: the compensation follows it
         x = self._compensate(measured, now)
-        self._identify(measured, now)
         if not np.all(np.isfinite(x)):
             x = measured
         held = x[3:6] if self.prev_command is None else self.prev_command
@@ -463,6 +463,7 @@ class RateFLMPC(IncrementalMPC):
         if not result.ok and self.relaxed is not None and lin is not None:
             self.failures += 1
             twin = self.relaxed
+            twin._extended = self._extended
             relaxed, twin_lin = twin._plan(x, ref, held, self.plan)
             if relaxed.ok:
                 status = f'fallback: soft rate bounds, {relaxed.status} ({result.status})'
