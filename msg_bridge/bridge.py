@@ -29,40 +29,37 @@ requests, signing) is ``msg_bridge.link``, every message field and frame change 
   ``/diagnostics`` (which report the latency and its source).
 """
 
-from collections import deque
-from dataclasses import dataclass
 import math
 import statistics
 import sys
 import time
 from typing import Optional
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from flmpc_ros.core.config import config_dir, ParamSpec, read_parameter_file, Settings
 from flmpc_ros.ros import lifecycle, topics
-from flmpc_ros.ros.messages import produced_monotonic, quaternion_xyzw, vector_xyz
-from flmpc_ros.ros.node_runner import run_node
+from flmpc_ros.ros.choices import AUTOPILOTS, MASK_MODES, THRUST_SOURCES
+from flmpc_ros.ros.messages import imu_message, quaternion_xyzw, set_xyzw, vector_xyz
+from flmpc_ros.ros.node_runner import NodeHelp, run_node_main
 from flmpc_ros.ros.params import declare_schema
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
 from msg_bridge import encode
-from msg_bridge.link import (EchoRoundTrip, LinkSettings, load_signing_key, MavlinkLink,
-                             RateMeter, StreamSpec)
-import numpy as np
+from msg_bridge.link import EchoRoundTrip, LinkSettings, load_signing_key, MavlinkLink
+from msg_bridge.link import StreamSpec
+from msg_bridge.setpoints import (DIAGNOSTICS_PERIOD_S, prefixed_rates, RateMeter,
+                                  SetpointCache, SetpointInputs, Stamped, ThrustInput,
+                                  WARN_THROTTLE_S)
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float32
 
 NODE_NAME = 'mavlink_bridge'
-AUTOPILOTS = ('px4', 'ardupilot')
 SITL_CONNECTIONS = {'px4': 'udpin:127.0.0.1:14540', 'ardupilot': 'tcp:127.0.0.1:5760'}
 OFFBOARD_MODES = {'px4': ('OFFBOARD',), 'ardupilot': ('GUIDED', 'GUIDED_NOGPS')}
 AUTOPILOT_IDS = {'px4': 12, 'ardupilot': 3}  # MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_ARDUPILOTMEGA
 ATTITUDE_FALLBACK_S = 0.5   # ATTITUDE is used when no ATTITUDE_QUATERNION came for this long
 ACCEL_FRESH_S = 0.2         # HIGHRES_IMU older than this is not put into the Imu message
-DIAGNOSTICS_PERIOD_S = 1.0
 LINK_LATENCY_PERIOD_S = 1.0  # how often the latency is published when TIMESYNC is off
-WARN_THROTTLE_S = 5.0
-HOP_WINDOW = 1000            # setpoints in the controller -> bridge hop statistics
 
 BRIDGE_SCHEMA = (
     ParamSpec('autopilot', 'str', '-', 'which autopilot is at the other end',
@@ -81,10 +78,10 @@ BRIDGE_SCHEMA = (
     ParamSpec('rate_hz', 'float', 'Hz', 'SET_ATTITUDE_TARGET stream rate (PX4 needs > 2)',
               2.0, 500.0, low_open=True),
     ParamSpec('mask_mode', 'str', '-', 'which setpoint fields are sent',
-              choices=encode.MASK_MODES),
+              choices=MASK_MODES),
     ParamSpec('thrust_source', 'str', '-',
               'parameter: hover_thrust; topic: command/thrust (stale: no stream)',
-              choices=('parameter', 'topic')),
+              choices=THRUST_SOURCES),
     ParamSpec('hover_thrust', 'float', '-', 'thrust sent when thrust_source is parameter',
               0.0, 1.0),
     ParamSpec('thrust_scaling', 'float', '-', 'factor on the thrust before clamping to [0, 1]',
@@ -179,104 +176,26 @@ def link_latency(measured: Optional[float], fallback: float):
     return float(fallback), 'parameter'
 
 
-@dataclass
-class Stamped:
-    """A validated value and the monotonic time it was written (a setpoint) or arrived."""
-
-    value: object
-    received: float
-
-
-class SetpointCache:
+class MavlinkSetpoints(SetpointCache):
     """The controller's latest setpoints, and the SET_ATTITUDE_TARGET fields they give."""
 
-    def __init__(self, settings: Settings):
+    def __init__(self, settings):
         self.mask_mode = settings['mask_mode']
-        self.timeout = settings['setpoint_timeout']
-        self.thrust_from_topic = settings['thrust_source'] == 'topic'
-        self.hover_thrust = settings['hover_thrust']
-        self.scaling = settings['thrust_scaling']
-        self.attitude: Optional[Stamped] = None
-        self.rates: Optional[Stamped] = None
-        self.thrust: Optional[Stamped] = None
-        self.stale_on_arrival = 0
-        # the controller -> bridge hop of each setpoint (ms, receipt - source timestamp):
-        # a part of what the controller's actuation_delay_s stands for
-        self.hops_ms = deque(maxlen=HOP_WINDOW)
-
-    def arrival(self, value, info) -> Stamped:
-        """
-        Stamp a setpoint with when its writer wrote it (``messages.produced_monotonic``).
-
-        One older than the timeout on arrival is counted: a delivery held back, or a
-        writer whose clock is behind this machine's.
-        """
-        item = Stamped(value, produced_monotonic(info))
-        if time.monotonic() - item.received > self.timeout:
-            self.stale_on_arrival += 1
-        received, source = (info.get('received_timestamp'), info.get('source_timestamp')) \
-            if info else (None, None)
-        if received and source:
-            self.hops_ms.append((received - source) * 1e-6)
-        return item
-
-    def hop_summary(self) -> dict:
-        """p50 and p99 of the controller -> bridge hop (ms), 'none' before a setpoint."""
-        if not self.hops_ms:
-            return {'setpoint_hop_ms_p50': 'none', 'setpoint_hop_ms_p99': 'none'}
-        p50, p99 = np.percentile(np.asarray(self.hops_ms), (50, 99))
-        return {'setpoint_hop_ms_p50': f'{p50:.3f}', 'setpoint_hop_ms_p99': f'{p99:.3f}'}
-
-    def _fresh(self, item: Optional[Stamped], now: float) -> bool:
-        return item is not None and 0.0 <= now - item.received <= self.timeout
-
-    def age(self, now: float) -> float:
-        """Age of the oldest setpoint the stream needs (inf if one never came)."""
-        needed = []
-        if encode.uses_attitude(self.mask_mode):
-            needed.append(self.attitude)
-        if encode.uses_rates(self.mask_mode):
-            needed.append(self.rates)
-        if self.thrust_from_topic:
-            needed.append(self.thrust)
-        if any(item is None for item in needed):
-            return math.inf
-        return max(now - item.received for item in needed)
-
-    def stale_reason(self, now: float) -> str:
-        """Why no message can be sent now ('' if it can)."""
-        if encode.uses_attitude(self.mask_mode) and not self._fresh(self.attitude, now):
-            return 'attitude setpoint stale'
-        if encode.uses_rates(self.mask_mode) and not self._fresh(self.rates, now):
-            return 'rate setpoint stale'
-        if self.thrust_from_topic and not self._fresh(self.thrust, now):
-            return 'thrust stale'
-        return ''
-
-    def thrust_command(self):
-        """(thrust in [0, 1], clamped?) from the topic or hover_thrust, scaled."""
-        raw = self.thrust.value if self.thrust_from_topic else self.hover_thrust
-        return encode.scale_thrust(raw, self.scaling)
+        needed = [name for name, used in (('attitude', encode.uses_attitude(self.mask_mode)),
+                                          ('rates', encode.uses_rates(self.mask_mode)))
+                  if used]
+        super().__init__(needed, settings['setpoint_timeout'], ThrustInput(
+            settings['thrust_source'] == 'topic', settings['hover_thrust'],
+            settings['thrust_scaling']))
 
     def fields(self, thrust: float) -> encode.AttitudeTargetFields:
+        """Return the SET_ATTITUDE_TARGET fields of the latest setpoints and ``thrust``."""
         attitude = self.attitude.value if self.attitude is not None else None
         rates = self.rates.value if self.rates is not None else None
         return encode.attitude_target_fields(self.mask_mode, attitude, rates, thrust)
 
 
-def _prefixed(prefix: str, rates: dict) -> dict:
-    return {f'{prefix}.{name}': f'{rate:.1f}' for name, rate in rates.items()}
-
-
-def _set_vector(target, values) -> None:
-    target.x, target.y, target.z = (float(v) for v in values)
-
-
-def _set_quaternion(target, xyzw) -> None:
-    target.x, target.y, target.z, target.w = (float(v) for v in xyzw)
-
-
-class MavlinkBridge(lifecycle.ManagedNode, Node):
+class MavlinkBridge(SetpointInputs, lifecycle.ManagedNode, Node):
     """ROS 2 adapter around ``MavlinkLink``; see the module docstring."""
 
     def __init__(self, **kwargs):
@@ -285,7 +204,7 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
         self.managed = self.settings['managed']
         self.active = not self.managed  # unmanaged: streams from the start, as always
         self.link: Optional[MavlinkLink] = None  # opened on configure (unmanaged: now)
-        self.setpoints = SetpointCache(self.settings)
+        self.setpoints = MavlinkSetpoints(self.settings)
         self.counts = dict.fromkeys((
             'sent', 'imu_published', 'echo_published', 'rejected_setpoints',
             'rejected_telemetry', 'thrust_clamped', 'not_sent_invalid', 'latency_published',
@@ -398,11 +317,6 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
 
     # ----- setpoints from the controller --------------------------------------------------
 
-    def _reject_setpoint(self, what: str, error: ValueError) -> None:
-        self.counts['rejected_setpoints'] += 1
-        self.get_logger().warning(f'rejected {what}: {error}',
-                                  throttle_duration_sec=WARN_THROTTLE_S)
-
     # Two parameters: rclpy passes the message info, whose source timestamp ages a setpoint.
     def _on_attitude_target(self, msg: QuaternionStamped, info) -> None:
         try:
@@ -419,12 +333,6 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
             self._reject_setpoint('rate setpoint', error)
             return
         self.setpoints.rates = self.setpoints.arrival(vector_xyz(msg.vector), info)
-
-    def _on_thrust(self, msg: Float32, info) -> None:
-        if not math.isfinite(msg.data):
-            self._reject_setpoint('thrust', ValueError(f'thrust {msg.data!r} is not finite'))
-            return
-        self.setpoints.thrust = self.setpoints.arrival(float(msg.data), info)
 
     # ----- the stream to the autopilot ----------------------------------------------------
 
@@ -451,17 +359,10 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
 
     def _setpoint_message(self):
         try:
-            thrust, clamped = self.setpoints.thrust_command()
-            fields = self.setpoints.fields(thrust)
+            fields = self.setpoints.fields(self._thrust_command())
         except ValueError as error:  # never send a non-finite or invalid value
-            self.counts['not_sent_invalid'] += 1
-            self.get_logger().error(f'setpoint not sent: {error}',
-                                    throttle_duration_sec=WARN_THROTTLE_S)
+            self._not_sent(error)
             return None
-        if clamped:
-            self.counts['thrust_clamped'] += 1
-            self.get_logger().warning(f'thrust clamped to {thrust:g} (range [0, 1])',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
         target_system, target_component = self.link.target
         return encode.set_attitude_target_message(
             self.link.mav, fields, self.link.time_boot_ms(), target_system, target_component)
@@ -525,7 +426,7 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
         out = QuaternionStamped()
         out.header.stamp = self.get_clock().now().to_msg()
         out.header.frame_id = topics.WORLD_FRAME_ID
-        _set_quaternion(out.quaternion, echo.orientation_xyzw)
+        set_xyzw(out.quaternion, echo.orientation_xyzw)
         self.echo_pub.publish(out)
         self.counts['echo_published'] += 1
 
@@ -537,16 +438,11 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
     }
 
     def _publish_imu(self, reading: encode.ImuReading) -> None:
-        msg = Imu()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = self.settings['frame_id']
-        _set_quaternion(msg.orientation, reading.orientation_xyzw)
-        _set_vector(msg.angular_velocity, reading.angular_velocity_flu)
         accel = self._accel
-        if accel is not None and time.monotonic() - accel.received <= ACCEL_FRESH_S:
-            _set_vector(msg.linear_acceleration, accel.value)
-        else:
-            msg.linear_acceleration_covariance[0] = -1.0  # REP 145: no estimate
+        fresh = accel is not None and time.monotonic() - accel.received <= ACCEL_FRESH_S
+        msg = imu_message(self.get_clock().now().to_msg(), self.settings['frame_id'],
+                          reading.orientation_xyzw, reading.angular_velocity_flu,
+                          accel.value if fresh else None)
         self.imu_pub.publish(msg)
         self.counts['imu_published'] += 1
 
@@ -608,7 +504,6 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
             'heartbeat_age_s': 'none' if age is None else f'{age:.3f}',
             'streaming': self.streaming,
             'not_streaming_reason': self.not_streaming_reason,
-            'setpoint_age_s': f'{self.setpoints.age(now):.3f}',
             'setpoint_age_at_send_s': f'{sent_ages[-1]:.4f}' if sent_ages else 'none',
             'setpoint_age_at_send_max_s': f'{max(sent_ages):.4f}' if sent_ages else 'none',
             'echo_round_trip_s': (f'{statistics.median(echo_round_trips):.4f}'
@@ -622,26 +517,19 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
             'link_latency_source': source,
             'link_round_trip_s': 'none' if round_trip is None else f'{round_trip:.4f}',
             'timesync_round_trips': link.latency.samples,
-            **_prefixed('sent_rate_hz', self.sent_meter.take_rates(now)),
-            **_prefixed('rx_rate_hz', link.rx.take_rates(now)),
+            **prefixed_rates('sent_rate_hz', self.sent_meter.take_rates(now)),
+            **prefixed_rates('rx_rate_hz', link.rx.take_rates(now)),
             **{f'stream_request.{k}': v for k, v in requests.items()},
             **self.counts,
-            'setpoints_stale_on_arrival': self.setpoints.stale_on_arrival,
-            **self.setpoints.hop_summary(),
+            **self._setpoint_values(now),
             **stats,
             'last_error': link.last_error,
         }
         return values
 
     def _publish_diagnostics(self) -> None:
-        level, message = self._level_and_message()
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: MAVLink link',
-                                  message=message, hardware_id=self.link.settings.connection)
-        status.values = [KeyValue(key=key, value=str(value))
-                         for key, value in self._diagnostic_values().items()]
-        report = DiagnosticArray(status=[status])
-        report.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics_pub.publish(report)
+        self._publish_report('MAVLink link', self.link.settings.connection,
+                             self._level_and_message(), self._diagnostic_values())
 
     def destroy_node(self):
         if self.link is not None:
@@ -651,8 +539,23 @@ class MavlinkBridge(lifecycle.ManagedNode, Node):
 
 def main(args=None) -> int:
     """Run the node until Ctrl-C; exit 2 on invalid parameters."""
-    return run_node(MavlinkBridge, NODE_NAME, args)
+    return run_node_main(MavlinkBridge, NODE_NAME, args, NODE_HELP)
 
+
+def _help_parameters():
+    """BRIDGE_SCHEMA's rows with config/bridge_px4.yaml's values (ArduPilot: its file)."""
+    defaults = {'autopilot': 'px4', **shipped_defaults('px4')}
+    return [(spec, defaults[spec.name]) for spec in BRIDGE_SCHEMA]
+
+
+NODE_HELP = NodeHelp(
+    description=("flmpc_ros MAVLink bridge: streams the controller's targets "
+                 f'({topics.ATTITUDE_TARGET}, {topics.RATE_TARGET}) to a PX4 or ArduPilot as '
+                 f'SET_ATTITUDE_TARGET; publishes {topics.AUTOPILOT_IMU}, '
+                 f'{topics.AUTOPILOT_ENGAGED}, {topics.AUTOPILOT_LINK_LATENCY} and '
+                 f'{topics.DIAGNOSTICS}.'),
+    example='--ros-args --params-file config/bridge_px4.yaml',
+    parameters=_help_parameters)
 
 if __name__ == '__main__':
     sys.exit(main())

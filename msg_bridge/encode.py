@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from typing import Optional, Tuple
 
 from flmpc_ros.ros import frames
+from flmpc_ros.ros.choices import MASK_MODES
+from msg_bridge.setpoints import scale_thrust, THRUST_MAX, THRUST_MIN  # noqa: F401
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -35,13 +37,10 @@ RATES_IGNORE = ROLL_RATE_IGNORE | PITCH_RATE_IGNORE | YAW_RATE_IGNORE
 THROTTLE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
 ATTITUDE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 
-MASK_MODES = ('attitude', 'rates', 'attitude_rates')
 _TYPE_MASKS = {'attitude': RATES_IGNORE, 'rates': ATTITUDE_IGNORE, 'attitude_rates': 0}
 
 IDENTITY_WXYZ = (1.0, 0.0, 0.0, 0.0)
 ZERO_RATES = (0.0, 0.0, 0.0)
-THRUST_MIN = 0.0
-THRUST_MAX = 1.0
 UINT32_MASK = 0xFFFFFFFF
 
 
@@ -73,19 +72,6 @@ def uses_attitude(mask_mode: str) -> bool:
 def uses_rates(mask_mode: str) -> bool:
     """Say whether ``mask_mode`` sends the body rates."""
     return not type_mask_for(mask_mode) & RATES_IGNORE
-
-
-def scale_thrust(raw: float, scaling: float) -> Tuple[float, bool]:
-    """
-    Scale a thrust command and clamp it to [0, 1].
-
-    Returns (thrust, clamped); raises ValueError when the scaled value is not finite.
-    """
-    value = float(raw) * float(scaling)
-    if not np.isfinite(value):
-        raise ValueError(f'thrust {raw!r} x scaling {scaling!r} is not finite')
-    clamped = min(max(value, THRUST_MIN), THRUST_MAX)
-    return clamped, clamped != value
 
 
 @dataclass(frozen=True)

@@ -47,6 +47,7 @@ os.environ['MAVLINK20'] = '1'
 os.environ.setdefault('MAVLINK_DIALECT', 'common')
 
 from msg_bridge import encode  # noqa: E402
+from msg_bridge.setpoints import RateMeter  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
@@ -145,25 +146,6 @@ class StreamRequest:
     @property
     def done(self) -> bool:
         return self.state in self.FINAL
-
-
-class RateMeter:
-    """Counts events by name and turns the counts into rates over each interval."""
-
-    def __init__(self, now: float):
-        self._counts: Dict[str, int] = {}
-        self._since = now
-
-    def count(self, name: str) -> None:
-        self._counts[name] = self._counts.get(name, 0) + 1
-
-    def take_rates(self, now: float) -> Dict[str, float]:
-        """Rates (1/s) since the last call, and start a new interval."""
-        elapsed = max(now - self._since, 1e-9)
-        rates = {name: n / elapsed for name, n in sorted(self._counts.items())}
-        self._counts = {}
-        self._since = now
-        return rates
 
 
 class LinkLatencyEstimator:

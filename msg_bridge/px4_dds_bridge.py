@@ -29,21 +29,23 @@ Garbage in (non-finite or zero-norm quaternions, non-finite vectors, PX4 samples
 than ``state_timeout`` or going back in time) is dropped and counted.
 """
 
-import math
 import sys
 import time
 from typing import Optional
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from flmpc_ros.core.config import config_dir, ParamSpec, read_parameter_file, Settings
 from flmpc_ros.ros import topics
-from flmpc_ros.ros.messages import quaternion_xyzw, stamp_from_ns, stamp_ns, vector_xyz
-from flmpc_ros.ros.node_runner import run_node
+from flmpc_ros.ros.choices import PX4_DDS_MODES, THRUST_SOURCES
+from flmpc_ros.ros.messages import imu_message, quaternion_xyzw, stamp_from_ns, stamp_ns
+from flmpc_ros.ros.messages import vector_xyz
+from flmpc_ros.ros.node_runner import NodeHelp, run_node_main
 from flmpc_ros.ros.params import declare_schema
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 from msg_bridge import px4_encode
-from msg_bridge.bridge import SetpointCache, Stamped
-from msg_bridge.link import RateMeter
+from msg_bridge.setpoints import (DIAGNOSTICS_PERIOD_S, prefixed_rates, RateMeter,
+                                  SetpointCache, SetpointInputs, ThrustInput,
+                                  WARN_THROTTLE_S)
 from px4_msgs.msg import OffboardControlMode, VehicleAngularVelocity, VehicleAttitude
 from px4_msgs.msg import VehicleAttitudeSetpoint, VehicleCommand, VehicleRatesSetpoint
 from px4_msgs.msg import VehicleStatus, VehicleThrustSetpoint, VehicleTorqueSetpoint
@@ -53,16 +55,13 @@ from std_msgs.msg import Bool, Float32
 from std_srvs.srv import Trigger
 
 NODE_NAME = 'px4_dds_bridge'
-DIAGNOSTICS_PERIOD_S = 1.0
-WARN_THROTTLE_S = 5.0
 PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6.0   # PX4's custom main mode number of offboard
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1.0
-CACHE_MASK_MODES = {'body_rate': 'rates', 'attitude': 'attitude'}
 NAMESPACE_CHARACTERS = set('abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_/')
 
 PX4_DDS_SCHEMA = (
     ParamSpec('mode', 'str', '-', 'what PX4 gets: normalized torque, body rates or attitude',
-              choices=px4_encode.MODES),
+              choices=PX4_DDS_MODES),
     ParamSpec('px4_namespace', 'str', '-',
               "PX4's PX4_UXRCE_DDS_NS: '' for /fmu/..., e.g. px4_1 for /px4_1/fmu/..."),
     ParamSpec('topic_versions', 'str', '-',
@@ -75,7 +74,7 @@ PX4_DDS_SCHEMA = (
               low_open=True, length=3),
     ParamSpec('thrust_source', 'str', '-',
               'parameter: hover_thrust; topic: command/thrust (stale: no stream)',
-              choices=('parameter', 'topic')),
+              choices=THRUST_SOURCES),
     ParamSpec('thrust_units', 'str', '-',
               'units of command/thrust: normalized [0, 1], or newton (x hover_thrust / '
               'hover_thrust_n)', choices=('normalized', 'newton')),
@@ -118,56 +117,100 @@ def shipped_defaults() -> dict:
     return {spec.name: values[spec.name] for spec in PX4_DDS_SCHEMA}
 
 
-class Px4Setpoints(SetpointCache):
-    """
-    The controller's latest outputs, with the MAVLink bridge's staleness rule.
-
-    body_rate and attitude are the SetpointCache of mask mode rates and attitude;
-    thrust_and_torque adds the torque, fresh by the same rule (``_fresh``).
-    """
-
-    def __init__(self, settings: Settings):
-        mode = settings['mode']
-        newton = settings['thrust_units'] == 'newton'
-        scaling = (px4_encode.newton_scaling(settings['hover_thrust'],
-                                             settings['hover_thrust_n']) if newton else 1.0)
-        super().__init__({
-            'mask_mode': CACHE_MASK_MODES.get(mode, 'rates'),
-            'setpoint_timeout': settings['setpoint_timeout'],
-            'thrust_source': settings['thrust_source'],
-            'hover_thrust': settings['hover_thrust'], 'thrust_scaling': scaling})
-        self.torque_mode = mode == 'thrust_and_torque'
-        self.torque: Optional[Stamped] = None
-
-    def stale_reason(self, now: float) -> str:
-        """Why nothing can be sent now ('' if it can)."""
-        if not self.torque_mode:
-            return super().stale_reason(now)
-        if not self._fresh(self.torque, now):
-            return 'torque setpoint stale'
-        if self.thrust_from_topic and not self._fresh(self.thrust, now):
-            return 'thrust stale'
-        return ''
-
-    def age(self, now: float) -> float:
-        """Age of the oldest output the stream needs (inf if one never came)."""
-        if not self.torque_mode:
-            return super().age(now)
-        needed = [self.torque] + ([self.thrust] if self.thrust_from_topic else [])
-        if any(item is None for item in needed):
-            return math.inf
-        return max(now - item.received for item in needed)
+def px4_setpoints(settings: Settings) -> SetpointCache:
+    """Return the cache of the controller's outputs that ``settings['mode']`` streams."""
+    newton = settings['thrust_units'] == 'newton'
+    scaling = (px4_encode.newton_scaling(settings['hover_thrust'], settings['hover_thrust_n'])
+               if newton else 1.0)
+    return SetpointCache((OUTPUTS[settings['mode']].setpoint,), settings['setpoint_timeout'],
+                         ThrustInput(settings['thrust_source'] == 'topic',
+                                     settings['hover_thrust'], scaling))
 
 
-def _set_vector(target, values) -> None:
-    target.x, target.y, target.z = (float(v) for v in values)
+class TorqueOutput:
+    """thrust_and_torque: command/torque -> VehicleTorqueSetpoint + VehicleThrustSetpoint."""
+
+    mode = 'thrust_and_torque'
+    setpoint, what = 'torque', 'torque'
+    offboard_flags = px4_encode.offboard_flags(mode)
+    input_type, input_topic = WrenchStamped, topics.TORQUE_COMMAND
+
+    def __init__(self, bridge: 'Px4DdsBridge'):
+        self.bridge = bridge
+        self.torque_pub = bridge._px4_publisher(VehicleTorqueSetpoint,
+                                                topics.PX4_TORQUE_SETPOINT)
+        self.thrust_pub = bridge._px4_publisher(VehicleThrustSetpoint,
+                                                topics.PX4_THRUST_SETPOINT)
+
+    def convert(self, msg: WrenchStamped):
+        """Return ((normalized torque, clamped?), the stamp of the state it answers)."""
+        torque = px4_encode.normalized_torque(vector_xyz(msg.wrench.torque),
+                                              self.bridge.settings['torque_max_nm'])
+        return torque, stamp_ns(msg.header.stamp)
+
+    def publish(self, value, timestamp: int, thrust_body) -> None:
+        (xyz, clamped), answered_ns = value
+        bridge = self.bridge
+        sample = bridge.samples.sample_for(answered_ns)
+        if sample is None:
+            bridge.counts['unknown_setpoint_stamp'] += 1
+            sample = timestamp
+        if clamped:
+            bridge.counts['torque_clamped'] += 1
+        self.torque_pub.publish(VehicleTorqueSetpoint(
+            timestamp=timestamp, timestamp_sample=sample, xyz=xyz))
+        self.thrust_pub.publish(VehicleThrustSetpoint(
+            timestamp=timestamp, timestamp_sample=sample, xyz=thrust_body))
 
 
-def _set_quaternion(target, xyzw) -> None:
-    target.x, target.y, target.z, target.w = (float(v) for v in xyzw)
+class RatesOutput:
+    """body_rate: controller/rate_target -> VehicleRatesSetpoint."""
+
+    mode = 'body_rate'
+    setpoint, what = 'rates', 'rate setpoint'
+    offboard_flags = px4_encode.offboard_flags(mode)
+    input_type, input_topic = Vector3Stamped, topics.RATE_TARGET
+
+    def __init__(self, bridge: 'Px4DdsBridge'):
+        self.rates_pub = bridge._px4_publisher(VehicleRatesSetpoint, topics.PX4_RATES_SETPOINT)
+
+    def convert(self, msg: Vector3Stamped):
+        """Return the roll, pitch, yaw (FRD) of VehicleRatesSetpoint."""
+        return px4_encode.rates_setpoint_fields(vector_xyz(msg.vector))
+
+    def publish(self, value, timestamp: int, thrust_body) -> None:
+        roll, pitch, yaw = value
+        self.rates_pub.publish(VehicleRatesSetpoint(
+            timestamp=timestamp, roll=roll, pitch=pitch, yaw=yaw, thrust_body=thrust_body))
 
 
-class Px4DdsBridge(Node):
+class AttitudeOutput:
+    """attitude: controller/attitude_target -> VehicleAttitudeSetpoint."""
+
+    mode = 'attitude'
+    setpoint, what = 'attitude', 'attitude setpoint'
+    offboard_flags = px4_encode.offboard_flags(mode)
+    input_type, input_topic = QuaternionStamped, topics.ATTITUDE_TARGET
+
+    def __init__(self, bridge: 'Px4DdsBridge'):
+        self.attitude_pub = bridge._px4_publisher(VehicleAttitudeSetpoint,
+                                                  topics.PX4_ATTITUDE_SETPOINT)
+
+    def convert(self, msg: QuaternionStamped):
+        """Return the attitude fields (NED/FRD) of VehicleAttitudeSetpoint."""
+        return px4_encode.attitude_setpoint_fields(quaternion_xyzw(msg.quaternion))
+
+    def publish(self, fields, timestamp: int, thrust_body) -> None:
+        self.attitude_pub.publish(VehicleAttitudeSetpoint(
+            timestamp=timestamp, roll_body=fields.roll_body, pitch_body=fields.pitch_body,
+            yaw_body=fields.yaw_body, q_d=list(fields.q_d), thrust_body=thrust_body))
+
+
+# mode -> its output: the setpoint it needs, its publishers and its offboard flag
+OUTPUTS = {output.mode: output for output in (TorqueOutput, RatesOutput, AttitudeOutput)}
+
+
+class Px4DdsBridge(SetpointInputs, Node):
     """ROS 2 adapter between the controller and PX4's uXRCE-DDS topics."""
 
     def __init__(self, **kwargs):
@@ -176,7 +219,8 @@ class Px4DdsBridge(Node):
                                  declare_schema(self, PX4_DDS_SCHEMA, shipped_defaults()),
                                  check_px4_dds_settings)
         self.mode = self.settings['mode']
-        self.setpoints = Px4Setpoints(self.settings)
+        self.setpoints = px4_setpoints(self.settings)
+        self.output = None  # OUTPUTS[mode], made with the publishers
         self.time_base = px4_encode.Px4TimeBase()
         self.samples = px4_encode.SampleLog()
         self.counts = dict.fromkeys((
@@ -210,22 +254,9 @@ class Px4DdsBridge(Node):
         self.mode_pub = self._px4_publisher(OffboardControlMode,
                                             topics.PX4_OFFBOARD_CONTROL_MODE)
         self.command_pub = self._px4_publisher(VehicleCommand, topics.PX4_VEHICLE_COMMAND)
-        if self.mode == 'thrust_and_torque':
-            self.torque_pub = self._px4_publisher(VehicleTorqueSetpoint,
-                                                  topics.PX4_TORQUE_SETPOINT)
-            self.thrust_pub = self._px4_publisher(VehicleThrustSetpoint,
-                                                  topics.PX4_THRUST_SETPOINT)
-            self.create_subscription(WrenchStamped, topics.TORQUE_COMMAND, self._on_torque,
-                                     topics.qos(topics.TORQUE_COMMAND))
-        elif self.mode == 'body_rate':
-            self.rates_pub = self._px4_publisher(VehicleRatesSetpoint, topics.PX4_RATES_SETPOINT)
-            self.create_subscription(Vector3Stamped, topics.RATE_TARGET, self._on_rate_target,
-                                     topics.qos(topics.RATE_TARGET))
-        else:
-            self.attitude_pub = self._px4_publisher(VehicleAttitudeSetpoint,
-                                                    topics.PX4_ATTITUDE_SETPOINT)
-            self.create_subscription(QuaternionStamped, topics.ATTITUDE_TARGET,
-                                     self._on_attitude_target, topics.qos(topics.ATTITUDE_TARGET))
+        self.output = OUTPUTS[self.mode](self)
+        self.create_subscription(self.output.input_type, self.output.input_topic,
+                                 self._on_output, topics.qos(self.output.input_topic))
         if self.settings['thrust_source'] == 'topic':
             self.create_subscription(Float32, topics.THRUST_COMMAND, self._on_thrust,
                                      topics.qos(topics.THRUST_COMMAND))
@@ -306,12 +337,8 @@ class Px4DdsBridge(Node):
         now = self.get_clock().now().nanoseconds
         age_ns = max(0.0, self.time_base.age_s(sample_us, time.monotonic())) * 1e9
         stamp = max(1, int(now - age_ns))
-        msg = Imu()
-        msg.header.stamp = stamp_from_ns(stamp)
-        msg.header.frame_id = self.settings['frame_id']
-        _set_quaternion(msg.orientation, state.orientation_xyzw)
-        _set_vector(msg.angular_velocity, state.angular_velocity_flu)
-        msg.linear_acceleration_covariance[0] = -1.0  # REP 145: no estimate
+        msg = imu_message(stamp_from_ns(stamp), self.settings['frame_id'],
+                          state.orientation_xyzw, state.angular_velocity_flu)
         self.samples.add(stamp, sample_us)
         self.imu_pub.publish(msg)
         self.counts['imu_published'] += 1
@@ -334,45 +361,16 @@ class Px4DdsBridge(Node):
 
     # ----- the controller's outputs to PX4 ------------------------------------------------
 
-    def _reject_setpoint(self, what: str, error: ValueError) -> None:
-        self.counts['rejected_setpoints'] += 1
-        self.get_logger().warning(f'rejected {what}: {error}',
-                                  throttle_duration_sec=WARN_THROTTLE_S)
-
     # Two parameters: rclpy passes the message info, whose source timestamp ages a setpoint.
-    def _on_torque(self, msg: WrenchStamped, info) -> None:
+    def _on_output(self, msg, info) -> None:
+        output = self.output
         try:
-            torque = px4_encode.normalized_torque(vector_xyz(msg.wrench.torque),
-                                                  self.settings['torque_max_nm'])
+            value = output.convert(msg)
         except ValueError as error:
-            self._reject_setpoint('torque', error)
+            self._reject_setpoint(output.what, error)
             return
-        self.setpoints.torque = self.setpoints.arrival((torque, stamp_ns(msg.header.stamp)), info)
+        setattr(self.setpoints, output.setpoint, self.setpoints.arrival(value, info))
         self._send_setpoint()
-
-    def _on_rate_target(self, msg: Vector3Stamped, info) -> None:
-        try:
-            rates = px4_encode.rates_setpoint_fields(vector_xyz(msg.vector))
-        except ValueError as error:
-            self._reject_setpoint('rate setpoint', error)
-            return
-        self.setpoints.rates = self.setpoints.arrival(rates, info)
-        self._send_setpoint()
-
-    def _on_attitude_target(self, msg: QuaternionStamped, info) -> None:
-        try:
-            fields = px4_encode.attitude_setpoint_fields(quaternion_xyzw(msg.quaternion))
-        except ValueError as error:
-            self._reject_setpoint('attitude setpoint', error)
-            return
-        self.setpoints.attitude = self.setpoints.arrival(fields, info)
-        self._send_setpoint()
-
-    def _on_thrust(self, msg: Float32, info) -> None:
-        if not math.isfinite(msg.data):
-            self._reject_setpoint('thrust', ValueError(f'thrust {msg.data!r} is not finite'))
-            return
-        self.setpoints.thrust = self.setpoints.arrival(float(msg.data), info)
 
     def _stream_blocker(self, now: float) -> str:
         if not self.time_base.synced:
@@ -387,19 +385,11 @@ class Px4DdsBridge(Node):
         if reason:
             return
         msg = OffboardControlMode(timestamp=self.time_base.now_us(now))
-        for name, value in px4_encode.offboard_flags(self.mode).items():
+        for name, value in self.output.offboard_flags.items():
             setattr(msg, name, value)
         self.mode_pub.publish(msg)
         self.counts['offboard_mode_sent'] += 1
         self.sent_meter.count('offboard_control_mode')
-
-    def _thrust(self) -> Optional[float]:
-        thrust, clamped = self.setpoints.thrust_command()
-        if clamped:
-            self.counts['thrust_clamped'] += 1
-            self.get_logger().warning(f'thrust clamped to {thrust:g} (range [0, 1])',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
-        return thrust
 
     def _send_setpoint(self) -> None:
         now = time.monotonic()
@@ -407,33 +397,12 @@ class Px4DdsBridge(Node):
             return
         timestamp = self.time_base.now_us(now)
         try:
-            thrust_body = px4_encode.thrust_body(self._thrust())
+            thrust_body = px4_encode.thrust_body(self._thrust_command())
         except ValueError as error:  # never send a non-finite or invalid value
-            self.counts['not_sent_invalid'] += 1
-            self.get_logger().error(f'setpoint not sent: {error}',
-                                    throttle_duration_sec=WARN_THROTTLE_S)
+            self._not_sent(error)
             return
-        if self.mode == 'thrust_and_torque':
-            (xyz, clamped), answered_ns = self.setpoints.torque.value
-            sample = self.samples.sample_for(answered_ns)
-            if sample is None:
-                self.counts['unknown_setpoint_stamp'] += 1
-                sample = timestamp
-            if clamped:
-                self.counts['torque_clamped'] += 1
-            self.torque_pub.publish(VehicleTorqueSetpoint(
-                timestamp=timestamp, timestamp_sample=sample, xyz=xyz))
-            self.thrust_pub.publish(VehicleThrustSetpoint(
-                timestamp=timestamp, timestamp_sample=sample, xyz=thrust_body))
-        elif self.mode == 'body_rate':
-            roll, pitch, yaw = self.setpoints.rates.value
-            self.rates_pub.publish(VehicleRatesSetpoint(
-                timestamp=timestamp, roll=roll, pitch=pitch, yaw=yaw, thrust_body=thrust_body))
-        else:
-            fields = self.setpoints.attitude.value
-            self.attitude_pub.publish(VehicleAttitudeSetpoint(
-                timestamp=timestamp, roll_body=fields.roll_body, pitch_body=fields.pitch_body,
-                yaw_body=fields.yaw_body, q_d=list(fields.q_d), thrust_body=thrust_body))
+        self.output.publish(getattr(self.setpoints, self.output.setpoint).value, timestamp,
+                            thrust_body)
         self.counts['setpoints_sent'] += 1
         self.sent_meter.count('setpoint')
 
@@ -503,36 +472,34 @@ class Px4DdsBridge(Node):
             'px4_namespace': self.settings['px4_namespace'],
             'streaming': self.streaming,
             'not_streaming_reason': self.not_streaming_reason,
-            'setpoint_age_s': f'{self.setpoints.age(now):.3f}',
             'nav_state': 'none' if status is None else int(status.nav_state),
             'arming_state': 'none' if status is None else int(status.arming_state),
             'offboard_active': self._offboard_active(),
             'engaged': self.engaged,
             'px4_time_us': self.time_base.now_us(now),
             'px4_time_resets': self.time_base.resets,
-            **{f'sent_rate_hz.{name}': f'{rate:.1f}'
-               for name, rate in self.sent_meter.take_rates(now).items()},
+            **prefixed_rates('sent_rate_hz', self.sent_meter.take_rates(now)),
             **self.counts,
-            'setpoints_stale_on_arrival': self.setpoints.stale_on_arrival,
-            **self.setpoints.hop_summary(),
+            **self._setpoint_values(now),
         }
 
     def _publish_diagnostics(self) -> None:
-        level, message = self._level_and_message()
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: PX4 uXRCE-DDS',
-                                  message=message,
-                                  hardware_id=self._topic(topics.PX4_VEHICLE_STATUS))
-        status.values = [KeyValue(key=key, value=str(value))
-                         for key, value in self._diagnostic_values().items()]
-        report = DiagnosticArray(status=[status])
-        report.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics_pub.publish(report)
+        self._publish_report('PX4 uXRCE-DDS', self._topic(topics.PX4_VEHICLE_STATUS),
+                             self._level_and_message(), self._diagnostic_values())
 
 
 def main(args=None) -> int:
     """Run the node until Ctrl-C; exit 2 on invalid parameters."""
-    return run_node(Px4DdsBridge, NODE_NAME, args)
+    return run_node_main(Px4DdsBridge, NODE_NAME, args, NODE_HELP)
 
+
+NODE_HELP = NodeHelp(
+    description=("flmpc_ros PX4 uXRCE-DDS bridge: the controller's torque (or its next-step "
+                 "rates or attitude) to PX4's /fmu/in topics, PX4's attitude back as "
+                 f'{topics.AUTOPILOT_IMU}; {topics.AUTOPILOT_ENGAGED} and '
+                 f'{topics.DIAGNOSTICS}. No MAVLink.'),
+    example='--ros-args -p mode:=body_rate -p px4_namespace:=px4_1',
+    parameters=lambda: [(spec, shipped_defaults()[spec.name]) for spec in PX4_DDS_SCHEMA])
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -24,10 +24,10 @@ import math
 from typing import Dict, Optional, Sequence, Tuple
 
 from flmpc_ros.ros import frames
+from flmpc_ros.ros.choices import PX4_DDS_MODES as MODES
 import numpy as np
 
 US_PER_S = 1_000_000
-MODES = ('thrust_and_torque', 'body_rate', 'attitude')
 # OffboardControlMode flag that each mode streams
 MODE_FLAGS = {'thrust_and_torque': 'thrust_and_torque', 'body_rate': 'body_rate',
               'attitude': 'attitude'}

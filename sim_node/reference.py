@@ -34,8 +34,8 @@ import sys
 from builtin_interfaces.msg import Time
 from flmpc_ros.core.config import load_node_defaults, ParamSpec, Settings
 from flmpc_ros.ros import frames, topics
-from flmpc_ros.ros.messages import stamp_s
-from flmpc_ros.ros.node_runner import run_node, wants_help
+from flmpc_ros.ros.messages import set_xyz, stamp_header, stamp_s
+from flmpc_ros.ros.node_runner import NodeHelp, run_node_main
 from flmpc_ros.ros.params import declare_schema
 from flmpc_ros.sim.scenario import load_scenario, resolve_scenario
 from geometry_msgs.msg import Vector3Stamped
@@ -60,10 +60,8 @@ REFERENCE_DEFAULTS = load_node_defaults('reference.yaml', '/**/reference',
 def setpoint_message(scenario, t: float, stamp) -> Vector3Stamped:
     """Build the REP 103 roll/pitch/yaw setpoint of ``scenario`` at time t (s)."""
     roll, pitch, yaw = frames.core_euler_to_ros_rpy(scenario.reference_at(t))
-    msg = Vector3Stamped()
-    msg.header.stamp = stamp
-    msg.header.frame_id = topics.WORLD_FRAME_ID
-    msg.vector.x, msg.vector.y, msg.vector.z = float(roll), float(pitch), float(yaw)
+    msg = stamp_header(Vector3Stamped(), stamp, topics.WORLD_FRAME_ID)
+    set_xyz(msg.vector, (roll, pitch, yaw))
     return msg
 
 
@@ -137,16 +135,13 @@ class ReferenceNode(Node):
 
 def main(args=None) -> int:
     """Run the reference node; return the exit code."""
-    argv = list(sys.argv if args is None else args)
-    if wants_help(argv):
-        print(__doc__.strip())
-        print('\nUsage: reference [--ros-args -p scenario:=case2 -p rate_hz:=100.0 '
-              '-p use_sim_time:=true]\n\nParameters:')
-        for spec in REFERENCE_SCHEMA:
-            print(f'  {spec.name} [{spec.units}] ({spec.range_text()}): {spec.description}')
-        return 0
-    return run_node(ReferenceNode, 'reference', argv)
+    return run_node_main(ReferenceNode, 'reference', args, NODE_HELP)
 
+
+NODE_HELP = NodeHelp(
+    description=__doc__.strip(),
+    example='--ros-args -p scenario:=case2 -p rate_hz:=100.0 -p use_sim_time:=true',
+    parameters=lambda: [(spec, REFERENCE_DEFAULTS[spec.name]) for spec in REFERENCE_SCHEMA])
 
 if __name__ == '__main__':
     sys.exit(main())

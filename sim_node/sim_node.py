@@ -57,11 +57,10 @@ from flmpc_ros.core.config import ParamSpec
 from flmpc_ros.core.config import Settings
 from flmpc_ros.core.model import QuadrotorPlant
 from flmpc_ros.ros import frames
+from flmpc_ros.ros import messages
 from flmpc_ros.ros import topics
 from flmpc_ros.ros.messages import NS_PER_S, stamp_from_ns, stamp_ns
-from flmpc_ros.ros.node_runner import run_node
-from flmpc_ros.ros.node_runner import spin_node
-from flmpc_ros.ros.node_runner import wants_help
+from flmpc_ros.ros.node_runner import NodeHelp, run_node_main, spin_node
 from flmpc_ros.ros.params import declare_schema
 from flmpc_ros.sim.scenario import load_scenario
 from flmpc_ros.sim.scenario import MeasurementNoise
@@ -205,18 +204,12 @@ def _diagonal(values) -> list:
 def imu_message(state, stamp, variances=None) -> Imu:
     """Build an Imu (ENU/FLU) from a core state; ``variances``: 6 variances or None."""
     quaternion, rates_flu = frames.core_state_to_ros_imu(state)
-    msg = Imu()
-    msg.header.stamp = stamp
-    msg.header.frame_id = topics.BODY_FRAME_ID
-    o, w = msg.orientation, msg.angular_velocity
-    o.x, o.y, o.z, o.w = (float(v) for v in quaternion)
-    w.x, w.y, w.z = (float(v) for v in rates_flu)
+    msg = messages.imu_message(stamp, topics.BODY_FRAME_ID, quaternion, rates_flu)
     if variances is not None:
         # The noise is on Z-Y-X Euler angles, so about the fixed axes this is only an
         # approximation; it still tells a consumer how noisy the measurement is.
         msg.orientation_covariance = _diagonal(variances[0:3])
         msg.angular_velocity_covariance = _diagonal(variances[3:6])
-    msg.linear_acceleration_covariance[0] = -1.0   # REP 145: not provided
     return msg
 
 
@@ -590,21 +583,19 @@ class SimNode(Node):
         return response
 
 
-def print_help():
-    """Print the module description and every parameter with units and range."""
-    print(__doc__.strip())
-    print('\nUsage: sim_node [--ros-args -p name:=value ...]\n\nParameters:')
-    for spec in SIM_SCHEMA:
-        print(f'  {spec.name} [{spec.units}] ({spec.range_text()}): {spec.description}')
+def _help_parameters():
+    """SIM_SCHEMA's rows with the shipped defaults (a scenario's where the file has none)."""
+    defaults = {**scenario_defaults(None), **FIXED_DEFAULTS}
+    return [(spec, defaults.get(spec.name, '')) for spec in SIM_SCHEMA]
+
+
+NODE_HELP = NodeHelp(description=__doc__.strip(), example='--ros-args -p scenario:=case2',
+                     parameters=_help_parameters)
 
 
 def main(args=None) -> int:
     """Run sim_node; return the exit code (0 also when max_sim_time_s is reached)."""
-    argv = list(sys.argv if args is None else args)
-    if wants_help(argv):
-        print_help()
-        return 0
-    return run_node(SimNode, 'sim_node', argv, spin=_spin_until_finished)
+    return run_node_main(SimNode, 'sim_node', args, NODE_HELP, spin=_spin_until_finished)
 
 
 def _spin_until_finished(node):

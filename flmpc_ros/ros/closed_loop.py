@@ -58,6 +58,7 @@ Exit codes: 0 done; 1 the run failed (a node died, timeout, incomplete record);
 """
 
 import argparse
+from dataclasses import dataclass
 import json
 import os
 from pathlib import Path
@@ -65,6 +66,7 @@ import re
 import signal
 import sys
 import time
+from typing import Any
 
 from flmpc_ros.core.config import load_controller_settings, TORQUE_CONTROLLER_NAMES
 from flmpc_ros.ros import frames, processes, topics, wiring
@@ -141,7 +143,23 @@ def main(argv=None) -> int:
 # ----- inputs ---------------------------------------------------------------------------
 
 
-def prepare(args) -> dict:
+@dataclass(frozen=True)
+class RunPlan:
+    """Everything one closed-loop run needs, checked (``prepare``)."""
+
+    scenario: Any              # flmpc_ros.sim.scenario.Scenario
+    scenario_path: Path
+    settings: Any              # the controller's Settings
+    controller: str
+    domain_id: int
+    namespace: str             # '' or '/a/b'
+    out: Path
+    lockstep: bool
+    bag: bool                  # record the loop into out/bag
+    timeout_s: float
+
+
+def prepare(args) -> RunPlan:
     """Check every input and gather what the run needs; raise ValueError on bad input."""
     from flmpc_ros.sim.scenario import load_scenario, resolve_scenario
     path = resolve_scenario(args.scenario).resolve()
@@ -157,13 +175,12 @@ def prepare(args) -> dict:
     if not 0 <= domain_id <= 232:
         raise ValueError(f'--domain-id must be in 0..232, got {domain_id}')
     duration = scenario.duration_s
-    return {
-        'scenario': scenario, 'scenario_path': path, 'settings': settings,
-        'controller': args.controller, 'domain_id': domain_id,
-        'namespace': wiring.normalize_namespace(args.namespace), 'out': Path(args.out),
-        'lockstep': not args.realtime, 'bag': not args.no_bag,
-        'timeout_s': args.timeout if args.timeout else 60.0 + 20.0 * duration,
-    }
+    return RunPlan(
+        scenario=scenario, scenario_path=path, settings=settings,
+        controller=args.controller, domain_id=domain_id,
+        namespace=wiring.normalize_namespace(args.namespace), out=Path(args.out),
+        lockstep=not args.realtime, bag=not args.no_bag,
+        timeout_s=args.timeout if args.timeout else 60.0 + 20.0 * duration)
 
 
 def package_paths():
@@ -193,14 +210,14 @@ def _interrupt(signum, frame):
 
 def node_specs(plan):
     """Return the loop's nodes: the launch file's, with this process as one more reader."""
-    return wiring.closed_loop(scenario=str(plan['scenario_path']), controller=plan['controller'],
-                              lockstep=plan['lockstep'], namespace=plan['namespace'],
+    return wiring.closed_loop(scenario=str(plan.scenario_path), controller=plan.controller,
+                              lockstep=plan.lockstep, namespace=plan.namespace,
                               recorder=True, stop_at_end=True)
 
 
 def node_commands(plan, lib: Path, share: Path) -> dict:
     """Return each node's command line, as ros2 launch would build it (``wiring``)."""
-    return wiring.command_lines(node_specs(plan), lib, plan['out'] / 'params', share / 'config')
+    return wiring.command_lines(node_specs(plan), lib, plan.out / 'params', share / 'config')
 
 
 def log_tail(path: Path, lines: int = 15) -> str:
@@ -337,36 +354,36 @@ def run_loop(plan) -> dict:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     lib, share = package_paths()
     commands = node_commands(plan, lib, share)
-    logs = plan['out'] / 'logs'
+    logs = plan.out / 'logs'
     # rcl reads the discovery range from the environment when the context starts.
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.pop('ROS_STATIC_PEERS', None)
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=plan['domain_id'])
+    rclpy.init(context=context, domain_id=plan.domain_id)
     children = {}
     bag = None
     started = time.monotonic()
     # SIGTERM (and SIGHUP) would end this process without `finally`: make them unwind.
     previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
-        node = rclpy.create_node('closed_loop_recorder', namespace=plan['namespace'] or None,
+        node = rclpy.create_node('closed_loop_recorder', namespace=plan.namespace or None,
                                  context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        if plan.get('bag'):
-            bag = BagWriter(plan['out'] / 'bag', overwrite=True)
+        if plan.bag:
+            bag = BagWriter(plan.out / 'bag', overwrite=True)
         # lockstep: sim_node's /clock (remapped into the namespace, see wiring.closed_loop)
-        clock_topic = (f"{plan['namespace']}{topics.CLOCK}" if plan['namespace']
-                       else topics.CLOCK) if plan['lockstep'] else None
-        recorder = Recorder(node, plan['lockstep'], f"{plan['namespace']}/controller",
+        clock_topic = (f'{plan.namespace}{topics.CLOCK}' if plan.namespace
+                       else topics.CLOCK) if plan.lockstep else None
+        recorder = Recorder(node, plan.lockstep, f'{plan.namespace}/controller',
                             tap=BagTap(node, bag) if bag else None, clock_topic=clock_topic)
         loop = _Loop(plan, executor, recorder, children, logs)
 
         def start(name):
-            children[name] = processes.start_process(commands[name], plan['domain_id'],
+            children[name] = processes.start_process(commands[name], plan.domain_id,
                                                      logs / f'{name}.log')
 
-        if plan['lockstep']:
+        if plan.lockstep:
             # The start-up gates (see Recorder.arm) order everything: start all at once.
             for name in NODES:
                 start(name)
@@ -387,7 +404,7 @@ def run_loop(plan) -> dict:
             bag.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    _progress(f'{plan["scenario"].name} / {plan["controller"]} done in '
+    _progress(f'{plan.scenario.name} / {plan.controller} done in '
               f'{time.monotonic() - started:.1f} s (exit codes {codes})')
     if codes.get('sim_node') not in (0, None):
         raise RunError(f'sim_node exited with {codes["sim_node"]}:\n'
@@ -403,8 +420,8 @@ class _Loop:
     def __init__(self, plan, executor, recorder, children, logs):
         self.plan, self.executor = plan, executor
         self.recorder, self.processes, self.logs = recorder, children, logs
-        ts = float(plan['settings']['ts'])
-        self.last_key = control_step_count(plan['scenario'].duration_s, ts) * int(
+        ts = float(plan.settings['ts'])
+        self.last_key = control_step_count(plan.scenario.duration_s, ts) * int(
             round(ts * NS_PER_S))
         self.started = time.monotonic()
 
@@ -437,14 +454,14 @@ class _Loop:
         """Spin until the last state of the scenario arrived (lockstep) or sim_node ended."""
         recorder, sim = self.recorder, self.processes['sim_node']
         self.spin_until(lambda: recorder.arm() and bool(recorder.true_states),
-                        READY_TIMEOUT_S + self.plan['timeout_s'], 'the first state')
+                        READY_TIMEOUT_S + self.plan.timeout_s, 'the first state')
         first = time.monotonic()
         _progress(f'first state after {first - self.started:.1f} s')
-        if self.plan['lockstep']:
+        if self.plan.lockstep:
             done = (lambda: self.last_key in recorder.true_states)
         else:
             done = (lambda: sim.poll() is not None)
-        self.spin_until(done, self.plan['timeout_s'], 'the end of the scenario')
+        self.spin_until(done, self.plan.timeout_s, 'the end of the scenario')
         _progress(f'scenario ran in {time.monotonic() - first:.1f} s')
         # sim_node stops by itself at max_sim_time_s; meanwhile drain what is in flight.
         try:
@@ -539,11 +556,11 @@ def _true_states(recorder, keys, x0) -> np.ndarray:
 def build_trace(plan, record) -> Trace:
     """Turn the record into a Trace at the control rate; RunError if it has gaps."""
     recorder = record['recorder']
-    if plan['lockstep']:
+    if plan.lockstep:
         keys, control_keys = _lockstep_keys(plan, recorder)
     else:
         keys, control_keys = _realtime_keys(recorder)
-    scenario, ts = plan['scenario'], float(plan['settings']['ts'])
+    scenario, ts = plan.scenario, float(plan.settings['ts'])
     t = (np.array(keys) - keys[0]) / NS_PER_S
     t_control = (np.array(control_keys) - keys[0]) / NS_PER_S
     commands = _held_torques([recorder.commands[k] for k in control_keys])
@@ -552,7 +569,7 @@ def build_trace(plan, record) -> Trace:
                          for k in control_keys]).reshape(-1, 6)
     n = len(control_keys)
     return Trace(
-        scenario=scenario.name, controller=plan['controller'], ts=ts, plant_rate_hz=1.0 / ts,
+        scenario=scenario.name, controller=plan.controller, ts=ts, plant_rate_hz=1.0 / ts,
         t=t, reference=scenario.reference_at(t),
         state=_true_states(recorder, keys, scenario.initial_state),
         torque=_torque_at_samples(keys, control_keys, commands),
@@ -571,8 +588,8 @@ def _wrap(angle):
 
 
 def _lockstep_keys(plan, recorder):
-    period = int(round(float(plan['settings']['ts']) * NS_PER_S))
-    steps = control_step_count(plan['scenario'].duration_s, float(plan['settings']['ts']))
+    period = int(round(float(plan.settings['ts']) * NS_PER_S))
+    steps = control_step_count(plan.scenario.duration_s, float(plan.settings['ts']))
     keys = [k * period for k in range(steps + 1)]
     missing_states = [k for k in keys if k not in recorder.true_states]
     missing_commands = [k for k in keys[:-1] if k not in recorder.commands]
@@ -620,7 +637,7 @@ def _diagnostic_int(recorder, key: str) -> int:
 def write_results(plan, trace: Trace, record) -> dict:
     """Write metrics.json, CSV, NPZ, figure and run_info.json; return reproduce's results."""
     from flmpc_ros.sim.plotting import plot_scenario
-    out, settings, scenario = plan['out'], plan['settings'], plan['scenario']
+    out, settings, scenario = plan.out, plan.settings, plan.scenario
     out.mkdir(parents=True, exist_ok=True)
     metrics = compute_metrics(trace, scenario, settings['torque_max'], settings['rate_max'])
     metrics['solver_failures'] = trace.failures
@@ -642,10 +659,10 @@ def run_info(plan, trace: Trace, record) -> dict:
     """Describe how the run went: mode, domain, sample counts, the controller's report."""
     recorder = record['recorder']
     return {
-        'mode': 'lockstep' if plan['lockstep'] else 'realtime',
-        'scenario': plan['scenario'].name, 'scenario_file': str(plan['scenario_path']),
-        'controller': plan['controller'], 'domain_id': plan['domain_id'],
-        'namespace': plan['namespace'] or '/', 'wall_time_s': record['wall_time_s'],
+        'mode': 'lockstep' if plan.lockstep else 'realtime',
+        'scenario': plan.scenario.name, 'scenario_file': str(plan.scenario_path),
+        'controller': plan.controller, 'domain_id': plan.domain_id,
+        'namespace': plan.namespace or '/', 'wall_time_s': record['wall_time_s'],
         'samples': len(trace.t), 'control_steps': len(trace.t_control),
         'received': {'true_states': len(recorder.true_states),
                      'measurements': len(recorder.measured),
@@ -653,7 +670,7 @@ def run_info(plan, trace: Trace, record) -> dict:
                      'commands': len(recorder.commands)},
         'exit_codes': record['exit_codes'],
         'bag_messages': record.get('bag_counts', {}),
-        'sim_node_counters': sim_counters(plan['out'] / 'logs' / 'sim_node.log'),
+        'sim_node_counters': sim_counters(plan.out / 'logs' / 'sim_node.log'),
         'controller_diagnostics': recorder.diagnostics,
     }
 

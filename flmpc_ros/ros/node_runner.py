@@ -1,18 +1,75 @@
-"""How every node of the package starts, spins and stops."""
+"""
+How every node of the package starts, spins and stops, and answers ``--help``.
 
+``run_node_main`` is every node's ``main``: ``--help`` prints the node's description and
+its parameters, rows of its schemas with defaults, units and ranges
+(``params.parameter_help``), and exits 0 before ROS starts; an unknown option is refused
+(exit 2); anything else runs the node (``run_node``).
+"""
+
+import argparse
+from dataclasses import dataclass
 import gc
+import sys
 import time
 import traceback
+from typing import Callable
 
 from flmpc_ros.ros.executor import ControlExecutor
+from flmpc_ros.ros.params import parameter_help
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
-from rclpy.utilities import remove_ros_args
 
 INVALID_PARAMETERS = 2
 SPIN_PERIOD_S = 0.1  # how often the loop looks at its stop condition when idle
 RESEND_S = 2.0  # a service request unanswered this long is sent again
+
+
+@dataclass(frozen=True)
+class NodeHelp:
+    """What a node's ``--help`` says: what it does, an example, and its parameters."""
+
+    description: str
+    example: str  # the arguments after the executable's name
+    parameters: Callable[[], list]  # () -> [(ParamSpec, default)], read only for --help
+
+
+def strip_ros_args(args):
+    """Drop the ``--ros-args ... [--]`` sections, which belong to rclpy."""
+    kept, in_ros = [], False
+    for arg in args:
+        if arg == '--ros-args':
+            in_ros = True
+        elif in_ros and arg == '--':
+            in_ros = False
+        elif not in_ros:
+            kept.append(arg)
+    return kept
+
+
+def parse_command_line(name: str, argv, node_help: NodeHelp):
+    """Handle ``--help`` (exit 0) and refuse unknown options (exit 2) before ROS starts."""
+    parser = argparse.ArgumentParser(
+        prog=name, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=(f'{node_help.description}\n\nusage with ROS arguments:\n'
+                     f'  {name} {node_help.example}'),
+        epilog=parameter_help(node_help.parameters()))
+    return parser.parse_args(strip_ros_args(argv[1:]))
+
+
+def run_node_main(make_node, name: str, args, node_help: NodeHelp, spin=None) -> int:
+    """
+    Be a node's ``main``: ``--help`` or a bad option end here, else ``run_node``.
+
+    ``args`` is a full argv (program name first), default ``sys.argv``.
+    """
+    argv = list(sys.argv if args is None else args)
+    try:
+        parse_command_line(name, argv, node_help)
+    except SystemExit as done:  # --help (0) or a usage error (2)
+        return int(done.code or 0)
+    return run_node(make_node, name, argv, spin)
 
 
 def run_node(make_node, name: str, argv, spin=None) -> int:
@@ -110,8 +167,3 @@ def settle_garbage_collector():
     """
     gc.collect()
     gc.freeze()
-
-
-def wants_help(argv) -> bool:
-    """Return True if the non-ROS command-line arguments ask for help."""
-    return any(arg in ('-h', '--help') for arg in remove_ros_args(args=list(argv))[1:])

@@ -124,3 +124,19 @@ def schema_changes(parameters: Iterable, schema: Sequence[ParamSpec]) -> Dict[st
     names = {spec.name for spec in schema}
     return {parameter.name: from_ros_value(parameter.value)
             for parameter in parameters if parameter.name in names}
+
+
+def parameter_help(rows) -> str:
+    """
+    Say, for ``--help``, every parameter of ``rows`` ((ParamSpec, default) pairs).
+
+    One row a parameter: name, default, type, units and valid values, then its meaning.
+    """
+    lines = ['parameters (set with --ros-args -p name:=value or --params-file FILE):']
+    for spec, default in rows:
+        shown = list(default) if isinstance(default, tuple) else default
+        units = '' if spec.units == '-' else f', units: {spec.units}'
+        lines.append(f'  {spec.name} = {shown!r}  [{TYPE_NAMES[spec.kind]}{units}; valid: '
+                     f'{constraint_text(spec)}]')
+        lines.append(f'      {spec.description}')
+    return '\n'.join(lines)

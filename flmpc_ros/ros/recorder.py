@@ -25,14 +25,34 @@ line per topic is logged. Writing is ``flmpc_ros.ros.bag``.
 import sys
 import time
 
+from flmpc_ros.core.config import ParamSpec, Settings
 from flmpc_ros.ros import topics
 from flmpc_ros.ros.bag import BagTap, BagWriter, message_class, RECEIPT, STAMP_RULES
-from flmpc_ros.ros.node_runner import run_node, spin_node, wants_help
+from flmpc_ros.ros.node_runner import NodeHelp, run_node_main, spin_node
+from flmpc_ros.ros.params import declare_schema
 from rclpy.node import Node
 
 DISCOVERY_PERIOD_S = 0.5
 QUEUE_DEPTH = 1000
 DEFAULT_TOPICS = tuple(topics.TOPIC_QOS)
+
+RECORDER_SCHEMA = (
+    ParamSpec('output', 'str', '-',
+              'the bag directory; empty: bag_<UTC time>; it must not exist unless overwrite'),
+    ParamSpec('topics', 'str', '-',
+              "comma-separated topic names, relative ones under the node's namespace"),
+    ParamSpec('stamps', 'str', '-',
+              "receipt: the middleware's receipt time (as ros2 bag record); header: each "
+              "message's header stamp", choices=STAMP_RULES),
+    ParamSpec('storage', 'str', '-', 'the bag format', choices=('mcap', 'sqlite3')),
+    ParamSpec('compress', 'bool', '-', 'zstd chunk compression (mcap)'),
+    ParamSpec('overwrite', 'bool', '-', 'replace an existing bag directory'),
+    ParamSpec('max_duration_s', 'float', 's', 'stop after this wall time; 0: until stopped',
+              0.0, 1e9),
+)
+RECORDER_DEFAULTS = {'output': '', 'topics': ','.join(DEFAULT_TOPICS), 'stamps': RECEIPT,
+                     'storage': 'mcap', 'compress': True, 'overwrite': False,
+                     'max_duration_s': 0.0}
 
 
 def subscription_qos(offered):
@@ -54,16 +74,13 @@ class RecorderNode(Node):
 
     def __init__(self):
         super().__init__('recorder')
-        output = self.declare_parameter('output', '').value or \
-            time.strftime('bag_%Y%m%d_%H%M%S', time.gmtime())
-        names = self.declare_parameter('topics', ','.join(DEFAULT_TOPICS)).value
-        stamps = self.declare_parameter('stamps', RECEIPT).value
-        storage = self.declare_parameter('storage', 'mcap').value
-        compress = self.declare_parameter('compress', True).value
-        overwrite = self.declare_parameter('overwrite', False).value
-        self.max_duration_s = float(self.declare_parameter('max_duration_s', 0.0).value)
-        if stamps not in STAMP_RULES:
-            raise ValueError(f'stamps must be one of {", ".join(STAMP_RULES)}, got {stamps!r}')
+        settings = Settings(RECORDER_SCHEMA,
+                            declare_schema(self, RECORDER_SCHEMA, RECORDER_DEFAULTS))
+        output = settings['output'] or time.strftime('bag_%Y%m%d_%H%M%S', time.gmtime())
+        names, stamps = settings['topics'], settings['stamps']
+        storage, compress, overwrite = (settings[name]
+                                        for name in ('storage', 'compress', 'overwrite'))
+        self.max_duration_s = float(settings['max_duration_s'])
         wanted = [name.strip() for name in str(names).split(',') if name.strip()]
         if not wanted:
             raise ValueError('topics is empty: name at least one topic')
@@ -123,13 +140,14 @@ class RecorderNode(Node):
 
 def main(args=None) -> int:
     """Run the recorder node; return the exit code."""
-    argv = list(sys.argv if args is None else args)
-    if wants_help(argv):
-        print(__doc__.strip())
-        return 0
-    return run_node(RecorderNode, 'recorder', argv,
-                    spin=lambda node: spin_node(node, until=lambda: node.finished))
+    return run_node_main(RecorderNode, 'recorder', args, NODE_HELP,
+                         spin=lambda node: spin_node(node, until=lambda: node.finished))
 
+
+NODE_HELP = NodeHelp(
+    description=__doc__.strip(),
+    example='--ros-args -p output:=DIR -p topics:=state/imu,autopilot/imu',
+    parameters=lambda: [(spec, RECORDER_DEFAULTS[spec.name]) for spec in RECORDER_SCHEMA])
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -37,14 +37,15 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 from flmpc_ros.core.config import (
     config_dir, CONTROLLER_NAMES, read_parameter_file, TORQUE_CONTROLLER_NAMES)
 from flmpc_ros.ros import topics
+from flmpc_ros.ros.choices import AUTOPILOTS, LOOP_MODES, MASK_MODES, PX4_DDS_MODES
 import yaml
 
 PACKAGE = 'flmpc_ros'
 OVERRIDES_KEY = '/**'  # launch_ros's key for a parameters dict
 MAX_FIFO_PRIORITY = 99
-AUTOPILOTS = ('px4', 'ardupilot')
-MASK_MODES = ('attitude', 'rates', 'attitude_rates')
-LOOP_MODES = ('per_state', 'timer')
+CONTROLLER_FILES = ('quadrotor.yaml', 'controller_node.yaml')  # after its controller file
+# a controller flying an autopilot closes its loop on the autopilot's attitude
+ON_AUTOPILOT_STATE = ((topics.STATE_IMU, topics.AUTOPILOT_IMU),)
 # the controller whose model is the plant SET_ATTITUDE_TARGET drives: kinematics, the
 # autopilot's rate loop and the link's delay
 AUTOPILOT_CONTROLLER = 'flmpc_rate'
@@ -81,6 +82,15 @@ class LaunchArgument:
     choices: Optional[Tuple[str, ...]] = None
 
 
+NAMESPACE_ARGUMENT = LaunchArgument(
+    'namespace', '', 'namespace of both nodes, e.g. /uav1 (default: none)')
+FIFO_ARGUMENT = LaunchArgument(
+    'controller_fifo_priority', '0',
+    'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an rtprio '
+    'limit); 0: the normal scheduler')
+CONTROLLER_PARAMS_ARGUMENT = LaunchArgument(
+    'controller_params', 'flmpc.yaml',
+    "the controller's parameter file: a config/ name or a path (with a /)")
 MANAGED_ARGUMENTS = (
     LaunchArgument('managed', 'false',
                    'true: the controller (and the bridge) are lifecycle nodes that start '
@@ -96,10 +106,9 @@ CLOSED_LOOP_ARGUMENTS = (
                    'integrates the torque)', TORQUE_CONTROLLER_NAMES),
     LaunchArgument('lockstep', 'false',
                    'true: sim_node owns /clock and steps on each torque command'),
-    LaunchArgument('namespace', '', 'namespace of the loop, e.g. /uav1 (default: none)'),
-    LaunchArgument('controller_fifo_priority', '0',
-                   'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an '
-                   'rtprio limit); 0: the normal scheduler'),
+    replace(NAMESPACE_ARGUMENT, description='namespace of the loop, e.g. /uav1 (default: '
+            'none)'),
+    FIFO_ARGUMENT,
     *MANAGED_ARGUMENTS,
 )
 SITL_ARGUMENTS = (
@@ -112,15 +121,12 @@ SITL_ARGUMENTS = (
                    'config/bridge_<autopilot>.yaml'),
     LaunchArgument('mask_mode', 'attitude_rates', 'SET_ATTITUDE_TARGET fields the bridge sends',
                    MASK_MODES),
-    LaunchArgument('controller_params', 'flmpc.yaml',
-                   "the controller's parameter file: a config/ name or a path (with a /)"),
+    CONTROLLER_PARAMS_ARGUMENT,
     LaunchArgument('loop_mode', 'per_state',
                    "the controller's loop: one step per autopilot state, or one every ts",
                    LOOP_MODES),
-    LaunchArgument('namespace', '', 'namespace of both nodes, e.g. /uav1 (default: none)'),
-    LaunchArgument('controller_fifo_priority', '0',
-                   'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an '
-                   'rtprio limit); 0: the normal scheduler'),
+    NAMESPACE_ARGUMENT,
+    FIFO_ARGUMENT,
     *MANAGED_ARGUMENTS,
 )
 
@@ -177,20 +183,33 @@ def closed_loop(scenario='case2', controller='flmpc', lockstep=False, namespace=
             'lockstep_wait_subscribers': extra,           # readers of sim/true_imu
             # real time: hold the run until the controller (and recorder) read the state
             'realtime_wait_subscribers': 0 if lockstep else 1 + extra}), **common),
-        NodeSpec('controller', 'controller',
-                 ('flmpc.yaml', 'quadrotor.yaml', 'controller_node.yaml'),
-                 MappingProxyType({
-                     'controller_type': controller, 'use_sim_time': lockstep,
-                     'loop_mode': 'per_state' if lockstep else 'timer',
-                     'reliable_state': lockstep, **_managed_override(managed)}),
-                 prefix=fifo_prefix(controller_fifo_priority), managed=bool(managed),
-                 **common),
+        controller_spec(
+            'flmpc.yaml', {'controller_type': controller, 'use_sim_time': lockstep,
+                           'loop_mode': 'per_state' if lockstep else 'timer',
+                           'reliable_state': lockstep},
+            controller_fifo_priority, managed=managed, **common),
         NodeSpec('reference', 'reference', ('reference.yaml',), MappingProxyType({
             'scenario': str(path), 'use_sim_time': lockstep,
             # hold the first setpoint until its readers hear it: the controller, sim_node
             # in lockstep, and the recorder
             'wait_subscribers': (2 if lockstep else 1) + extra}), **common),
     )
+
+
+def controller_spec(controller_params: str, overrides: Mapping[str, Any],
+                    controller_fifo_priority=0, namespace: str = '', managed=False,
+                    remappings: Tuple[Tuple[str, str], ...] = ()) -> NodeSpec:
+    """
+    Return the controller of a set-up: its parameter files, overrides and start.
+
+    ``controller_params`` (a config/ name or a path; '' flmpc.yaml) comes first, then
+    ``CONTROLLER_FILES``; ``overrides`` win over all of them.
+    """
+    return NodeSpec(
+        'controller', 'controller', (controller_params or 'flmpc.yaml', *CONTROLLER_FILES),
+        MappingProxyType({**overrides, **_managed_override(managed)}), remappings,
+        prefix=fifo_prefix(controller_fifo_priority), namespace=namespace,
+        managed=bool(managed))
 
 
 def _managed_override(managed) -> Dict[str, bool]:
@@ -232,19 +251,13 @@ def sitl(autopilot='px4', connection='', mask_mode='attitude_rates',
         raise ValueError(f'unknown controller {controller!r}; expected one of '
                          f'{", ".join(CONTROLLER_NAMES)}')
     namespace = normalize_namespace(namespace)
-    controller = NodeSpec(
-        'controller', 'controller',
-        (controller_params or 'flmpc.yaml', 'quadrotor.yaml', 'controller_node.yaml'),
-        MappingProxyType({'controller_type': controller, 'state_input': 'imu',
-                          'loop_mode': loop_mode,
-                          'delay_compensation': controller == AUTOPILOT_CONTROLLER,
-                          **({'rate_margin': AUTOPILOT_RATE_MARGIN}
-                             if controller == AUTOPILOT_CONTROLLER else {}),
-                          **_managed_override(managed)}),
-        # the controller closes its loop on the autopilot's attitude
-        remappings=((topics.STATE_IMU, topics.AUTOPILOT_IMU),),
-        prefix=fifo_prefix(controller_fifo_priority), namespace=namespace,
-        managed=bool(managed))
+    controller = controller_spec(
+        controller_params,
+        {'controller_type': controller, 'state_input': 'imu', 'loop_mode': loop_mode,
+         'delay_compensation': controller == AUTOPILOT_CONTROLLER,
+         **({'rate_margin': AUTOPILOT_RATE_MARGIN}
+            if controller == AUTOPILOT_CONTROLLER else {})},
+        controller_fifo_priority, namespace, managed, ON_AUTOPILOT_STATE)
     return controller, mavlink_bridge(autopilot, connection, mask_mode, namespace, managed)
 
 
@@ -384,7 +397,6 @@ def command_lines(specs: Sequence[NodeSpec], lib_dir: Path, params_dir: Path,
 
 # ----- PX4 over uXRCE-DDS (px4_dds_bridge; docs/px4_dds.md) -------------------------------
 
-PX4_DDS_MODES = ('thrust_and_torque', 'body_rate', 'attitude')
 # Flying the torque law on PX4 (thrust_and_torque), the controller's plant is the vehicle
 # behind two more processes: the state's trip through the bridge and the torque's back to
 # PX4's mixer hold each torque a little longer than the delay compensation sees. Against
@@ -399,12 +411,9 @@ PX4_DDS_ARGUMENTS = (
                    PX4_DDS_MODES),
     LaunchArgument('px4_namespace', '',
                    "PX4's PX4_UXRCE_DDS_NS (e.g. px4_1 for /px4_1/fmu/...); empty: /fmu/..."),
-    LaunchArgument('controller_params', 'flmpc.yaml',
-                   "the controller's parameter file: a config/ name or a path (with a /)"),
-    LaunchArgument('namespace', '', 'namespace of both nodes, e.g. /uav1 (default: none)'),
-    LaunchArgument('controller_fifo_priority', '0',
-                   'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an '
-                   'rtprio limit); 0: the normal scheduler'),
+    CONTROLLER_PARAMS_ARGUMENT,
+    NAMESPACE_ARGUMENT,
+    FIFO_ARGUMENT,
     LaunchArgument('actuation_delay_s', str(PX4_TORQUE_ACTUATION_DELAY_S),
                    "thrust_and_torque: the controller's actuation_delay_s (s), the torque's "
                    "trip to PX4's mixer; it wins over the parameter files"),
@@ -432,16 +441,13 @@ def px4_dds(mode='thrust_and_torque', px4_namespace='', controller_params='flmpc
     if mode not in PX4_DDS_MODES:
         raise ValueError(f'mode must be one of {", ".join(PX4_DDS_MODES)}, got {mode!r}')
     namespace = normalize_namespace(namespace)
-    controller = NodeSpec(
-        'controller', 'controller',
-        (controller_params or 'flmpc.yaml', 'quadrotor.yaml', 'controller_node.yaml'),
-        MappingProxyType({'state_input': 'imu', 'loop_mode': 'timer',
-                          'delay_compensation': mode == 'thrust_and_torque',
-                          **({'actuation_delay_s': float(actuation_delay_s),
-                              'rate_margin': [float(rate_margin)] * 3}
-                             if mode == 'thrust_and_torque' else {})}),
-        remappings=((topics.STATE_IMU, topics.AUTOPILOT_IMU),),
-        prefix=fifo_prefix(controller_fifo_priority), namespace=namespace)
+    controller = controller_spec(
+        controller_params,
+        {'state_input': 'imu', 'loop_mode': 'timer',
+         'delay_compensation': mode == 'thrust_and_torque',
+         **({'actuation_delay_s': float(actuation_delay_s),
+             'rate_margin': [float(rate_margin)] * 3} if mode == 'thrust_and_torque' else {})},
+        controller_fifo_priority, namespace, remappings=ON_AUTOPILOT_STATE)
     bridge = NodeSpec('px4_dds_bridge', 'px4_dds_bridge', ('px4_dds_bridge.yaml',),
                       MappingProxyType({'mode': mode, 'px4_namespace': px4_namespace or ''}),
                       namespace=namespace)

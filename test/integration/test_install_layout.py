@@ -21,7 +21,8 @@ PACKAGE = 'flmpc_ros'
 ROOT = Path(__file__).resolve().parents[2]
 # executable -> the ROS_DOMAIN_ID its test uses (none of them talks DDS for --help)
 EXECUTABLES = {'controller': 154, 'sim_node': 155, 'reference': 156, 'flmpc-reproduce': 157,
-               'flmpc-closed-loop': 149}
+               'flmpc-closed-loop': 149, 'mavlink_bridge': 158, 'px4_dds_bridge': 159,
+               'recorder': 160}
 NOT_COPIED = ('.venv', '.git', 'build', 'install', 'log', 'out', '*.egg-info', '__pycache__',
               '.pytest_cache')
 

@@ -10,6 +10,7 @@ import math
 
 from flmpc_ros.ros import topics
 from msg_bridge import encode, mavros_encode, px4_encode
+from msg_bridge.setpoints import Stamped
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -193,13 +194,13 @@ def test_sample_log_is_bounded():
 def test_px4_setpoints_reuse_the_mavlink_staleness_rule():
     bridge = pytest.importorskip('msg_bridge.px4_dds_bridge')
     values = {**bridge.shipped_defaults(), 'setpoint_timeout': 0.2}
-    cache = bridge.Px4Setpoints(bridge.Settings(bridge.PX4_DDS_SCHEMA, values))
+    cache = bridge.px4_setpoints(bridge.Settings(bridge.PX4_DDS_SCHEMA, values))
     assert cache.stale_reason(0.0) == 'torque setpoint stale'
-    cache.torque = bridge.Stamped(((0.0, 0.0, 0.0), 0), 10.0)
+    cache.torque = Stamped(((0.0, 0.0, 0.0), 0), 10.0)
     assert cache.stale_reason(10.1) == '' and cache.age(10.1) == pytest.approx(0.1)
     assert cache.stale_reason(10.25) == 'torque setpoint stale'
-    rates = bridge.Px4Setpoints(bridge.Settings(bridge.PX4_DDS_SCHEMA,
-                                                {**values, 'mode': 'body_rate'}))
+    rates = bridge.px4_setpoints(bridge.Settings(bridge.PX4_DDS_SCHEMA,
+                                                 {**values, 'mode': 'body_rate'}))
     assert rates.stale_reason(0.0) == 'rate setpoint stale'
 
 

@@ -1,5 +1,5 @@
 """
-The bridge's stale-setpoint rule (``msg_bridge.bridge.SetpointCache``), with fake times.
+The bridge's stale-setpoint rule (``msg_bridge.setpoints.SetpointCache``), with fake times.
 
 A setpoint is fresh while 0 <= now - received <= setpoint_timeout. The stream needs the
 attitude setpoint unless mask_mode is 'rates', the rate setpoint unless it is
@@ -11,7 +11,8 @@ now - received == setpoint_timeout is exact.
 
 import math
 
-from msg_bridge.bridge import SetpointCache, Stamped
+from msg_bridge.bridge import MavlinkSetpoints
+from msg_bridge.setpoints import Stamped
 import pytest
 
 TIMEOUT = 0.25  # s
@@ -23,9 +24,9 @@ REASONS = {'attitude': 'attitude setpoint stale', 'rates': 'rate setpoint stale'
 
 
 def make_cache(mask_mode, thrust_source='parameter', timeout=TIMEOUT):
-    return SetpointCache({'mask_mode': mask_mode, 'setpoint_timeout': timeout,
-                          'thrust_source': thrust_source, 'hover_thrust': 0.5,
-                          'thrust_scaling': 1.0})
+    return MavlinkSetpoints({'mask_mode': mask_mode, 'setpoint_timeout': timeout,
+                             'thrust_source': thrust_source, 'hover_thrust': 0.5,
+                             'thrust_scaling': 1.0})
 
 
 def needed(mask_mode, thrust_source):

@@ -15,7 +15,7 @@ import struct
 
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.core.controllers import make_controller
-from flmpc_ros.replay import cli
+from flmpc_ros.replay import cli, engine
 from flmpc_ros.replay.logs import load_log, LogError
 from flmpc_ros.ros import bag, frames
 import numpy as np
@@ -171,8 +171,8 @@ def test_ulog_reads_in_the_core_frame_at_the_log_times(tmp_path, flight):
 def test_one_step_prediction_of_the_model_lands_on_the_next_logged_state(tmp_path, flight):
     path = write_ulog(tmp_path / 'flight.ulg', px4_topics(*flight))
     log = load_log(path)
-    prediction = cli.one_step_prediction(log, load_quadrotor_params(),
-                                         np.full(3, TORQUE_SCALE))
+    prediction = engine.one_step_prediction(log, load_quadrotor_params(),
+                                            np.full(3, TORQUE_SCALE))
     assert prediction['available'] and len(prediction['errors']) == len(log.attitude) - 1
     # float32 storage and RK4 at 1 ms are all that separate the two
     assert np.max(np.abs(prediction['errors'][:, :3])) < 2e-6
@@ -282,12 +282,12 @@ def test_a_dropout_is_listed_resets_the_controller_and_is_left_out_of_the_predic
     log = load_log(write_ulog(tmp_path / 'gap.ulg', _damaged(flight, damage)))
     assert log.issues.counts['vehicle_attitude: dropouts (gap > 5 periods)'] == 1
     assert log.attitude.dropouts[0][1] == pytest.approx(0.51, abs=1e-6)
-    result = cli.replay_open_loop(log, make_controller('flmpc', settings,
-                                                       load_quadrotor_params()),
-                                  settings, load_quadrotor_params(), np.ones(3))
-    assert result['skips']['steps after a dropout (memory reset)'] == 1
-    assert result['prediction']['skipped']['intervals across a dropout'] == 1
-    assert np.all(np.isfinite(result['torque'][result['ok']]))
+    result = engine.replay_open_loop(log, make_controller('flmpc', settings,
+                                                          load_quadrotor_params()),
+                                     settings, load_quadrotor_params(), np.ones(3))
+    assert result.skips['steps after a dropout (memory reset)'] == 1
+    assert result.prediction['skipped']['intervals across a dropout'] == 1
+    assert np.all(np.isfinite(result.torque[result.ok]))
 
 
 def test_rates_missing_at_an_attitude_sample_are_a_counted_skip(tmp_path, flight, settings):
@@ -295,14 +295,14 @@ def test_rates_missing_at_an_attitude_sample_are_a_counted_skip(tmp_path, flight
     fields, rows = topics['vehicle_angular_velocity']
     topics['vehicle_angular_velocity'] = (fields, rows[:200] + rows[260:])
     log = load_log(write_ulog(tmp_path / 'rates.ulg', topics))
-    result = cli.replay_open_loop(log, make_controller('flmpc', settings,
-                                                       load_quadrotor_params()),
-                                  settings, load_quadrotor_params(), np.ones(3))
+    result = engine.replay_open_loop(log, make_controller('flmpc', settings,
+                                                          load_quadrotor_params()),
+                                     settings, load_quadrotor_params(), np.ones(3))
     # the attitude samples strictly inside the gap between the rates at 0.995 s and 1.3 s
     last_before, first_after = (rows[199][0] - START_US) / 1e6, (rows[260][0] - START_US) / 1e6
     inside = np.count_nonzero((log.attitude.t > last_before) & (log.attitude.t < first_after))
     assert inside == 30
-    assert result['skips']['no body rates within reach of the attitude sample'] == inside
+    assert result.skips['no body rates within reach of the attitude sample'] == inside
 
 
 def test_zero_setpoint_quaternions_are_dropped_as_non_unit(tmp_path, flight):
@@ -360,7 +360,7 @@ def test_bag_of_a_simulated_run_reads_back_and_the_model_predicts_it_exactly(sim
     assert log.kind == 'bag' and not log.torque_normalized
     np.testing.assert_allclose(log.torque.values, trace.torque_command, atol=1e-15)
     np.testing.assert_allclose(log.rates.values, trace.measured[:, 3:], atol=1e-12)
-    prediction = cli.one_step_prediction(log, load_quadrotor_params(), np.ones(3))
+    prediction = engine.one_step_prediction(log, load_quadrotor_params(), np.ones(3))
     # the plant of the run, its torque and its sampling: only rounding is left
     assert np.max(np.abs(prediction['errors'])) < 1e-9
 
@@ -370,15 +370,15 @@ def test_seeded_replay_of_a_controller_on_its_own_run_reproduces_its_torque(sim_
     path, trace = sim_bag
     log = load_log(path)
     quad = load_quadrotor_params()
-    seeded = cli.replay_open_loop(log, make_controller('flmpc', settings, quad), settings,
-                                  quad, np.ones(3), seed=True)
-    reset = cli.replay_open_loop(log, make_controller('flmpc', settings, quad), settings,
-                                 quad, np.ones(3), seed=False)
-    assert seeded['memory'].startswith('seeded') and reset['memory'].startswith('reset')
+    seeded = engine.replay_open_loop(log, make_controller('flmpc', settings, quad), settings,
+                                     quad, np.ones(3), seed=True)
+    reset = engine.replay_open_loop(log, make_controller('flmpc', settings, quad), settings,
+                                    quad, np.ones(3), seed=False)
+    assert seeded.memory.startswith('seeded') and reset.memory.startswith('reset')
 
     def rms(result):
-        ok = result['ok'][1:]    # the first step has no torque before it to seed with
-        return np.sqrt(np.mean((result['torque'][1:][ok] - trace.torque_command[1:][ok]) ** 2,
+        ok = result.ok[1:]    # the first step has no torque before it to seed with
+        return np.sqrt(np.mean((result.torque[1:][ok] - trace.torque_command[1:][ok]) ** 2,
                                axis=0))
     assert np.all(rms(seeded) < rms(reset))
 
