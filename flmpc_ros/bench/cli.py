@@ -6,12 +6,14 @@ Usage: ``flmpc-bench [core] [--quick] [--no-peers] [--out DIR]``. The ``ros`` an
 MPC step into its pieces (``bench_parts``); ``envelope`` flies every controller from
 random attitudes and spins (``bench_envelope``).
 
-Speed is measured side by side: the states of a closed-loop FLMPC run of each
-scenario are replayed in blocks of 25; each controller takes a block in turn (round
-robin, the order rotating from block to block), so that the machine's noise hits all
-of them alike while each runs with warm caches, as it would in its own loop. Each
-controller keeps its own memory along the replay. Ratios, not absolute times, are
-the figures that carry across machines. Floors, measured in the same replay:
+Speed is measured twice on the states of a closed-loop FLMPC run of each scenario
+(``flmpc_ros.bench.replay``): each controller alone, then side by side in blocks of 25,
+each controller taking a block in turn (round robin, the order rotating from block to
+block), so that the machine's noise hits all of them alike while each runs with warm
+caches, as it would in its own loop. Each controller keeps its own memory along the
+replay. A row whose two medians differ by more than 2x is flagged; the table and the
+ratios give the alone figures. Ratios, not absolute times, are the figures that carry
+across machines. Floors, measured in the same replays:
 
 - ``qp_floor``: the solver's own work on FLMPC's QP of each step, matrices built by
   the controller: its ``update`` (where a new A is factorised or transformed) and its
@@ -32,7 +34,8 @@ from pathlib import Path
 import sys
 import time
 
-from flmpc_ros.bench.replay import build, PEERS, recorded_states, VARIANTS
+from flmpc_ros.bench.replay import (
+    build, format_guard, PEERS, replay_timing, VARIANTS)
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.core.feedback import FeedbackLinearization
 from flmpc_ros.sim.metrics import compute_metrics
@@ -41,7 +44,6 @@ from flmpc_ros.sim.simulation import run_closed_loop
 import numpy as np
 
 SCENARIOS = ('case2', 'case2_mismatch')
-REPLAY_BLOCK = 25  # states each controller takes in a row (see replay_timing)
 TARGETS = (  # (ratio name, comparison, bound, what it means)
     ('dompc_over_flmpc', '>=', 50.0, 'do-mpc NMPC median step / FLMPC (exact) median step'),
     ('flmpc_over_qp_floor', '<=', 1.5, 'FLMPC median step / bare QP solve median'),
@@ -116,51 +118,6 @@ def _shortened(scenario, duration_s):
     return replace(scenario, duration_s=duration_s)
 
 
-def replay_timing(scenario, names, settings, quad):
-    """Time every controller on the same replayed states, round robin; return stats (ms)."""
-    states, references = recorded_states(scenario, settings, quad)
-    controllers = {name: build(name, settings, quad) for name in names}
-    times = {name: [] for name in names}
-    solver = {name: [] for name in names}  # each controller's own solver time per step
-    times['qp_floor'], times['qp_floor_osqp'], times['unconstrained'] = [], [], []
-    flmpc = controllers['flmpc_exact']
-    inverse_hessian = -np.linalg.inv(flmpc.hessian[:flmpc.n_dv, :flmpc.n_dv])
-    order = list(controllers.items())
-    pairs = list(zip(states, references))
-    for block, first in enumerate(range(0, len(pairs), REPLAY_BLOCK)):
-        # every controller takes the same block of states in turn, its caches warm as in
-        # a real loop; the turn order rotates so that machine noise is shared out evenly
-        shift = block % len(order)
-        for name, controller in order[shift:] + order[:shift]:
-            for state, reference in pairs[first:first + REPLAY_BLOCK]:
-                start = time.perf_counter()
-                _, info = controller.step(state, reference)
-                times[name].append(time.perf_counter() - start)
-                solver[name].append(info.qp_time_s)
-                if name == 'flmpc_exact':
-                    times['qp_floor'].append(info.qp_time_s)
-                    times['unconstrained'].append(_time_unconstrained(inverse_hessian, flmpc))
-                elif name == 'flmpc_exact_osqp':
-                    times['qp_floor_osqp'].append(info.qp_time_s)
-    stats = {name: _stats(values) for name, values in times.items()}
-    for name, values in solver.items():
-        stats[name]['solver_median'] = float(np.median(values)) * 1e3
-    return stats
-
-
-def _time_unconstrained(inverse_hessian, controller):
-    q = controller.q_vector[:controller.n_dv]
-    start = time.perf_counter()
-    inverse_hessian @ q
-    return time.perf_counter() - start
-
-
-def _stats(seconds):
-    ms = np.asarray(seconds) * 1e3
-    return {'median': float(np.median(ms)), 'p99': float(np.percentile(ms, 99)),
-            'max': float(np.max(ms)), 'mean': float(np.mean(ms)), 'samples': int(ms.size)}
-
-
 def closed_loop_quality(scenario, names, settings, quad):
     """Run each controller in closed loop; return J, RMS error and violations."""
     fl = FeedbackLinearization(quad, settings['fl_gains'])
@@ -231,7 +188,7 @@ def format_report(report) -> str:
     """Format the timing and quality tables and the targets."""
     lines = []
     for scenario, entry in report['scenarios'].items():
-        lines.append(f'{scenario}: per-step time (ms), replayed states, blocks of 25, round robin')
+        lines.append(f'{scenario}: per-step time (ms), replayed states, each controller alone')
         lines.append(f'  {"controller":<15} {"median":>8} {"p99":>8} {"max":>8} {"solver":>8}'
                      f'   {"J":>10} {"rms r/p/y (rad)":>22} {"viol":>5} {"fail":>5}')
         for name, stats in entry['timing_ms'].items():
@@ -246,6 +203,7 @@ def format_report(report) -> str:
             solver = f'{solver:>8.4f}' if solver else f'{"-":>8}'  # 0: no QP (cascaded, peers)
             lines.append(f'  {name:<15} {stats["median"]:>8.4f} {stats["p99"]:>8.4f} '
                          f'{stats["max"]:>8.3f} {solver}{tail}')
+        lines.extend(format_guard(entry['timing_ms']))
     lines.append('targets (ratios measured in this run):')
     for key, comparison, bound, meaning in TARGETS:
         value = report['ratios'].get(key)
