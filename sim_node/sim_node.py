@@ -600,8 +600,9 @@ def main(args=None) -> int:
 
 def _spin_until_finished(node):
     # Not rclpy.spin_until_future_complete: in rclpy 7.1 every pass of it adds a
-    # done-callback to the future, which in real time never completes, so memory grew
-    # by ~64 KB/s. spin_node's loop of spin_once keeps no state between passes.
+    # done-callback to the future, which in real time never completes, so memory grows
+    # (docs/history.md#2026-12-1314-the-soak). spin_node's loop of spin_once keeps no
+    # state between passes.
     spin_node(node, until=node.finished.done)
 
 

@@ -24,8 +24,7 @@ the controller to take a waiting setpoint before a waiting state: see
 (sensor-data QoS, controller on its timer, sim_node started once the others are up):
 results vary from run to run, the record starts when this process first hears
 sim_node, and a controller tuned without delay compensation may not cope with the
-few milliseconds of delay that adds (FLMPC at Ts = 10 ms does not, on a loaded
-2-core machine; the cascaded controller does).
+delay that adds (docs/history.md#the-closed-loop-in-real-time).
 
 The run stops at the scenario's duration (sim_node's ``max_sim_time_s``). The record is
 converted to the core frame (``flmpc_ros.ros.frames``) as a ``simulation.Trace`` sampled at

@@ -399,9 +399,9 @@ def command_lines(specs: Sequence[NodeSpec], lib_dir: Path, params_dir: Path,
 
 # Flying the torque law on PX4 (thrust_and_torque), the controller's plant is the vehicle
 # behind two more processes: the state's trip through the bridge and the torque's back to
-# PX4's mixer hold each torque a little longer than the delay compensation sees. Against
-# the real-time PX4-like peer here (docs/px4_dds.md), 2 ms of actuation delay and a back-off
-# of 0.05 rad/s on each rate bound kept case 2 inside the rate bound; 0 and 3 ms did not.
+# PX4's mixer hold each torque a little longer than the delay compensation sees, so the
+# controller gets an actuation delay and a back-off of its rate bounds; the values and the
+# runs that chose them: docs/px4_dds.md#the-closed-loop-through-the-px4-like-peer.
 PX4_TORQUE_ACTUATION_DELAY_S = 0.002
 PX4_TORQUE_RATE_MARGIN = 0.05   # rad/s, each axis
 
