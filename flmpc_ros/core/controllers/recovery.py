@@ -201,9 +201,12 @@ class RecoverySupervisor:
             if not outside:
                 # the rotation is at most the sum of the Euler angles' differences (each a
                 # rotation about one axis): below the threshold no quaternion is needed
-                bound = (abs(math.remainder(phi - roll_ref, TWO_PI))
-                         + abs(math.remainder(theta - pitch_ref, TWO_PI))
-                         + abs(math.remainder(psi - yaw_ref, TWO_PI)))
+                try:
+                    bound = (abs(math.remainder(phi - roll_ref, TWO_PI))
+                             + abs(math.remainder(theta - pitch_ref, TWO_PI))
+                             + abs(math.remainder(psi - yaw_ref, TWO_PI)))
+                except ValueError:  # an infinite angle: the inner controller refuses it
+                    return self.inner.step(state, reference)
                 outside = bound > self.entry_error and self.entry_error < rotation_angle(
                     attitude_error((phi, theta, psi), target))
             if not outside:

@@ -27,7 +27,9 @@ VARIANTS = [
 
 
 def build(name, **overrides):
-    """Build a controller with the shipped settings plus overrides."""
+    """Build a controller (the law itself, without the recovery supervisor) plus overrides."""
+    # the supervisor flies states these tests put the law in (test_recovery.py tests that)
+    overrides.setdefault('recovery.enabled', False)
     settings = load_controller_settings(overrides={'controller_type': name, **overrides})
     return make_controller(name, settings, QUAD)
 

@@ -210,15 +210,32 @@ def test_the_supervisor_never_engages_in_the_harshest_autopilot_cells(monkeypatc
 
 
 def test_a_streak_of_qp_failures_enters_recovery_and_the_vehicle_is_brought_back():
-    # an iteration limit of 1 fails every QP of a large step (and its soft-bound twin)
+    # an iteration limit of 1 fails the QPs of case 2's steps (and their soft-bound twin's)
     settings = settings_for('flmpc', **{'daqp.iter_limit': 1})
     controller = make_controller('flmpc', settings, QUAD)
-    states, torques, infos = fly(controller, [1.0, -0.6, 2.0, 0.0, 0.0, 0.0], 400)
+    states, torques, infos = fly(controller, np.zeros(6), 400, reference=(0.2, 0.8, 1.3))
     streak = settings['recovery.failure_streak']
     assert all(info.fallback_used for info in infos[:streak])
     assert infos[streak].entered_recovery and infos[streak].mode == 'recovery'
     assert controller.entries >= 1
-    assert np.all(np.isfinite(torques))
+    assert np.all(np.isfinite(torques)) and np.all(np.abs(torques) <= 1.0)
+
+
+@pytest.mark.parametrize('name', ('flmpc', 'lmpc', 'ampc', 'flmpc_rate'))
+@pytest.mark.parametrize('state', (
+    [0.1, math.radians(90.0), 0.2, 0.3, -0.2, 0.1],     # the singular pitch
+    [0.1, math.radians(180.0), 0.2, 0.3, -0.2, 0.1],    # inverted, pitch written beyond 90
+    [0.1, 0.2, 0.3, 1e200, -1e200, 1e200],              # absurd, finite rates
+    [0.1, 0.2, 0.3, 3.0, -3.0, 3.0]))                   # beyond the bounds, QP infeasible
+def test_states_the_law_cannot_fly_give_finite_bounded_outputs(name, state):
+    controller = make_controller(name, settings_for(name), QUAD)
+    with np.errstate(all='raise'):
+        torque, info = controller.step(state, np.array([0.2, 0.8, 1.3]))
+    assert np.all(np.isfinite(torque)) and np.all(np.abs(torque) <= 1.0)
+    assert np.all(np.isfinite(info.predicted_rates))
+    if name == 'flmpc_rate' or info.mode == 'recovery':  # rate targets: within the bounds
+        assert np.all(np.abs(info.predicted_rates) <= 1.5 + 1e-12)
+    assert np.all(np.isfinite(info.predicted_attitude))
 
 
 @pytest.mark.parametrize('name', ('flmpc', 'lmpc', 'ampc'))
