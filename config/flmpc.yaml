@@ -43,7 +43,7 @@
       r: [1.0, 1.0, 1.0]                       # -, (0, 1e9]: weight R on the Euler-rate command increments
       prediction_horizon: 40                   # steps, [0, 400]: Np of flmpc_rate (0: prediction_horizon)
       control_horizon: 6                       # steps, [0, 400]: Nc of flmpc_rate (0: control_horizon)
-      reference_factor: 1.5                    # -, [0, 50]: reference time / (rate loop 63 % time x (1 + uncertainty))
+      reference_factor: 2.0                    # -, [0, 50]: reference time / (rate loop 63 % time x (1 + uncertainty))
       reference_min_s: 0.05                    # s, [0, 10]: the reference time at least this
     # the autopilot's rate loop per axis (roll, pitch, yaw): dead time, then two lags in series
     # (docs/autopilot_controller.md; flmpc-identify fits them from a log)
@@ -51,7 +51,7 @@
     rate_loop_tau2_s: [0.0, 0.0, 0.0]        # s, [0, 2]: second lag (0: first order)
     rate_loop_delay_s: [0.0, 0.0, 0.0]       # s, [0, 0.2]: dead time, rounded to Ts
     rate_loop_uncertainty: 1.0    # -, [0, 10]: relative uncertainty of that model's time (until identified)
-    rate_loop_identify: true      # -, identify the rate loop online, use it once confident
+    rate_loop_identify: false     # -, identify the rate loop online, use it once confident (docs/autopilot_controller.md: not yet reliable in closed loop)
     link_delay_s: 0.02            # s, [0, 1]: one-way link delay until the bridge measures one
     target_lookahead_s: 0.1       # s, [0, 10]: attitude target this far along the prediction (<= Np Ts)
     cascaded:

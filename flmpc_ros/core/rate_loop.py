@@ -148,29 +148,29 @@ def extended_model(model: RateLoopModel, ts: float):
     return ad, bd, steps
 
 
-def lag_input(effect_times, commands, t, tau2, base):
+def lag_input(effect_times, commands, times, tau2, base):
     """
-    Return x(t) per axis: the commands (effect times ascending, (n, 3)) through lag tau2.
+    Return x per axis at ``times`` (a number: (3,); an array: (n, 3)).
 
-    Before the first effect time x is ``base`` (the measured rate: the command in effect
-    then is unknown); each command is held until the next takes effect.
+    The commands ((m, 3), effect times per axis ascending) through the lag tau2. Before
+    the first effect time x is ``base`` (the measured rate: the command in effect then is
+    unknown); each command is held until the next takes effect.
     """
-    out = np.array(base, dtype=float)
-    if len(effect_times) == 0:
-        return out
+    scalar = np.ndim(times) == 0
+    times = np.atleast_1d(np.asarray(times, dtype=float))
+    out = np.tile(np.asarray(base, dtype=float), (len(times), 1))
+    if len(commands) == 0:
+        return out[0] if scalar else out
     for axis in range(3):
-        times = effect_times[axis]
-        live = times <= t
-        if not np.any(live):
-            continue
-        values = commands[live, axis]
-        steps = np.diff(np.concatenate(([out[axis]], values)))
+        steps = np.diff(np.concatenate(([out[0, axis]], commands[:, axis])))
+        elapsed = times[:, None] - effect_times[axis][None, :]        # (n, m)
+        live = elapsed >= 0.0
         if tau2[axis] > 0.0:
-            weights = 1.0 - np.exp(-(t - times[live]) / tau2[axis])
-            out[axis] = out[axis] + float(steps @ weights)
+            weights = np.where(live, -np.expm1(-np.maximum(elapsed, 0.0) / tau2[axis]), 0.0)
         else:
-            out[axis] = values[-1]
-    return out
+            weights = live.astype(float)
+        out[:, axis] += weights @ steps
+    return out[0] if scalar else out
 
 
 # ----- identification ----------------------------------------------------------------------

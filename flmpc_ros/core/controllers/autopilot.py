@@ -55,6 +55,7 @@ import numpy as np
 # is far below a rate sensor's (the tests check it against solve_ivp to 1e-6 rad)
 COMPENSATION_MAX_SUBSTEP_S = 5e-3
 HISTORY_LENGTH = 256  # rate commands kept: 2.5 s at 100 Hz, far more than any link delay
+LAG_MEMORY = 8.0      # after 8 lag times a command's step has settled to 3e-4 of itself
 MAX_QP_DATA = 1e20
 
 
@@ -235,7 +236,13 @@ class RateFLMPC(IncrementalMPC):
         keeps its z rows for the QP; the reference trajectory's time follows the model's
         63 % time, stretched by the uncertainty.
         """
-        self.model, self.uncertainty = model, np.asarray(uncertainty, dtype=float)
+        self.uncertainty = np.asarray(uncertainty, dtype=float)
+        # a dead time assumed longer than the loop's makes the prediction count commands
+        # that already acted (a Smith predictor's weak side); shorter is the benign error:
+        # the plan takes the short end of the uncertain dead time
+        model = RateLoopModel(model.tau1_s, model.tau2_s,
+                              tuple(np.asarray(model.delay_s) / (1.0 + self.uncertainty)))
+        self.model = model
         self.tau = np.array(model.tau1_s)                      # the lag the FL law inverts
         self.tau_total = self.tau + np.array(model.tau2_s)     # the torque rows' lag
         self._a = np.exp(-self.ts / np.where(self.tau_total > 0, self.tau_total, np.inf))
@@ -386,20 +393,24 @@ class RateFLMPC(IncrementalMPC):
         midpoint value). Also sets the buffers of commands still in the dead time.
         """
         delay = self._link_delay
-        entries = list(self.history)
+        # the commands that still shape the lag state: the last few lag times' worth
+        keep = int(math.ceil((max(self.model.tau2_s) * LAG_MEMORY + max(self.model.delay_s)
+                              + horizon) / self.ts)) + 2
+        entries = list(self.history)[-keep:]
         sent = np.array([entry[0] for entry in entries])
         commands = np.array([entry[1] for entry in entries]).reshape(-1, 3)
         effect = [sent + delay + steps * self.ts for steps in self.delay_steps]
         tau2 = self.model.tau2_s
         base = np.array(x[3:6], dtype=float)
         state = [float(v) for v in x]
+        count = max(1, int(math.ceil(horizon / COMPENSATION_MAX_SUBSTEP_S - 1e-9)))
+        h = max(horizon, 0.0) / count
+        times = stamp + h * np.append(np.arange(count) + 0.5, count)
+        lags = lag_input(effect, commands, times, tau2, base)
         if horizon > 0.0:
-            count = max(1, int(math.ceil(horizon / COMPENSATION_MAX_SUBSTEP_S - 1e-9)))
-            h = horizon / count
             for i in range(count):
-                lag = lag_input(effect, commands, stamp + (i + 0.5) * h, tau2, base)
-                state = lag_kinematics_step(state, lag, self.tau, h)
-        lag_now = lag_input(effect, commands, stamp + max(horizon, 0.0), tau2, base)
+                state = lag_kinematics_step(state, lags[i], self.tau, h)
+        lag_now = lags[-1]
         held = commands[-1] if len(commands) else base
         buffers = []
         for steps in self.delay_steps:       # newest first, padded with the oldest known

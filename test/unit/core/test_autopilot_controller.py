@@ -314,7 +314,7 @@ def test_matrix_cell_meets_the_acceptance(cell):
     (``autopilot_settings``), and the true mean latency as the link delay (what a
     bridge measures). Seeds fixed per cell.
     """
-    row = run_cell(cell, 'new', MATRIX_SETTINGS, QUAD, duration_s=MATRIX_DURATION_S)
+    row = run_cell(cell, 'flmpc_rate', MATRIX_SETTINGS, QUAD, duration_s=MATRIX_DURATION_S)
     failures = acceptance_failures(cell, row)
     assert not row['diverged'] and row['converged'], format_row(cell, row)
     assert not failures, format_row(cell, row) + ' ' + '; '.join(failures)
