@@ -3,6 +3,7 @@
 import clarabel
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.core.controllers import make_controller
+from flmpc_ros.core.controllers.base import canonical_attitude
 from flmpc_ros.core.model import euler_rate_matrix_inverse, QuadrotorPlant
 import numpy as np
 import pytest
@@ -194,7 +195,12 @@ def test_singularity_saturate_gives_finite_torque(theta_deg):
     state = [0.1, np.deg2rad(theta_deg), 0.2, 0.3, -0.2, 0.1]
     with np.errstate(all='raise'):
         torque, info = controller.step(state, CASE2)
-    assert np.all(np.isfinite(torque)) and info.guard_active
+    # a pitch beyond 90 deg is the attitude (phi + pi, 180 deg - theta, psi + pi): 95 deg is
+    # 85 deg (at the guard), 180 deg is level pitch, far from the singularity
+    pitch = canonical_attitude(*state[:3])[1]
+    assert np.all(np.isfinite(torque))
+    assert info.guard_active == (abs(pitch) > np.deg2rad(controller.settings['theta_guard_deg']))
+    assert info.guard_active or theta_deg > 90.0
     assert np.all(np.abs(torque) <= controller.torque_max)
 
 
