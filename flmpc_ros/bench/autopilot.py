@@ -142,7 +142,7 @@ def make_vehicle(cell: Cell, quad, x0, settings):
 @functools.lru_cache(maxsize=16)
 def identified_model(yaw_time_s: float, motor_tau_s: float, seed: int = 5):
     """
-    Return ((tau1, tau2, delay), uncertainty) fitted to the px4_like vehicle's rate steps.
+    Return ((tau1, tau2, delay), uncertainty, overshoot) of the px4_like vehicle's rate steps.
 
     What a user does with flmpc-identify on a log of the real autopilot: random rate
     steps held 1.5 s on each axis (open loop), fitted by flmpc_ros.core.rate_loop.
@@ -158,23 +158,43 @@ def identified_model(yaw_time_s: float, motor_tau_s: float, seed: int = 5):
             setpoints.append(vehicle.rate_setpoint)
             rates.append(vehicle.state[3:6])
         vehicle.step(1e-3)
-    fits = fit_rate_loop(np.array(t), np.array(setpoints), np.array(t), np.array(rates))
+    t, setpoints, rates = np.array(t), np.array(setpoints), np.array(rates)
+    fits = fit_rate_loop(t, setpoints, t, rates)
     params = tuple(tuple(float(getattr(f, key)) for f in fits)
                    for key in ('tau1_s', 'tau2_s', 'delay_s'))
     uncertainty = max(max(f.relative_uncertainty() for f in fits), MODEL_UNCERTAINTY_FLOOR)
-    return params, uncertainty
+    return params, uncertainty, tuple(step_overshoot(t, setpoints, rates, 150))
+
+
+def step_overshoot(t, setpoints, rates, hold: int) -> np.ndarray:
+    """Return per axis the largest overshoot of the rate over its setpoint steps (fraction)."""
+    worst = np.zeros(3)
+    for start in range(hold, len(t) - hold + 1, hold):
+        before, after = setpoints[start - 1], setpoints[start]
+        step = after - before
+        held = rates[start:start + hold]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            beyond = np.max((held - after) * np.sign(step), axis=0) / np.abs(step)
+        worst = np.maximum(worst, np.where(np.abs(step) > 0.1, beyond, 0.0))
+    return worst
 
 
 def identified_settings(cell: Cell, settings, ratio: float = 1.0):
     """Return ``settings`` with the px4_like cell's identified model (times / ``ratio``)."""
     if cell.rate_loop != 'px4_like':
         return settings
-    (tau1, tau2, delay), uncertainty = identified_model(cell.yaw_time_s, cell.motor_tau_s)
+    (tau1, tau2, delay), uncertainty, overshoot = identified_model(cell.yaw_time_s,
+                                                                   cell.motor_tau_s)
     scale = 1.0 / ratio
+    # the model has no overshoot; the loop's does: the rate bounds backed off by it
+    rate_max = np.asarray(settings['rate_max'], dtype=float)
+    margin = np.maximum(settings['rate_margin'], rate_max * (1.0 - 1.0 / (1.0 + np.array(
+        overshoot))))
     return settings.replace(rate_loop_tau_s=[v * scale for v in tau1],
                             rate_loop_tau2_s=[v * scale for v in tau2],
                             rate_loop_delay_s=[min(v * scale, 0.2) for v in delay],
-                            rate_loop_uncertainty=uncertainty, rate_loop_identify=False)
+                            rate_loop_uncertainty=uncertainty, rate_loop_identify=False,
+                            rate_margin=margin.tolist())
 
 
 def cell_duration(cell: Cell, duration_s: float = DURATION_S) -> float:

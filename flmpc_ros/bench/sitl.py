@@ -1,5 +1,5 @@
 """
-flmpc-bench sitl: the socket matrix of issue 14, the old scheme and the new side by side.
+flmpc-bench sitl: the socket matrix, flmpc_rate and flmpc through ROS 2 and MAVLink.
 
 Each run starts, as separate processes on a private ROS domain (LOCALHOST only), the
 ``controller`` and the ``mavlink_bridge`` of ``wiring.sitl`` (per-node overrides with
@@ -19,11 +19,13 @@ The peer records its vehicle state at 1 kHz; each phase is measured on it with
 overshoot, max |omega| / omega_max, the final error, diverged). CPU is the user + system
 time of the controller and of the bridge process over the flight, in % of one core.
 
-Cells: rate loop {ideal, first order tau 10/30/60 ms, px4_pid} x one-way latency
+Cells: rate loop {ideal, first order tau 10/30/60 ms, px4_pid, px4_like with the yaw
+loop's 63 % time 0.1/0.3/0.6 s (``px4y0.3``: 30 ms motors)} x one-way latency
 {0, 20, 50, 100 ms, +-10 ms jitter where > 0} x telemetry rate {25, 50, 100, 250 Hz} x
-transport {udp: PX4, tcp: ArduPilot}; each with the old scheme (controller_type flmpc,
-its next-step targets) and the new (flmpc_rate, with rate_loop_tau_s set to the cell's
-tau; the link's latency is the bridge's TIMESYNC measurement, which the controller node
+transport {udp: PX4, tcp: ArduPilot}; each with flmpc (controller_type flmpc, its
+next-step targets) and flmpc_rate (rate_loop_tau_s set to the cell's tau; on px4_like
+the model flmpc-identify fits to that loop, ``flmpc_ros.bench.autopilot.identified_model``;
+the link's latency is the bridge's TIMESYNC measurement, which the controller node
 adds to the state's age and predicts the command's delay over).
 Both run loop_mode timer (a step every ts on the newest state), the bridge streams at
 1 / ts, and the mask is ``--mask-mode`` (default rates: the rate targets alone, as the
@@ -57,7 +59,9 @@ import numpy as np
 LOCALHOST = '127.0.0.1'
 RATE_LOOPS = {'ideal': ('ideal', 0.0), 'tau10': ('first_order', 0.01),
               'tau30': ('first_order', 0.03), 'tau60': ('first_order', 0.06),
-              'px4_pid': ('px4_pid', 0.0)}
+              'px4_pid': ('px4_pid', 0.0), 'px4y0.1': ('px4_like', 0.1),
+              'px4y0.3': ('px4_like', 0.3), 'px4y0.6': ('px4_like', 0.6)}
+PX4_LIKE_MOTOR_S = 0.03
 LATENCIES_MS = (0.0, 20.0, 50.0, 100.0)
 JITTER_MS = 10.0
 TELEMETRY_HZ = (25.0, 50.0, 100.0, 250.0)
@@ -133,8 +137,19 @@ def node_specs(controller: str, cell: Cell, connection: str, mask_mode: str,
         # the rate loop's tau as identified for the autopilot (docs/autopilot_controller.md);
         # px4_pid has no single tau: the shipped default stands for it. The link's latency
         # is the bridge's measurement (autopilot/link_latency), which the node passes on.
-        controller_overrides['rate_loop_tau_s'] = \
-            tau if loop != 'px4_pid' else float(defaults['rate_loop_tau_s'])
+        if loop == 'px4_like':
+            from flmpc_ros.bench.autopilot import Cell as MatrixCell, identified_settings
+            from flmpc_ros.core.config import load_controller_settings
+            base = load_controller_settings().replace(
+                rate_margin=list(wiring.AUTOPILOT_RATE_MARGIN))
+            fitted = identified_settings(MatrixCell('px4_like', 0.0, 0.0, 50.0, 'case2', tau,
+                                                    PX4_LIKE_MOTOR_S), base)
+            controller_overrides.update({key: [float(v) for v in fitted[key]] for key in (
+                'rate_loop_tau_s', 'rate_loop_tau2_s', 'rate_loop_delay_s', 'rate_margin')})
+            controller_overrides['rate_loop_uncertainty'] = fitted['rate_loop_uncertainty']
+        else:
+            controller_overrides['rate_loop_tau_s'] = \
+                [tau] * 3 if loop != 'px4_pid' else list(defaults['rate_loop_tau_s'])
     return wiring.updated(specs, {
         'controller': controller_overrides,
         # TCP: the bridge starts before each peer listens, so keep its reconnect backoff short
@@ -148,9 +163,12 @@ def peer_command(peer: Path, cell: Cell, port: int, record: Path, seed: int = 0,
     """Return the command line of the autopilot peer of ``cell``."""
     loop, tau = RATE_LOOPS[cell.rate_loop]
     jitter = JITTER_MS if cell.latency_ms > 0.0 else 0.0
+    px4_like = ['--yaw-time-s', str(tau), '--motor-ms', str(1e3 * PX4_LIKE_MOTOR_S)] \
+        if loop == 'px4_like' else []
+    tau_ms = 1e3 * tau if tau and loop == 'first_order' else 30.0
     return [sys.executable, str(peer), '--autopilot', TRANSPORTS[cell.transport],
             '--transport', cell.transport, '--port', str(port), '--rate-loop', loop,
-            '--tau-ms', str(1e3 * tau if tau else 30.0), '--telemetry-hz',
+            '--tau-ms', str(tau_ms), *px4_like, '--telemetry-hz',
             str(cell.telemetry_hz), '--latency-ms', str(cell.latency_ms), '--jitter-ms',
             str(jitter), '--loss', str(loss), '--seed', str(seed), '--record', str(record)]
 
@@ -359,8 +377,9 @@ def _phase_text(row: dict) -> str:
                         for a in ('roll', 'pitch', 'yaw'))
     overshoot = max((v or 0.0) for v in row['overshoot_pct'].values())
     state = 'DIVERGED' if row['diverged'] else ('ok' if row['converged'] else 'off')
+    crossings = '/'.join(str(row['crossings'][a]) for a in ('roll', 'pitch', 'yaw'))
     return (f"{settling} {overshoot:5.1f}% {row['max_rate_ratio']:4.2f} "
-            f"{row['final_error_rad']:6.3f} {state:8s}")
+            f"{row['final_error_rad']:6.3f} {crossings:8s} {state:8s}")
 
 
 def format_row(cell: Cell, controller: str, figures: dict) -> str:
@@ -376,7 +395,8 @@ def format_row(cell: Cell, controller: str, figures: dict) -> str:
 
 
 HEADER = ('rate    latency tel transport controller | case 2: settling r/p/y s, overshoot, '
-          'max|w|/wmax, final rad, state | yaw step through pi: the same | cpu % ctrl bridge '
+          'max|w|/wmax, final rad, crossings r/p/y, state | yaw step through pi: the same | '
+          'cpu % ctrl bridge '
           '| measured one-way latency ms')
 
 

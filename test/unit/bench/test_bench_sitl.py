@@ -21,7 +21,7 @@ def test_node_specs_put_the_cell_on_the_sitl_wiring():
     cell = sitl.Cell('tau30', 50.0, 25.0, 'udp')
     controller, bridge = sitl.node_specs('flmpc_rate', cell, 'udpin:127.0.0.1:5555', 'rates')
     assert controller.overrides['controller_type'] == 'flmpc_rate'
-    assert controller.overrides['rate_loop_tau_s'] == pytest.approx(0.03)
+    assert controller.overrides['rate_loop_tau_s'] == pytest.approx([0.03] * 3)
     # the link's latency is the bridge's measurement, passed on by the node: no stand-in
     assert 'link_delay_s' not in controller.overrides
     assert controller.overrides['delay_compensation'] is True
@@ -36,6 +36,23 @@ def test_node_specs_put_the_cell_on_the_sitl_wiring():
     assert 'rate_loop_tau_s' not in old.overrides and bridge.overrides['autopilot'] == 'ardupilot'
     assert old.overrides['controller_type'] == 'flmpc'
     assert old.overrides['delay_compensation'] is False  # the torque model is not the plant
+
+
+def test_px4_like_cell_flies_the_identified_model_against_a_px4_like_peer():
+    """px4y0.3: the peer's PX4-like loop (yaw 0.3 s, 30 ms motors); flmpc_rate its fit."""
+    cell = sitl.Cell('px4y0.3', 30.0, 50.0, 'udp')
+    controller, _ = sitl.node_specs('flmpc_rate', cell, 'udpin:127.0.0.1:5555', 'rates')
+    overrides = controller.overrides
+    assert len(overrides['rate_loop_tau2_s']) == 3 and len(overrides['rate_loop_delay_s']) == 3
+    from flmpc_ros.core.rate_loop import RateLoopModel
+    t63 = RateLoopModel(overrides['rate_loop_tau_s'], overrides['rate_loop_tau2_s'],
+                        overrides['rate_loop_delay_s']).time_to_63()
+    # the PX4-like loop's measured 63 % times (test/unit/sim/test_autopilot_vehicle.py)
+    np.testing.assert_allclose(t63, [0.08, 0.08, 0.3], rtol=0.15)
+    command = sitl.peer_command(sitl.find_peer(), cell, 4242, '/tmp/x.npz')
+    options = dict(zip(command[2::2], command[3::2]))
+    assert options['--rate-loop'] == 'px4_like' and options['--yaw-time-s'] == '0.3'
+    assert options['--motor-ms'] == '30.0'
 
 
 def test_peer_command_carries_the_cell():
