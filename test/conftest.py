@@ -15,6 +15,15 @@ if _INTEGRATION not in sys.path:
     sys.path.insert(0, _INTEGRATION)
 
 
+def pytest_collection_modifyitems(config, items):
+    # Everything under test/integration starts real processes: mark it whatever its
+    # module says, so that `-m "not integration"` is the unit tier and nothing more.
+    integration = Path(_INTEGRATION)
+    for item in items:
+        if integration in Path(str(item.fspath)).parents:
+            item.add_marker('integration')
+
+
 def pytest_configure(config):
     # Also declared in pytest.ini; repeated here so the markers exist when
     # pytest runs from another rootdir (e.g. colcon test on the package).

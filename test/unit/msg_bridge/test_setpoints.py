@@ -23,6 +23,7 @@ def _import_with_pymavlink_blocked(module: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.integration  # a fresh interpreter: a process of its own
 @pytest.mark.parametrize('module', ['msg_bridge.setpoints', 'msg_bridge.px4_dds_bridge'])
 def test_imports_with_pymavlink_blocked(module):
     if module.endswith('px4_dds_bridge'):
