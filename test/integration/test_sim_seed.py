@@ -23,6 +23,7 @@ from support.ros_helpers import read_log, RosClient, start_node, stop
 pytestmark = pytest.mark.integration
 
 DOMAIN = 86
+NAMESPACE = '/seed_probe'  # the node's topics, told from any other on the domain
 PERIODS = 20
 PERIOD_S = 0.01
 NOISE = {'angle_noise_std_rad': [0.01, 0.02, 0.03], 'rate_noise_std_rad_s': [0.1, 0.2, 0.3],
@@ -36,11 +37,11 @@ def noisy_states(seed: int, disturbance_seed: int) -> dict:
               'max_sim_time_s': PERIODS * PERIOD_S, 'seed': seed,
               'disturbance_seed': disturbance_seed,
               'initial_state': [0.1, -0.1, 0.2, 0.0, 0.0, 0.0], **NOISE}
-    proc = start_node('sim_node', DOMAIN, params=params)
+    proc = start_node('sim_node', DOMAIN, namespace=NAMESPACE, params=params)
     states = {}
     try:
         with RosClient(DOMAIN, 'seed_probe') as ros:
-            torque_pub = ros.publisher(topics.TORQUE_COMMAND, WrenchStamped,
+            torque_pub = ros.publisher(f'{NAMESPACE}/{topics.TORQUE_COMMAND}', WrenchStamped,
                                        topics.qos(topics.TORQUE_COMMAND))
 
             def answer(msg):
@@ -52,7 +53,7 @@ def noisy_states(seed: int, disturbance_seed: int) -> dict:
                 reply.header.frame_id = topics.BODY_FRAME_ID
                 torque_pub.publish(reply)
 
-            ros.node.create_subscription(Imu, topics.STATE_IMU, answer,
+            ros.node.create_subscription(Imu, f'{NAMESPACE}/{topics.STATE_IMU}', answer,
                                          topics.qos(topics.STATE_IMU, reliable_state=True))
             finished = ros.spin_until(lambda: proc.poll() is not None, timeout=RUN_TIMEOUT_S)
             assert finished, f'sim_node did not reach max_sim_time_s:\n{read_log(proc)}'
