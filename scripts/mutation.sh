@@ -55,8 +55,8 @@ declare -A TESTS=(
     [flmpc_ros/ros/realtime.py]="test/unit/ros/test_realtime.py"
     [flmpc_ros/ros/controller_status.py]="test/unit/ros/test_controller_status.py"
     [flmpc_ros/ros/bag.py]="test/unit/ros/test_bag.py"
-    [flmpc_ros/ros/mavros_output.py]="test/unit/ros/test_controller_mavros.py"
-    [flmpc_ros/ros/controller_inputs.py]="test/unit/ros/test_controller_state_callbacks.py"
+    [flmpc_ros/ros/mavros_output.py]="test/unit/ros/test_controller_mavros.py test/integration/test_controller_guards.py"
+    [flmpc_ros/ros/controller_inputs.py]="test/unit/ros/test_controller_state_callbacks.py test/integration/test_controller_guards.py"
     [flmpc_ros/ros/delay_compensation.py]="test/unit/ros/test_controller_state_callbacks.py"
     # the controller node itself (a process): only its parameter handling, through the node
     [flmpc_ros/ros/controller_node.py]="test/integration/test_controller_guards.py"
