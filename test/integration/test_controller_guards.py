@@ -32,6 +32,8 @@ DOMAIN = 86
 NAMESPACE = '/guard_probe'
 STATE_TIMEOUT_S = 0.2
 DIAGNOSTICS_PERIOD_S = 0.2
+# a first start after an install compiles the kernels: slow on a loaded machine
+START_S = 90.0
 
 
 def ns(topic: str) -> str:
@@ -79,7 +81,7 @@ def test_a_thrust_that_stops_arriving_stops_the_mavros_stream(ros_processes):
                                topics.qos(topics.THRUST_COMMAND))
         sending = [True]
         ros.node.create_timer(0.02, lambda: sending[0] and thrust.publish(Float32(data=0.62)))
-        assert ros.spin_until(lambda: len(raw) >= 20, 20.0), read_log(proc)
+        assert ros.spin_until(lambda: len(raw) >= 20, START_S), read_log(proc)
         assert raw[-1].thrust == pytest.approx(0.62)
         sending[0] = False  # the thrust stops; the state goes on
         ros.spin_for(STATE_TIMEOUT_S + 0.3)
@@ -98,7 +100,7 @@ def test_a_link_latency_over_the_bound_is_refused_and_the_last_one_kept(ros_proc
         reports = collect_reports(ros)
         latency = ros.publisher(ns(topics.AUTOPILOT_LINK_LATENCY), Float32,
                                 topics.qos(topics.AUTOPILOT_LINK_LATENCY))
-        assert ros.wait_for_subscribers(latency, 20.0), read_log(proc)
+        assert ros.wait_for_subscribers(latency, START_S), read_log(proc)
 
         def latest():
             return reports[-1][1] if reports else {}
@@ -107,7 +109,8 @@ def test_a_link_latency_over_the_bound_is_refused_and_the_last_one_kept(ros_proc
             return int(latest().get('rejected_inputs.link_latency_out_of_range', 0))
 
         latency.publish(Float32(data=0.05))
-        assert ros.spin_until(lambda: latest().get('link_latency_s') == '0.0500', 10.0), latest()
+        assert ros.spin_until(lambda: latest().get('link_latency_s') == '0.0500', START_S), \
+            latest()
         refused_before = refused()
         for too_long in (1.5, 30.0):
             latency.publish(Float32(data=too_long))
@@ -125,7 +128,7 @@ def test_estimator_reset_starts_the_estimate_again(ros_processes):
         reports = collect_reports(ros)
         assert ros.spin_until(
             lambda: reports and int(reports[-1][1].get('estimator.samples', 0)) >= 150,
-            30.0), read_log(proc)
+            START_S), read_log(proc)
         before = int(reports[-1][1]['estimator.samples'])
         [result] = ros.set_parameters(f'{NAMESPACE}/controller', {'estimator_reset': True})
         assert result.successful, result.reason

@@ -28,7 +28,7 @@ PERIODS = 20
 PERIOD_S = 0.01
 NOISE = {'angle_noise_std_rad': [0.01, 0.02, 0.03], 'rate_noise_std_rad_s': [0.1, 0.2, 0.3],
          'torque_noise_std_nm': [0.05, 0.05, 0.05]}
-RUN_TIMEOUT_S = 60.0
+RUN_TIMEOUT_S = 120.0  # a first start after an install compiles the plant: slow when loaded
 
 
 def noisy_states(seed: int, disturbance_seed: int) -> dict:
