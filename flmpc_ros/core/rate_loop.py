@@ -36,7 +36,7 @@ FIT_DT_S = 0.005                   # the fit resamples setpoint and rate on this
 ONLINE_FIT_DT_S = 0.01             # online: a coarser grid and fewer evaluations, a bounded cost
 ONLINE_MAX_NFEV = 40
 BURN_IN_S = 0.3                    # the start of a window that is not fitted (unknown lag state)
-MODEL_UNCERTAINTY_FLOOR = 0.25     # a fit's 63 % time is never trusted closer than this
+MODEL_UNCERTAINTY_FLOOR = 1.0      # a fit's 63 % time is never trusted closer than this
 
 
 @dataclass(frozen=True)
