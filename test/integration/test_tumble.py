@@ -63,9 +63,12 @@ def test_a_vehicle_spinning_at_100_rad_s_is_brought_back_within_the_bound(tmp_pa
     diagnostics = json.loads((out / 'run_info.json').read_text())['controller_diagnostics']
     assert 'recovery_entries' in diagnostics, \
         f'/diagnostics has no recovery figures: {sorted(diagnostics)}'
-    assert int(diagnostics['recovery_entries']) >= 1, diagnostics
-    assert float(diagnostics['time_in_recovery_s']) > 0.0, diagnostics
-    assert diagnostics['mode'] == 'flmpc', diagnostics  # handed back by the end
+    figures = {key: diagnostics.get(key) for key in (
+        'mode', 'recovery_entries', 'time_in_recovery_s', 'steps', 'solver_failures')}
+    figures['recovered_at_s'], figures['bound_s'] = recovered_at, bound
+    assert int(diagnostics['recovery_entries']) >= 1, figures
+    assert float(diagnostics['time_in_recovery_s']) > 0.0, figures
+    assert diagnostics['mode'] == 'flmpc', figures  # handed back by the end
     assert read_controller_log(out).count('entered recovery') == \
         int(diagnostics['recovery_entries']), 'not one warning per entry' + logs
 

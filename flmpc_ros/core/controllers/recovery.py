@@ -166,9 +166,17 @@ class RecoverySupervisor:
         set_own(self, 'last_output', None)
 
     def reset(self):
-        """Forget the inner controller's memory and the supervisor's mode (not its counts)."""
+        """
+        Forget the inner controller's memory; the mode stays (and the counts).
+
+        The mode is a judgement of the state, not memory: a node that resets its controller
+        after a stale state mid-recovery must not hand a vehicle still in the hysteresis
+        band to a law that cannot fly it.
+        """
         self.inner.reset()
+        recovering = self.recovering
         self._clear()
+        self.recovering = recovering
 
     @property
     def recovery_time_s(self) -> float:

@@ -285,3 +285,12 @@ def test_a_turn_larger_than_the_entry_rotation_is_flown_by_the_recovery_law():
     assert info.mode == 'flmpc'
     _, info = controller.step(np.zeros(6), np.array([0.0, 0.0, 2.1]))
     assert info.mode == 'recovery' and info.entered_recovery
+
+
+def test_a_reset_mid_recovery_keeps_the_recovery_law_in_charge():
+    controller = make_controller('flmpc', SETTINGS, QUAD)
+    _, info = controller.step([0.0, 0.0, 0.0, 20.0, 0.0, 0.0], np.zeros(3))
+    assert info.mode == 'recovery'
+    controller.reset()  # as the node does after a stale state
+    _, info = controller.step([0.1, 0.0, 0.0, 1.2, 0.0, 0.0], np.zeros(3))
+    assert info.mode == 'recovery' and not info.entered_recovery and controller.entries == 1
