@@ -25,7 +25,8 @@ Reported per rate:
 ``--fastdds-profile``: the loop's processes (and this probe, a stand-in for the plant)
 run with that Fast DDS XML profile (``none``: Fast DDS as rmw_fastrtps sets it up under
 the LOCALHOST rule, shared memory included); the default is the package's profile,
-``config/fastdds_loopback_udp.xml``.
+``config/fastdds_loopback_udp.xml``, which the nodes load by themselves
+(``node_runner.use_fastdds_profile``).
 """
 
 import json

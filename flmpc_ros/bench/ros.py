@@ -362,7 +362,9 @@ def run_passthrough(latency_file, fifo_priority: int = 0) -> int:
     from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import Imu
-    from flmpc_ros.ros.node_runner import settle_garbage_collector, spin_node
+    from flmpc_ros.ros.node_runner import (settle_garbage_collector, spin_node,
+                                           use_fastdds_profile)
+    use_fastdds_profile()  # the same transports as the package's nodes
     rclpy.init()
     node = rclpy.create_node('passthrough')
     publisher = node.create_publisher(WrenchStamped, topics.TORQUE_COMMAND,

@@ -10,11 +10,15 @@ its parameters, rows of its schemas with defaults, units and ranges
 import argparse
 from dataclasses import dataclass
 import gc
+import os
+from pathlib import Path
 import sys
 import time
 import traceback
-from typing import Callable
+from typing import Callable, Optional
 
+from flmpc_ros.core.config import config_dir
+from flmpc_ros.ros import topics
 from flmpc_ros.ros.executor import ControlExecutor
 from flmpc_ros.ros.params import parameter_help
 import rclpy
@@ -24,6 +28,9 @@ from rclpy.executors import ExternalShutdownException
 INVALID_PARAMETERS = 2
 SPIN_PERIOD_S = 0.1  # how often the loop looks at its stop condition when idle
 RESEND_S = 2.0  # a service request unanswered this long is sent again
+FASTDDS_PROFILE_VARIABLE = 'FLMPC_FASTDDS_PROFILE'  # a profile's path, or none
+FASTDDS_PROFILE_FILE = 'fastdds_loopback_udp.xml'   # in config/
+NO_CLOCK_WARNING_S = 5.0  # use_sim_time true and no /clock publisher this long: say so
 
 
 @dataclass(frozen=True)
@@ -80,6 +87,7 @@ def run_node(make_node, name: str, argv, spin=None) -> int:
     2 with the reason logged; Ctrl-C and SIGTERM are normal ways to stop (exit 0).
     ``spin`` replaces ``spin_node`` (e.g. to stop when the node says it is finished).
     """
+    profile = use_fastdds_profile()
     rclpy.init(args=argv)
     node = None
     try:
@@ -88,6 +96,9 @@ def run_node(make_node, name: str, argv, spin=None) -> int:
         except (ValueError, ParameterException) as error:
             rclpy.logging.get_logger(name).fatal(f'invalid parameters: {error}')
             return INVALID_PARAMETERS
+        if profile:
+            node.get_logger().info(f'Fast DDS: UDPv4 on the loopback interface, no shared '
+                                   f'memory ({profile}; docs/reliability.md)')
         settle_garbage_collector()
         (spin or spin_node)(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -111,8 +122,10 @@ def spin_node(node, until=None):
     executor = ControlExecutor()
     executor.add_node(node)
     failures = 0
+    clock_check = _ClockCheck(node)
     try:
         while rclpy.ok() and not (until is not None and until()):
+            clock_check()
             try:
                 executor.spin_once(timeout_sec=SPIN_PERIOD_S)
             except (KeyboardInterrupt, ExternalShutdownException):
@@ -132,6 +145,64 @@ def spin_node(node, until=None):
     finally:
         executor.shutdown()
     return failures
+
+
+class _ClockCheck:
+    """Warn once when a node on sim time finds no /clock publisher after a while."""
+
+    def __init__(self, node):
+        self._node = node
+        self._due = None
+        try:
+            if node.get_parameter('use_sim_time').value:
+                self._due = time.monotonic() + NO_CLOCK_WARNING_S
+        except Exception:  # noqa: BLE001 - a node without the parameter: nothing to check
+            self._due = None
+
+    def __call__(self):
+        if self._due is None or time.monotonic() < self._due:
+            return
+        self._due = None
+        clock = self._node.resolve_topic_name(topics.CLOCK)
+        if self._node.count_publishers(clock) == 0:
+            self._node.get_logger().warning(
+                f'use_sim_time is true but nothing publishes {clock} after '
+                f'{NO_CLOCK_WARNING_S:g} s: the node clock stands still, so nothing it '
+                'times is published. Start a simulator that owns the clock (sim_node with '
+                'lockstep: true) or set use_sim_time:=false')
+
+
+def use_fastdds_profile(environ=None) -> Optional[str]:
+    """
+    Make this process load the package's Fast DDS profile; return its path, or None.
+
+    Called before rclpy starts. Under ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (the
+    package's rule) rmw_fastrtps gives the participant shared memory, whose port check
+    on a departed peer can hold the node's publish for up to a second
+    (docs/reliability.md). The profile (config/fastdds_loopback_udp.xml) keeps the
+    participant on UDP over the loopback interface, as confined as LOCALHOST, and it
+    takes effect only with the range left to the system default, so the range is
+    switched for this process. Nothing changes when the user chose otherwise: another
+    range, a profile of their own (FASTRTPS_ or FASTDDS_DEFAULT_PROFILES_FILE), another
+    RMW, or ``FLMPC_FASTDDS_PROFILE=none``; ``FLMPC_FASTDDS_PROFILE=PATH`` loads PATH.
+    """
+    environ = os.environ if environ is None else environ
+    choice = environ.get(FASTDDS_PROFILE_VARIABLE, '')
+    localhost = environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST' or (
+        'ROS_AUTOMATIC_DISCOVERY_RANGE' not in environ
+        and environ.get('ROS_LOCALHOST_ONLY') == '1')
+    if (choice == 'none' or not localhost
+            or environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp'
+            or environ.get('FASTRTPS_DEFAULT_PROFILES_FILE')
+            or environ.get('FASTDDS_DEFAULT_PROFILES_FILE')):
+        return None
+    path = Path(choice) if choice else Path(config_dir()) / FASTDDS_PROFILE_FILE
+    if not path.is_file():
+        return None
+    environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
+    environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'
+    environ.pop('ROS_LOCALHOST_ONLY', None)
+    return str(path)
 
 
 def call_until_answered(executor, send, timeout: float, resend_s: float = RESEND_S):
