@@ -134,7 +134,9 @@ def varying_age_loop(with_history: bool, ages_ms=(5, 10, 15, 20, 25), seed=0):
     Return the controller's failed QPs, the largest body rate and the final error.
     """
     rng = np.random.default_rng(seed)
-    controller = make_controller('flmpc', load_controller_settings(), QUAD)
+    # the law alone: the recovery supervisor would rescue the arm this test shows failing
+    controller = make_controller('flmpc', load_controller_settings(
+        overrides={'recovery.enabled': False}), QUAD)
     plant, history = QuadrotorPlant(QUAD), {0: np.zeros(6)}
     sent, transport_ns, ms = [], 2_000_000, 1_000_000
     fastest = 0.0
