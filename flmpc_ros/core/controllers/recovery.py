@@ -221,7 +221,20 @@ class RecoverySupervisor:
                 return self._nominal(state, reference)
             self.recovering, self.inside_steps, entered = True, 0, True
             self.entries += 1
-        return self._recover(state, reference, entered)
+            reason = self._entry_reason(pitch, (p, q, r))
+        else:
+            reason = ''
+        return self._recover(state, reference, entered, reason)
+
+    def _entry_reason(self, pitch, rates) -> str:
+        """Say which part of the entry region the state is in (for the entry's warning)."""
+        if abs(pitch) > self.entry_pitch:
+            return f'|pitch| {math.degrees(abs(pitch)):.1f} deg'
+        if self.streak >= self.failure_streak:
+            return f'{self.streak} QP fallbacks in a row'
+        if self._beyond(rates, self.entry_low, self.entry_high):
+            return f'body rates {", ".join(f"{rate:.2f}" for rate in rates)} rad/s'
+        return 'rotation to the reference'
 
     @staticmethod
     def _beyond(rates, low, high) -> bool:
@@ -247,7 +260,7 @@ class RecoverySupervisor:
         info.recovery_time_s = self.recovery_steps * self.ts
         return torque, info
 
-    def _recover(self, state, reference, entered):
+    def _recover(self, state, reference, entered, reason=''):
         start = time.perf_counter()
         x, ref = check_state_and_reference(state, reference)
         attitude = canonical_attitude(*x[0:3].tolist())
@@ -264,7 +277,8 @@ class RecoverySupervisor:
             self.inner.reset()
         if self.inside_steps >= self.dwell_steps:
             self._hand_back(rate_sp, torque)
-        info = StepInfo(status=RECOVERY, mode=RECOVERY, recovery_entries=self.entries,
+        info = StepInfo(status=f'{RECOVERY}: entered on {reason}' if entered else RECOVERY,
+                        mode=RECOVERY, recovery_entries=self.entries,
                         recovery_time_s=self.recovery_steps * self.ts, entered_recovery=entered)
         if self.rates_out:
             info.predicted_rates = np.array(rate_sp)
