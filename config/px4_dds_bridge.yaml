@@ -10,7 +10,9 @@
   ros__parameters:
     mode: thrust_and_torque              # -, one of thrust_and_torque, body_rate, attitude: what PX4 gets
     px4_namespace: ''                    # -, PX4's PX4_UXRCE_DDS_NS ('' or e.g. px4_1 for /px4_1/fmu/...)
-    topic_versions: ''                   # -, NAME:VERSION list for newer PX4 topic suffixes, e.g. 'vehicle_status:1'
+    px4_version: auto                    # -, one of auto, 1.15, 1.16, 1.17: whose topic names (auto: read from the graph)
+    state_source: odometry               # -, one of odometry, attitude_sensor_combined, attitude_angular_velocity: the vehicle state
+    managed: false                       # -, true: a lifecycle node, sending PX4 nothing unless active
     stream_rate_hz: 50.0                 # Hz, [10.0, 500.0]: OffboardControlMode rate
     torque_max_nm: [1.0, 1.0, 1.0]       # N*m, (0.0, 100.0] per axis: the body torque PX4's +-1 stands for
     thrust_source: parameter             # -, one of parameter, topic: hover_thrust or command/thrust
@@ -18,7 +20,7 @@
     hover_thrust: 0.5                    # -, [0.0, 1.0]: normalized hover thrust (PX4: MPC_THR_HOVER)
     hover_thrust_n: 9.81                 # N, (0.0, 10000.0]: thrust at hover (mass x g), for newton
     setpoint_timeout: 0.2                # s, (0.0, 10.0]: older controller outputs stop the stream
-    state_timeout: 0.2                   # s, (0.0, 10.0]: older PX4 samples are dropped and counted
+    state_timeout: 0.2                   # s, (0.0, 10.0]: older PX4 samples are dropped; no newer state stops the stream
     attitude_pairing_s: 0.02             # s, (0.0, 1.0]: largest attitude/rates sample skew in one Imu
     target_system: 1                     # -, [1, 255]: PX4's MAV_SYS_ID (VehicleCommand target)
     target_component: 1                  # -, [1, 255]: PX4's component id (VehicleCommand target)

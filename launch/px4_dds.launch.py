@@ -9,9 +9,13 @@ Usage::
 
     ros2 launch flmpc_ros px4_dds.launch.py
     ros2 launch flmpc_ros px4_dds.launch.py mode:=body_rate px4_namespace:=px4_1
+    ros2 launch flmpc_ros px4_dds.launch.py px4_version:=1.16 managed:=true
 
 Arguments: ``mode`` (thrust_and_torque | body_rate | attitude), ``px4_namespace``,
-``controller_params``, ``namespace`` and ``controller_fifo_priority``. Arming and offboard
+``px4_version`` (auto | 1.15 | 1.16 | 1.17: whose topic names; auto reads them from the
+graph), ``controller_params``, ``namespace``, ``controller_fifo_priority``,
+``actuation_delay_s``, ``rate_margin``, and ``managed`` / ``autostart`` (lifecycle nodes,
+as in the other launch files). Arming and offboard
 are a service call (``px4/arm_offboard``), never automatic. The setpoint goes to
 ``setpoint/euler``. The nodes are ``flmpc_ros.ros.wiring.px4_dds``.
 """

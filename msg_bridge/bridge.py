@@ -46,9 +46,9 @@ from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
 from msg_bridge import encode
 from msg_bridge.link import EchoRoundTrip, LinkSettings, load_signing_key, MavlinkLink
 from msg_bridge.link import StreamSpec
-from msg_bridge.setpoints import (DIAGNOSTICS_PERIOD_S, prefixed_rates, RateMeter,
-                                  SetpointCache, SetpointInputs, Stamped, ThrustInput,
-                                  WARN_THROTTLE_S)
+from msg_bridge.setpoints import (DIAGNOSTICS_PERIOD_S, GatedStream, prefixed_rates,
+                                  RateMeter, SetpointCache, SetpointInputs, Stamped,
+                                  StreamGate, ThrustInput, WARN_THROTTLE_S)
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float32
@@ -87,6 +87,9 @@ BRIDGE_SCHEMA = (
     ParamSpec('thrust_scaling', 'float', '-', 'factor on the thrust before clamping to [0, 1]',
               0.0, 10.0),
     ParamSpec('setpoint_timeout', 'float', 's', 'older setpoints stop the stream',
+              0.0, 10.0, low_open=True),
+    ParamSpec('state_timeout', 'float', 's',
+              'no attitude from the autopilot for this long stops the stream',
               0.0, 10.0, low_open=True),
     ParamSpec('telemetry_rate_hz', 'float', 'Hz',
               'requested rate of ATTITUDE_QUATERNION, ATTITUDE and HIGHRES_IMU',
@@ -195,7 +198,7 @@ class MavlinkSetpoints(SetpointCache):
         return encode.attitude_target_fields(self.mask_mode, attitude, rates, thrust)
 
 
-class MavlinkBridge(SetpointInputs, lifecycle.ManagedNode, Node):
+class MavlinkBridge(SetpointInputs, GatedStream, lifecycle.ManagedNode, Node):
     """ROS 2 adapter around ``MavlinkLink``; see the module docstring."""
 
     def __init__(self, **kwargs):
@@ -208,7 +211,9 @@ class MavlinkBridge(SetpointInputs, lifecycle.ManagedNode, Node):
         self.counts = dict.fromkeys((
             'sent', 'imu_published', 'echo_published', 'rejected_setpoints',
             'rejected_telemetry', 'thrust_clamped', 'not_sent_invalid', 'latency_published',
-            'engaged_published'), 0)
+            'engaged_published', 'rejected_controller_status'), 0)
+        self.gate = StreamGate(self.settings['state_timeout'], self.settings['setpoint_timeout'])
+        self._state_at: Optional[float] = None   # when the last attitude became autopilot/imu
         self.sent_meter = RateMeter(time.monotonic())
         self.echo_round_trip = EchoRoundTrip()
         self._echo_sends_attitude = encode.uses_attitude(self.settings['mask_mode'])
@@ -302,6 +307,8 @@ class MavlinkBridge(SetpointInputs, lifecycle.ManagedNode, Node):
         if self.settings['thrust_source'] == 'topic':
             subscription(Float32, topics.THRUST_COMMAND, self._on_thrust,
                          topics.qos(topics.THRUST_COMMAND))
+        subscription(DiagnosticStatus, topics.CONTROLLER_STATUS, self._on_controller_status,
+                     topics.qos(topics.CONTROLLER_STATUS))
         timer(1.0 / self.settings['poll_rate_hz'], self._on_poll)
         timer(1.0 / self.settings['rate_hz'], self._on_stream)
         timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
@@ -355,7 +362,12 @@ class MavlinkBridge(SetpointInputs, lifecycle.ManagedNode, Node):
             return 'inactive (lifecycle)'
         if not self.link.ready:
             return 'no autopilot heartbeat'
-        return self.setpoints.stale_reason(time.monotonic())
+        now = time.monotonic()
+        return self._gate_blocker(now, self.state_age(now))
+
+    def state_age(self, now: float) -> float:
+        """Age (s) of the autopilot's last attitude, from its arrival (inf: none yet)."""
+        return math.inf if self._state_at is None else now - self._state_at
 
     def _setpoint_message(self):
         try:
@@ -444,6 +456,7 @@ class MavlinkBridge(SetpointInputs, lifecycle.ManagedNode, Node):
                           reading.orientation_xyzw, reading.angular_velocity_flu,
                           accel.value if fresh else None)
         self.imu_pub.publish(msg)
+        self._state_at = time.monotonic()
         self.counts['imu_published'] += 1
 
     # ----- link latency -------------------------------------------------------------------
@@ -504,6 +517,7 @@ class MavlinkBridge(SetpointInputs, lifecycle.ManagedNode, Node):
             'heartbeat_age_s': 'none' if age is None else f'{age:.3f}',
             'streaming': self.streaming,
             'not_streaming_reason': self.not_streaming_reason,
+            'state_age_s': f'{self.state_age(now):.3f}',
             'setpoint_age_at_send_s': f'{sent_ages[-1]:.4f}' if sent_ages else 'none',
             'setpoint_age_at_send_max_s': f'{max(sent_ages):.4f}' if sent_ages else 'none',
             'echo_round_trip_s': (f'{statistics.median(echo_round_trips):.4f}'
@@ -521,6 +535,7 @@ class MavlinkBridge(SetpointInputs, lifecycle.ManagedNode, Node):
             **prefixed_rates('rx_rate_hz', link.rx.take_rates(now)),
             **{f'stream_request.{k}': v for k, v in requests.items()},
             **self.counts,
+            **self.gate.diagnostic_values(),
             **self._setpoint_values(now),
             **stats,
             'last_error': link.last_error,

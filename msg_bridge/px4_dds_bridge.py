@@ -5,7 +5,9 @@ No MAVLink: PX4's own ROS 2 interface (``/fmu/in/...``, ``/fmu/out/...``, px4_ms
 Conversions are ``msg_bridge.px4_encode`` (frames through ``flmpc_ros.ros.frames``),
 topic names and QoS ``flmpc_ros.ros.topics`` (``px4_topic``, ``px4_qos``), parameters
 ``PX4_DDS_SCHEMA`` below (values in ``config/px4_dds_bridge.yaml``). It imports whichever
-``px4_msgs`` is installed: a user's real one, or the stand-in of interfaces/.
+``px4_msgs`` is installed: a user's real one, or the stand-in of interfaces/; without one
+it exits 2 saying what to install. The topic names are those of PX4 ``px4_version``
+(1.15, 1.16, 1.17, or ``auto``: read from the graph; ``msg_bridge.px4_state``).
 
 - In from the controller: ``command/torque`` (mode thrust_and_torque), the next-step
   rates ``controller/rate_target`` (body_rate) or attitude ``controller/attitude_target``
@@ -14,16 +16,20 @@ topic names and QoS ``flmpc_ros.ros.topics`` (``px4_topic``, ``px4_qos``), param
 - Out to PX4: OffboardControlMode at ``stream_rate_hz`` with the mode's flag, and each
   controller output as it comes (VehicleTorqueSetpoint + VehicleThrustSetpoint,
   VehicleRatesSetpoint or VehicleAttitudeSetpoint), stamped in PX4's microseconds
-  (``Px4TimeBase``) with ``timestamp_sample`` of the PX4 state the output answers. When
-  the controller's output is older than ``setpoint_timeout`` (the MAVLink bridge's rule,
-  ``SetpointCache``) nothing goes out, so PX4's offboard-loss failsafe acts.
-- Out to ROS: ``autopilot/imu`` (sensor_msgs/Imu, REP 103) from VehicleAttitude +
-  VehicleAngularVelocity, one per angular-velocity sample; ``autopilot/engaged``
+  (``Px4TimeBase``) with ``timestamp_sample`` of the PX4 state the output answers. Both
+  bridges' rule (``setpoints.StreamGate``): nothing goes out, OffboardControlMode
+  included, unless PX4's state is fresh (``state_timeout``), ``controller/status`` says
+  the controller controls on a fresh state, and its outputs are fresh
+  (``setpoint_timeout``); PX4's offboard-loss failsafe then acts, never zero torque.
+- Out to ROS: ``autopilot/imu`` (sensor_msgs/Imu, REP 103), one per state sample of
+  ``state_source`` (default vehicle_odometry, which stock PX4 publishes); ``autopilot/engaged``
   (std_msgs/Bool, latched, on each change) true while PX4 is armed in offboard, so the
   controller builds nothing on an output PX4 does not apply; and ``/diagnostics`` with
   VehicleStatus's nav state, arming state and whether offboard is active.
 - Services: ``px4/arm_offboard`` and ``px4/disarm`` (std_srvs/Trigger). The node never
   arms or switches mode by itself.
+- ``managed: true``: a lifecycle node (``flmpc_ros.ros.lifecycle``); inactive, it sends
+  nothing to PX4.
 
 Garbage in (non-finite or zero-norm quaternions, non-finite vectors, PX4 samples older
 than ``state_timeout`` or going back in time) is dropped and counted.
@@ -35,26 +41,35 @@ from typing import Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from flmpc_ros.core.config import config_dir, ParamSpec, read_parameter_file, Settings
-from flmpc_ros.ros import topics
+from flmpc_ros.ros import lifecycle, topics
 from flmpc_ros.ros.choices import PX4_DDS_MODES, THRUST_SOURCES
-from flmpc_ros.ros.messages import imu_message, quaternion_xyzw, stamp_from_ns, stamp_ns
+from flmpc_ros.ros.messages import quaternion_xyzw, stamp_ns
 from flmpc_ros.ros.messages import vector_xyz
 from flmpc_ros.ros.node_runner import NodeHelp, run_node_main
 from flmpc_ros.ros.params import declare_schema
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
-from msg_bridge import px4_encode
-from msg_bridge.setpoints import (DIAGNOSTICS_PERIOD_S, prefixed_rates, RateMeter,
-                                  SetpointCache, SetpointInputs, ThrustInput,
-                                  WARN_THROTTLE_S)
-from px4_msgs.msg import OffboardControlMode, VehicleAngularVelocity, VehicleAttitude
-from px4_msgs.msg import VehicleAttitudeSetpoint, VehicleCommand, VehicleRatesSetpoint
-from px4_msgs.msg import VehicleStatus, VehicleThrustSetpoint, VehicleTorqueSetpoint
+from msg_bridge import px4_encode, px4_topics
+from msg_bridge.px4_state import Px4Release, Px4StateInput, STATE_COUNTS
+from msg_bridge.setpoints import (DIAGNOSTICS_PERIOD_S, GatedStream, prefixed_rates,
+                                  RateMeter, SetpointCache, SetpointInputs, StreamGate,
+                                  ThrustInput)
+try:
+    from px4_msgs.msg import OffboardControlMode, VehicleAttitudeSetpoint, VehicleCommand
+    from px4_msgs.msg import VehicleRatesSetpoint, VehicleStatus, VehicleThrustSetpoint
+    from px4_msgs.msg import VehicleTorqueSetpoint
+except ImportError as missing:   # main() says what to install; nothing below runs
+    PX4_MSGS_MISSING: Optional[ImportError] = missing
+else:
+    PX4_MSGS_MISSING = None
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float32
 from std_srvs.srv import Trigger
 
 NODE_NAME = 'px4_dds_bridge'
+INSTALL_PX4_MSGS = ("px4_dds_bridge needs px4_msgs: build PX4's px4_msgs at your firmware's "
+                    'release branch (e.g. release/1.16) in your workspace and source it, or '
+                    "run this repository's scripts/env.sh for its stand-in (interfaces/)")
 PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6.0   # PX4's custom main mode number of offboard
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1.0
 NAMESPACE_CHARACTERS = set('abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_/')
@@ -64,9 +79,15 @@ PX4_DDS_SCHEMA = (
               choices=PX4_DDS_MODES),
     ParamSpec('px4_namespace', 'str', '-',
               "PX4's PX4_UXRCE_DDS_NS: '' for /fmu/..., e.g. px4_1 for /px4_1/fmu/..."),
-    ParamSpec('topic_versions', 'str', '-',
-              "message-version suffixes of newer PX4 releases, 'NAME:VERSION, ...' "
-              "(e.g. 'vehicle_status:1' -> /fmu/out/vehicle_status_v1); '': none"),
+    ParamSpec('px4_version', 'str', '-',
+              'PX4 release whose topic names to use; auto: read them from the graph',
+              choices=px4_topics.VERSION_CHOICES),
+    ParamSpec('state_source', 'str', '-',
+              'the vehicle state: odometry (vehicle_odometry), attitude_sensor_combined or '
+              'attitude_angular_velocity (needs vehicle_angular_velocity enabled in PX4)',
+              choices=tuple(px4_topics.STATE_SOURCES)),
+    ParamSpec('managed', 'bool', '-',
+              'a lifecycle node: unconfigured until configured, streams only when active'),
     ParamSpec('stream_rate_hz', 'float', 'Hz', 'OffboardControlMode rate (PX4 needs > 2)',
               10.0, 500.0),
     ParamSpec('torque_max_nm', 'float_array', 'N*m',
@@ -84,7 +105,8 @@ PX4_DDS_SCHEMA = (
               low_open=True),
     ParamSpec('setpoint_timeout', 'float', 's', 'older controller outputs stop the stream',
               0.0, 10.0, low_open=True),
-    ParamSpec('state_timeout', 'float', 's', 'older PX4 samples are dropped and counted',
+    ParamSpec('state_timeout', 'float', 's',
+              'older PX4 samples are dropped; no newer state: the stream stops',
               0.0, 10.0, low_open=True),
     ParamSpec('attitude_pairing_s', 'float', 's',
               'largest skew of the attitude and rate samples put into one Imu', 0.0, 1.0,
@@ -106,7 +128,6 @@ def check_px4_dds_settings(settings: Settings) -> None:
             namespace[:1].isdigit():
         raise ValueError(f'px4_namespace {namespace!r} is not a ROS namespace '
                          '(letters, digits, _ and /, not starting with a digit)')
-    px4_encode.parse_topic_versions(settings['topic_versions'])
     if settings['thrust_units'] == 'newton' and settings['thrust_source'] != 'topic':
         raise ValueError('thrust_units newton needs thrust_source topic')
 
@@ -195,157 +216,159 @@ class AttitudeOutput:
     def __init__(self, bridge: 'Px4DdsBridge'):
         self.attitude_pub = bridge._px4_publisher(VehicleAttitudeSetpoint,
                                                   topics.PX4_ATTITUDE_SETPOINT)
+        self.fields = tuple(VehicleAttitudeSetpoint.get_fields_and_field_types())
 
     def convert(self, msg: QuaternionStamped):
         """Return the attitude fields (NED/FRD) of VehicleAttitudeSetpoint."""
         return px4_encode.attitude_setpoint_fields(quaternion_xyzw(msg.quaternion))
 
     def publish(self, fields, timestamp: int, thrust_body) -> None:
-        self.attitude_pub.publish(VehicleAttitudeSetpoint(
-            timestamp=timestamp, roll_body=fields.roll_body, pitch_body=fields.pitch_body,
-            yaw_body=fields.yaw_body, q_d=list(fields.q_d), thrust_body=thrust_body))
+        # v1.15's layout also has the Euler angles; v1.16 and later dropped them
+        self.attitude_pub.publish(VehicleAttitudeSetpoint(**px4_topics.present_fields(
+            self.fields, {'timestamp': timestamp, 'q_d': list(fields.q_d),
+                          'thrust_body': thrust_body, 'roll_body': fields.roll_body,
+                          'pitch_body': fields.pitch_body, 'yaw_body': fields.yaw_body},
+            required=('timestamp', 'q_d', 'thrust_body'))))
 
 
 # mode -> its output: the setpoint it needs, its publishers and its offboard flag
 OUTPUTS = {output.mode: output for output in (TorqueOutput, RatesOutput, AttitudeOutput)}
 
 
-class Px4DdsBridge(SetpointInputs, Node):
+class Px4DdsBridge(SetpointInputs, GatedStream, Px4Release, Px4StateInput,
+                   lifecycle.ManagedNode, Node):
     """ROS 2 adapter between the controller and PX4's uXRCE-DDS topics."""
 
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
+        Node.__init__(self, NODE_NAME, **kwargs)
         self.settings = Settings(PX4_DDS_SCHEMA,
                                  declare_schema(self, PX4_DDS_SCHEMA, shipped_defaults()),
                                  check_px4_dds_settings)
         self.mode = self.settings['mode']
+        self.managed = self.settings['managed']
+        self.active = not self.managed  # unmanaged: streams from the start
         self.setpoints = px4_setpoints(self.settings)
-        self.output = None  # OUTPUTS[mode], made with the publishers
+        self.gate = StreamGate(self.settings['state_timeout'], self.settings['setpoint_timeout'])
+        self.output = None  # OUTPUTS[mode], made with PX4's publishers
+        self.release = None
         self.time_base = px4_encode.Px4TimeBase()
         self.samples = px4_encode.SampleLog()
-        self.counts = dict.fromkeys((
-            'offboard_mode_sent', 'setpoints_sent', 'imu_published', 'commands_sent',
-            'rejected_setpoints', 'torque_clamped', 'thrust_clamped', 'not_sent_invalid',
-            'rejected_attitude', 'rejected_angular_velocity', 'stale_px4_samples',
-            'unpaired_rates', 'unknown_setpoint_stamp', 'engaged_published'), 0)
+        self.counts = dict.fromkeys(STATE_COUNTS + (
+            'offboard_mode_sent', 'setpoints_sent', 'commands_sent', 'rejected_setpoints',
+            'torque_clamped', 'thrust_clamped', 'not_sent_invalid', 'unknown_setpoint_stamp',
+            'engaged_published', 'rejected_controller_status'), 0)
         self.engaged: Optional[bool] = None
         self.sent_meter = RateMeter(time.monotonic())
         self.streaming = False
         self.not_streaming_reason = 'starting'
         self.status: Optional[VehicleStatus] = None
-        self._attitude = None        # (timestamp_sample, Px4 q) of the last good attitude
-        self._last_rates_sample = -1
-        self._last_attitude_sample = -1
-        self._make_interfaces()
-        self.get_logger().info(f'{self.mode} to PX4 on {self._topic(topics.PX4_VEHICLE_STATUS)}'
-                               f' and the other /fmu topics')
+        self._reset_state()
+        self._entities = []  # what configure created: (destroy, entity)
+        self.start(self.managed, f"{self.mode} to PX4 (px4_version {self.settings['px4_version']}"
+                                 f", state from {self.settings['state_source']})")
+
+    # ----- lifecycle (managed: true; lifecycle.ManagedNode) ------------------------------
+
+    def on_activate(self, state):
+        result = super().on_activate(state)  # the publishers first
+        if result == lifecycle.SUCCESS:
+            self.active = True
+            self._publish_engaged(bool(self.engaged))
+            self.get_logger().info('activated: streaming while state, controller and '
+                                   'setpoints are fresh')
+        return result
+
+    def on_deactivate(self, state):
+        """Stop the stream at once: PX4's own offboard-loss failsafe takes over."""
+        self._stop_stream()
+        self.get_logger().info('deactivated: stream stopped')
+        return super().on_deactivate(state)
+
+    def _stop_stream(self) -> None:
+        self.active = False
+        self.streaming = False
+        self.not_streaming_reason = 'inactive (lifecycle)'
+
+    def _tear_down(self) -> None:
+        """Destroy what configure created (PX4's endpoints too)."""
+        self._stop_stream()
+        for destroy, entity in reversed(self._entities):
+            destroy(entity)
+        self._entities = []
+        self.release = None
+        self.output = None
+        self._reset_state()
+
+    def _keep(self, destroy, entity):
+        """Remember ``entity`` for the tear-down of a managed node; return it."""
+        if self.managed:
+            self._entities.append((destroy, entity))
+        return entity
 
     # ----- set-up -------------------------------------------------------------------------
 
-    def _topic(self, topic: str) -> str:
-        versions = px4_encode.parse_topic_versions(self.settings['topic_versions'])
-        name = topic.rsplit('/', 1)[-1]
-        return topics.px4_topic(topic, self.settings['px4_namespace'], versions.get(name, 0))
+    def _publisher(self, msg_type, name: str, qos):
+        if self.managed:  # lifecycle publishers drop everything while the node is inactive
+            return self._keep(self.destroy_lifecycle_publisher,
+                              self.create_lifecycle_publisher(msg_type, name, qos))
+        return self.create_publisher(msg_type, name, qos)
+
+    def _subscription(self, msg_type, name: str, callback, qos):
+        return self._keep(self.destroy_subscription,
+                          self.create_subscription(msg_type, name, callback, qos))
+
+    def _timer(self, period: float, callback):
+        return self._keep(self.destroy_timer, self.create_timer(period, callback))
 
     def _px4_publisher(self, msg_type, topic: str):
-        return self.create_publisher(msg_type, self._topic(topic), topics.px4_qos(topic))
+        publisher = self._publisher(msg_type, self.px4_name(topic), topics.px4_qos(topic))
+        if self.managed and self.active:  # the release settled after activate: enable it
+            publisher.on_activate(None)
+        return publisher
 
-    def _make_interfaces(self) -> None:
+    def _configure(self) -> None:
+        """Create the ROS side now, PX4's endpoints once their names' release is known."""
+        self.imu_pub = self._publisher(
+            Imu, topics.AUTOPILOT_IMU,
+            topics.qos(topics.AUTOPILOT_IMU, reliable_state=self.settings['reliable_state']))
+        self.diagnostics_pub = self._publisher(
+            DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
+        self.engaged_pub = self._publisher(
+            Bool, topics.AUTOPILOT_ENGAGED, topics.qos(topics.AUTOPILOT_ENGAGED))
+        self._publish_engaged(False)  # until PX4 says it is armed in offboard
+        output_type = OUTPUTS[self.mode]
+        self._subscription(output_type.input_type, output_type.input_topic, self._on_output,
+                           topics.qos(output_type.input_topic))
+        if self.settings['thrust_source'] == 'topic':
+            self._subscription(Float32, topics.THRUST_COMMAND, self._on_thrust,
+                               topics.qos(topics.THRUST_COMMAND))
+        self._subscription(DiagnosticStatus, topics.CONTROLLER_STATUS,
+                           self._on_controller_status, topics.qos(topics.CONTROLLER_STATUS))
+        self._keep(self.destroy_service, self.create_service(
+            Trigger, topics.PX4_ARM_OFFBOARD, self._on_arm_offboard))
+        self._keep(self.destroy_service, self.create_service(
+            Trigger, topics.PX4_DISARM, self._on_disarm))
+        self._timer(1.0 / self.settings['stream_rate_hz'], self._on_stream)
+        self._timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self._start_release(self._make_px4_interfaces, self._timer)
+
+    def _make_px4_interfaces(self, release: str) -> None:
+        """PX4's endpoints under the names of ``release``."""
         self.mode_pub = self._px4_publisher(OffboardControlMode,
                                             topics.PX4_OFFBOARD_CONTROL_MODE)
         self.command_pub = self._px4_publisher(VehicleCommand, topics.PX4_VEHICLE_COMMAND)
         self.output = OUTPUTS[self.mode](self)
-        self.create_subscription(self.output.input_type, self.output.input_topic,
-                                 self._on_output, topics.qos(self.output.input_topic))
-        if self.settings['thrust_source'] == 'topic':
-            self.create_subscription(Float32, topics.THRUST_COMMAND, self._on_thrust,
-                                     topics.qos(topics.THRUST_COMMAND))
-        self.imu_pub = self.create_publisher(
-            Imu, topics.AUTOPILOT_IMU,
-            topics.qos(topics.AUTOPILOT_IMU, reliable_state=self.settings['reliable_state']))
-        self.diagnostics_pub = self.create_publisher(
-            DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
-        self.engaged_pub = self.create_publisher(
-            Bool, topics.AUTOPILOT_ENGAGED, topics.qos(topics.AUTOPILOT_ENGAGED))
-        self._publish_engaged(False)  # until PX4 says it is armed in offboard
-        for msg_type, topic, callback in (
-                (VehicleAttitude, topics.PX4_VEHICLE_ATTITUDE, self._on_px4_attitude),
-                (VehicleAngularVelocity, topics.PX4_ANGULAR_VELOCITY, self._on_px4_rates),
-                (VehicleStatus, topics.PX4_VEHICLE_STATUS, self._on_px4_status)):
-            self.create_subscription(msg_type, self._topic(topic), callback,
-                                     topics.px4_qos(topic))
-        self.create_service(Trigger, topics.PX4_ARM_OFFBOARD, self._on_arm_offboard)
-        self.create_service(Trigger, topics.PX4_DISARM, self._on_disarm)
-        self.create_timer(1.0 / self.settings['stream_rate_hz'], self._on_stream)
-        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
 
-    # ----- PX4's state into ROS -----------------------------------------------------------
+        def subscribe(msg_type, topic, callback):
+            self._subscription(msg_type, self.px4_name(topic), callback, topics.px4_qos(topic))
+        self._make_state_inputs(subscribe)
+        subscribe(VehicleStatus, topics.PX4_VEHICLE_STATUS, self._on_px4_status)
 
-    def _px4_sample_ok(self, timestamp: int, sample: int, last_sample: int, what: str) -> bool:
-        """Sync the time base; drop (and count) a sample that is stale or goes back."""
-        now = time.monotonic()
-        resets = self.time_base.resets
-        self.time_base.observe(timestamp, now)
-        if self.time_base.resets != resets:  # PX4 restarted: its samples start again
-            self._last_attitude_sample = self._last_rates_sample = last_sample = -1
-        if sample <= last_sample or \
-                self.time_base.age_s(sample, now) > self.settings['state_timeout']:
-            self.counts['stale_px4_samples'] += 1
-            self.get_logger().warning(f'dropped a stale {what} sample',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
-            return False
-        return True
+    # ----- PX4's state into ROS (msg_bridge.px4_state), its status --------------------
 
-    def _on_px4_attitude(self, msg: VehicleAttitude) -> None:
-        try:
-            orientation = px4_encode.ros_state(msg.q, (0.0, 0.0, 0.0)).orientation_xyzw
-        except ValueError as error:
-            self._reject_px4('rejected_attitude', 'VehicleAttitude', error)
-            return
-        sample = int(msg.timestamp_sample) or int(msg.timestamp)
-        if self._px4_sample_ok(int(msg.timestamp), sample, self._last_attitude_sample,
-                               'attitude'):
-            self._last_attitude_sample = sample
-            self._attitude = (sample, orientation)
-
-    def _on_px4_rates(self, msg: VehicleAngularVelocity) -> None:
-        sample = int(msg.timestamp_sample) or int(msg.timestamp)
-        if self._attitude is None:
-            return
-        try:
-            rates = px4_encode.ros_rates(msg.xyz)
-        except ValueError as error:
-            self._reject_px4('rejected_angular_velocity', 'VehicleAngularVelocity', error)
-            return
-        if not self._px4_sample_ok(int(msg.timestamp), sample, self._last_rates_sample,
-                                   'angular velocity'):
-            return
-        self._last_rates_sample = sample
-        if not px4_encode.pair_fresh(sample, self._attitude[0],
-                                     self.settings['attitude_pairing_s']):
-            self.counts['unpaired_rates'] += 1
-            return
-        self._publish_imu(px4_encode.Px4State(self._attitude[1], rates), sample)
-
-    def _reject_px4(self, key: str, what: str, error: ValueError) -> None:
-        self.counts[key] += 1
-        self.get_logger().warning(f'rejected {what}: {error}',
-                                  throttle_duration_sec=WARN_THROTTLE_S)
-
-    def _publish_imu(self, state: px4_encode.Px4State, sample_us: int) -> None:
-        # stamp: when PX4 took the sample, in this node's clock (its age subtracted)
-        now = self.get_clock().now().nanoseconds
-        age_ns = max(0.0, self.time_base.age_s(sample_us, time.monotonic())) * 1e9
-        stamp = max(1, int(now - age_ns))
-        msg = imu_message(stamp_from_ns(stamp), self.settings['frame_id'],
-                          state.orientation_xyzw, state.angular_velocity_flu)
-        self.samples.add(stamp, sample_us)
-        self.imu_pub.publish(msg)
-        self.counts['imu_published'] += 1
-
-    def _on_px4_status(self, msg: VehicleStatus) -> None:
+    def _on_px4_status(self, msg) -> None:
         self.status = msg
-        engaged = bool(self._offboard_active()) and \
+        engaged = self._offboard_active() and \
             msg.arming_state == VehicleStatus.ARMING_STATE_ARMED
         if engaged != self.engaged:
             self._publish_engaged(engaged)
@@ -364,6 +387,8 @@ class Px4DdsBridge(SetpointInputs, Node):
     # Two parameters: rclpy passes the message info, whose source timestamp ages a setpoint.
     def _on_output(self, msg, info) -> None:
         output = self.output
+        if output is None:   # PX4's names not settled yet: nothing could go out
+            return
         try:
             value = output.convert(msg)
         except ValueError as error:
@@ -373,9 +398,12 @@ class Px4DdsBridge(SetpointInputs, Node):
         self._send_setpoint()
 
     def _stream_blocker(self, now: float) -> str:
-        if not self.time_base.synced:
-            return 'no PX4 state yet'
-        return self.setpoints.stale_reason(now)
+        """Why nothing may go to PX4 now ('' if it may): see setpoints.StreamGate."""
+        if not self.active:
+            return 'inactive (lifecycle)'
+        if self.release is None:
+            return 'no PX4 release settled yet (px4_version auto: no PX4 topics found)'
+        return self._gate_blocker(now, self.state_age(now))
 
     def _on_stream(self) -> None:
         now = time.monotonic()
@@ -393,7 +421,8 @@ class Px4DdsBridge(SetpointInputs, Node):
 
     def _send_setpoint(self) -> None:
         now = time.monotonic()
-        if self._stream_blocker(now):
+        if self.output is None or self.gate.reason(now, self.state_age(now), self.setpoints)[0] \
+                or not self.active:
             return
         timestamp = self.time_base.now_us(now)
         try:
@@ -443,14 +472,13 @@ class Px4DdsBridge(SetpointInputs, Node):
     # ----- diagnostics --------------------------------------------------------------------
 
     def _offboard_active(self) -> Optional[bool]:
-        status = self.status
-        if status is None:
+        if self.status is None:
             return None
-        accepts = getattr(status, 'accepts_offboard_setpoints', None)  # newer PX4 only
-        in_offboard = status.nav_state == VehicleStatus.NAVIGATION_STATE_OFFBOARD
-        return bool(accepts) if accepts is not None else in_offboard
+        return px4_topics.status_offboard_active(self.status)
 
     def _level_and_message(self):
+        if self.release is None:
+            return DiagnosticStatus.ERROR, 'no PX4 topics found (is the uXRCE-DDS agent running?)'
         if not self.time_base.synced:
             return DiagnosticStatus.ERROR, 'no PX4 state (is the uXRCE-DDS agent running?)'
         if not self.streaming:
@@ -470,6 +498,10 @@ class Px4DdsBridge(SetpointInputs, Node):
         return {
             'mode': self.mode,
             'px4_namespace': self.settings['px4_namespace'],
+            'px4_version': self.release or 'none',
+            'state_source': self.settings['state_source'],
+            'state_age_s': f'{self.state_age(now):.3f}',
+            'active': self.active,
             'streaming': self.streaming,
             'not_streaming_reason': self.not_streaming_reason,
             'nav_state': 'none' if status is None else int(status.nav_state),
@@ -480,16 +512,21 @@ class Px4DdsBridge(SetpointInputs, Node):
             'px4_time_resets': self.time_base.resets,
             **prefixed_rates('sent_rate_hz', self.sent_meter.take_rates(now)),
             **self.counts,
+            **self.gate.diagnostic_values(),
             **self._setpoint_values(now),
         }
 
     def _publish_diagnostics(self) -> None:
-        self._publish_report('PX4 uXRCE-DDS', self._topic(topics.PX4_VEHICLE_STATUS),
+        self._publish_report('PX4 uXRCE-DDS',
+                             self.px4_name(topics.PX4_VEHICLE_STATUS) or 'PX4 not found',
                              self._level_and_message(), self._diagnostic_values())
 
 
 def main(args=None) -> int:
-    """Run the node until Ctrl-C; exit 2 on invalid parameters."""
+    """Run the node until Ctrl-C; exit 2 on invalid parameters or without px4_msgs."""
+    if PX4_MSGS_MISSING is not None:
+        print(f'{INSTALL_PX4_MSGS} ({PX4_MSGS_MISSING})', file=sys.stderr)
+        return 2
     return run_node_main(Px4DdsBridge, NODE_NAME, args, NODE_HELP)
 
 

@@ -33,10 +33,6 @@ MODE_FLAGS = {'thrust_and_torque': 'thrust_and_torque', 'body_rate': 'body_rate'
               'attitude': 'attitude'}
 OFFBOARD_FLAGS = ('position', 'velocity', 'acceleration', 'attitude', 'body_rate',
                   'thrust_and_torque', 'direct_actuator')
-VERSIONED_TOPICS = ('offboard_control_mode', 'vehicle_torque_setpoint',
-                    'vehicle_thrust_setpoint', 'vehicle_rates_setpoint',
-                    'vehicle_attitude_setpoint', 'vehicle_command', 'vehicle_attitude',
-                    'vehicle_angular_velocity', 'vehicle_status')
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 ODOMETRY_POSE_FRAMES = (1, 2)   # VehicleOdometry.POSE_FRAME_NED, POSE_FRAME_FRD
 
@@ -160,29 +156,6 @@ def _finite(values, what: str, size: int) -> list:
 def _check_float32(values, what: str) -> None:
     if np.any(np.abs(np.asarray(values, dtype=float)) > FLOAT32_MAX):
         raise ValueError(f'{what} does not fit a float32: {list(values)}')
-
-
-def parse_topic_versions(text: str) -> Dict[str, int]:
-    """
-    Parse ``topic_versions`` ('vehicle_status:1, vehicle_command:1') to {topic: version}.
-
-    The names are the PX4 topic names without /fmu/in or /fmu/out (VERSIONED_TOPICS);
-    a version of 0 means no suffix. ValueError on anything else.
-    """
-    versions = {}
-    for item in (part.strip() for part in (text or '').split(',')):
-        if not item:
-            continue
-        name, sep, number = (s.strip() for s in item.partition(':'))
-        if not sep or name not in VERSIONED_TOPICS:
-            raise ValueError(f'topic_versions entry {item!r}: expected NAME:VERSION with NAME '
-                             f'one of {", ".join(VERSIONED_TOPICS)}')
-        if not number.isdigit():
-            raise ValueError(f'topic_versions entry {item!r}: VERSION must be an integer >= 0')
-        if name in versions:
-            raise ValueError(f'topic_versions names {name!r} twice')
-        versions[name] = int(number)
-    return versions
 
 
 class Px4TimeBase:

@@ -26,10 +26,10 @@ needs the same way, so the bridge never streams on a guess.
 from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Set, Tuple
 
 from flmpc_ros.ros import topics
+from flmpc_ros.ros.choices import PX4_VERSIONS
 
-RELEASES = ('1.15', '1.16', '1.17')
-AUTO = 'auto'
-VERSION_CHOICES = (AUTO,) + RELEASES
+VERSION_CHOICES = PX4_VERSIONS
+AUTO, RELEASES = PX4_VERSIONS[0], PX4_VERSIONS[1:]
 
 # message version (suffix _v<N>) of each PX4 topic whose version is above 0, per release
 MESSAGE_VERSIONS: Dict[str, Dict[str, int]] = {

@@ -16,8 +16,9 @@ failsafe acts instead of a stale command being repeated. Written once here:
   setpoint, the thrust callback, the clamped-thrust count, the setpoint keys of the
   diagnostics and the report itself.
 
-A further condition on the stream (say, a status the controller publishes) belongs in
-``SetpointCache.stale_reason``, so that both bridges gate on it alike.
+- ``StreamGate``, ``GatedStream``: the one rule both bridges stream by: a fresh vehicle
+  state from the autopilot, the controller's ``controller/status`` saying it controls on
+  a fresh state, and fresh setpoints; otherwise nothing goes out, and why is counted.
 """
 
 from collections import deque
@@ -27,6 +28,7 @@ import time
 from typing import Dict, Optional, Sequence, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from flmpc_ros.ros import controller_status
 from flmpc_ros.ros.messages import produced_monotonic
 import numpy as np
 from std_msgs.msg import Float32
@@ -222,3 +224,99 @@ class SetpointInputs:
         report = DiagnosticArray(status=[status])
         report.header.stamp = self.get_clock().now().to_msg()
         self.diagnostics_pub.publish(report)
+
+
+# ----- the one rule both bridges stream by -------------------------------------------------
+
+STREAM_CAUSES = ('no_state', 'state_stale', 'controller_stale', 'setpoints_stale')
+
+
+class StreamGate:
+    """
+    Whether a bridge may stream to the autopilot now, and why not.
+
+    Both bridges send their offboard heartbeat and setpoints only while all of these hold,
+    and otherwise nothing at all, so the autopilot's own offboard-loss failsafe acts:
+
+    - a vehicle state from the autopilot (the bridge's own input) within ``state_timeout``;
+    - the controller's ``controller/status`` within ``status_timeout``, saying it controls
+      on a fresh state (the watchdog's zero torque is not a setpoint: zero torque in
+      offboard is a free fall at hover thrust);
+    - every setpoint the stream needs (``SetpointCache.stale_reason``).
+
+    ``check`` returns (cause, text): cause one of STREAM_CAUSES, or '' to stream. It counts
+    each period not streamed per cause (``counts``) and says when the cause changed, so
+    the node warns once per change rather than every period.
+    """
+
+    def __init__(self, state_timeout: float, status_timeout: float):
+        self.state_timeout = float(state_timeout)
+        self.status_timeout = float(status_timeout)
+        self.counts = dict.fromkeys(STREAM_CAUSES, 0)
+        self.cause = None          # of the last check; None before any
+        self.status: Optional[Stamped] = None   # the controller's latest ControllerStatus
+
+    def reason(self, now: float, state_age: float, setpoints: 'SetpointCache'):
+        """Return (cause, text) for now, without counting; ('', '') when it may stream."""
+        if math.isinf(state_age):
+            return 'no_state', 'no vehicle state from the autopilot'
+        if not 0.0 <= state_age <= self.state_timeout:
+            return 'state_stale', (f'vehicle state stale ({state_age:.3f} s > '
+                                   f'{self.state_timeout:g} s)')
+        status = self.status
+        if status is None:
+            return 'controller_stale', 'no controller/status from the controller'
+        status_age = now - status.received
+        if not 0.0 <= status_age <= self.status_timeout:
+            return 'controller_stale', (f'controller/status stale ({status_age:.3f} s > '
+                                        f'{self.status_timeout:g} s)')
+        said = status.value.reason()
+        if said:
+            return 'controller_stale', said
+        stale = setpoints.stale_reason(now)
+        if stale:
+            return 'setpoints_stale', stale
+        return '', ''
+
+    def check(self, now: float, state_age: float, setpoints: 'SetpointCache'):
+        """Return (cause, text, changed): ``reason`` counted, and whether the cause changed."""
+        cause, text = self.reason(now, state_age, setpoints)
+        if cause:
+            self.counts[cause] += 1
+        changed = cause != self.cause
+        self.cause = cause
+        return cause, text, changed
+
+    def diagnostic_values(self) -> dict:
+        """Return the counts as diagnostics keys ``not_streamed.<cause>`` (periods)."""
+        return {f'not_streamed.{cause}': count for cause, count in self.counts.items()}
+
+
+class GatedStream:
+    """
+    The stream gate's part of a bridge node; mix in with ``SetpointInputs`` before Node.
+
+    The node provides ``gate`` (a ``StreamGate``), ``setpoints``, ``counts`` (with
+    'rejected_controller_status') and subscribes ``controller/status`` to
+    ``_on_controller_status``.
+    """
+
+    # Two parameters: the source timestamp ages the status, as it does a setpoint.
+    def _on_controller_status(self, msg, info) -> None:
+        try:
+            said = controller_status.from_message(msg)
+        except ValueError as error:
+            self.counts['rejected_controller_status'] += 1
+            self.get_logger().warning(f'rejected controller/status: {error}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        self.gate.status = Stamped(said, produced_monotonic(info))
+
+    def _gate_blocker(self, now: float, state_age: float) -> str:
+        """Check the gate (counted); warn when the stream stops, say when it runs again."""
+        cause, text, changed = self.gate.check(now, state_age, self.setpoints)
+        if changed and cause:
+            self.get_logger().warning(f'stream to the autopilot stopped: {text}')
+        elif changed:
+            self.get_logger().info('stream to the autopilot running')
+        return text

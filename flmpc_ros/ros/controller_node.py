@@ -62,15 +62,16 @@ import time
 from typing import Optional
 
 from builtin_interfaces.msg import Time as TimeMsg
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from flmpc_ros.core.config import (
     CONTROLLER_SCHEMA, load_controller_settings, load_node_defaults, load_quadrotor_settings,
     ParamSpec, quadrotor_params, QUADROTOR_SCHEMA, Settings)
 from flmpc_ros.core.controllers import make_controller
-from flmpc_ros.ros import frames, lifecycle, topics, watchdog
+from flmpc_ros.ros import controller_status, frames, lifecycle, topics, watchdog
 from flmpc_ros.ros.choices import LOOP_MODES
 from flmpc_ros.ros.controller_diagnostics import ControllerDiagnostics
 from flmpc_ros.ros.controller_inputs import AutopilotInputs, Latest, SetpointInput, StateInput
+from flmpc_ros.ros.controller_status import ControllerStatus
 from flmpc_ros.ros.delay_compensation import DelayCompensation
 from flmpc_ros.ros.mavros_output import mavros_attitude_target_type, MavrosOutput
 from flmpc_ros.ros.mavros_output import NoMavrosOutput
@@ -169,6 +170,8 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             self._accept_state, lambda started: self._stats.record_piece('convert', started))
         self._setpoint = SetpointInput(self, self._diagnostics.reject)
         self._compensation = DelayCompensation(self)
+        self._controlling = False  # the last torque out was computed, not the safe one
+        self._status_timer = None
         self._safe_since: Optional[Time] = None  # when the watchdog last tripped, if it holds
         self._pending = None
         self._autopilot = AutopilotInputs(self, self._diagnostics.reject)
@@ -239,6 +242,10 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             if timer is not None:
                 self.destroy_timer(timer)
         self._loop_timer = self._diagnostics_timer = None
+        if self._status_timer is not None:
+            self.destroy_timer(self._status_timer)
+        self._status_timer = None
+        self._controlling = False
         self._inputs.forget()
         self._setpoint.destroy()
         self._autopilot.destroy()
@@ -275,6 +282,9 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         settle_garbage_collector()
         self._wire(state=True, setpoint=True, loop=True, diagnostics=True)
         self._autopilot.subscribe()
+        # every period, so that a controller that dies or hangs goes quiet to the bridges
+        self._status_timer = self.create_timer(topics.CONTROLLER_STATUS_PERIOD_S,
+                                               self._publish_status)
 
     def _option(self, name):
         return self._node_settings[name]
@@ -292,9 +302,11 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             Vector3Stamped, topics.RATE_TARGET, topics.qos(topics.RATE_TARGET))
         self._diagnostics_pub = create(
             DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
+        self._status_pub = create(
+            DiagnosticStatus, topics.CONTROLLER_STATUS, topics.qos(topics.CONTROLLER_STATUS))
         if self._managed:
             self._publishers = [self._torque_pub, self._attitude_pub, self._rate_pub,
-                                self._diagnostics_pub]
+                                self._diagnostics_pub, self._status_pub]
         self._wire_mavros()
 
     def _wire_mavros(self):
@@ -415,6 +427,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             return
         started = time.perf_counter_ns()
         self._publish_torque(torque_flu, stamp)
+        self._say_controlling(True)
         started = stats.record_piece('publish_torque', started)
         if state.answered:  # its latency was taken at the first answer; this is its age
             stats.states_reused += 1
@@ -503,6 +516,24 @@ class ControllerNode(lifecycle.ManagedNode, Node):
     def _publish_safe(self, reason: str, stamp: TimeMsg):
         self._stats.record_safe(reason)
         self._publish_torque(ZERO_TORQUE, stamp)
+        self._say_controlling(False)
+
+    def _say_controlling(self, controlling: bool):
+        """Tell the bridges at once when the torque changes kind (computed or safe)."""
+        if controlling != self._controlling:
+            self._controlling = controlling
+            self._publish_status()
+
+    def _publish_status(self):
+        """Publish controller/status: whether the outputs are computed on a fresh state."""
+        age = self._state_age()
+        stale = watchdog.state_is_stale(age, self._option('state_timeout_s'))
+        status = ControllerStatus(
+            controlling=bool(self._active and self._controlling and not stale), stale=stale,
+            state_age_s=age if age >= 0.0 else math.inf,   # negative: the clock jumped back
+            engaged=self._autopilot.engaged, recovery=self._stats.mode == 'recovery')
+        self._status_pub.publish(controller_status.to_message(status, DiagnosticStatus,
+                                                              KeyValue))
 
     # ----- parameters ---------------------------------------------------------------------
 

@@ -28,6 +28,7 @@ overrides always beat its files, and the files' order never matters.
 """
 
 from dataclasses import dataclass, field, replace
+import math
 import os
 from pathlib import Path
 import shlex
@@ -38,6 +39,7 @@ from flmpc_ros.core.config import (
     config_dir, CONTROLLER_NAMES, read_parameter_file, TORQUE_CONTROLLER_NAMES)
 from flmpc_ros.ros import topics
 from flmpc_ros.ros.choices import AUTOPILOTS, LOOP_MODES, MASK_MODES, PX4_DDS_MODES
+from flmpc_ros.ros.choices import PX4_VERSIONS
 import yaml
 
 PACKAGE = 'flmpc_ros'
@@ -63,7 +65,7 @@ class NodeSpec:
     parameter_files: Tuple[str, ...] = ()  # shipped config/ names or paths, in order
     overrides: Mapping[str, Any] = field(default_factory=dict)  # written last, under /**
     remappings: Tuple[Tuple[str, str], ...] = ()
-    prefix: Tuple[str, ...] = ()    # argv before the executable, e.g. chrt -f 50
+    prefix: Tuple[str, ...] = ()    # argv before the executable (a debugger, a wrapper)
     namespace: str = ''             # '' or '/a/b'
     managed: bool = False           # a lifecycle node (its `managed` parameter is true)
 
@@ -86,19 +88,28 @@ NAMESPACE_ARGUMENT = LaunchArgument(
     'namespace', '', 'namespace of both nodes, e.g. /uav1 (default: none)')
 FIFO_ARGUMENT = LaunchArgument(
     'controller_fifo_priority', '0',
-    'SCHED_FIFO priority of the controller (chrt -f; needs CAP_SYS_NICE or an rtprio '
-    'limit); 0: the normal scheduler')
+    "SCHED_FIFO priority of the controller's loop thread only (its fifo_priority parameter; "
+    'the middleware threads stay normal; refused while the host has no core to spare beside '
+    'the FIFO loops already running; needs CAP_SYS_NICE or an rtprio limit); 0: the normal '
+    'scheduler')
 CONTROLLER_PARAMS_ARGUMENT = LaunchArgument(
     'controller_params', 'flmpc.yaml',
     "the controller's parameter file: a config/ name or a path (with a /)")
-MANAGED_ARGUMENTS = (
-    LaunchArgument('managed', 'false',
-                   'true: the controller (and the bridge) are lifecycle nodes that start '
-                   'unconfigured and publish only while active'),
-    LaunchArgument('autostart', 'true',
-                   'with managed: configure each managed node at start and activate it once '
-                   'configured; false: leave them to a lifecycle manager'),
-)
+
+
+def managed_arguments(nodes: str) -> Tuple[LaunchArgument, ...]:
+    """Return the ``managed`` and ``autostart`` arguments of a launch whose ``nodes`` are."""
+    return (
+        LaunchArgument('managed', 'false',
+                       f'true: {nodes} that start unconfigured and publish only while active'),
+        LaunchArgument('autostart', 'true',
+                       'with managed: configure each managed node at start and activate it '
+                       'once configured; false: leave them to a lifecycle manager'),
+    )
+
+
+MANAGED_ARGUMENTS = managed_arguments('the controller and the bridge are lifecycle nodes')
+
 CLOSED_LOOP_ARGUMENTS = (
     LaunchArgument('scenario', 'case2',
                    'shipped scenario name (case1, case2, case3, ...) or a scenario file'),
@@ -108,8 +119,9 @@ CLOSED_LOOP_ARGUMENTS = (
                    'true: sim_node owns /clock and steps on each torque command'),
     replace(NAMESPACE_ARGUMENT, description='namespace of the loop, e.g. /uav1 (default: '
             'none)'),
+    CONTROLLER_PARAMS_ARGUMENT,
     FIFO_ARGUMENT,
-    *MANAGED_ARGUMENTS,
+    *managed_arguments('the controller is a lifecycle node'),
 )
 SITL_ARGUMENTS = (
     LaunchArgument('autopilot', 'px4', 'which autopilot runs', AUTOPILOTS),
@@ -140,18 +152,24 @@ def normalize_namespace(namespace: str) -> str:
     return f'/{namespace}' if namespace else ''
 
 
-def fifo_prefix(priority) -> Tuple[str, ...]:
-    """Return the ``chrt -f P`` prefix of a SCHED_FIFO priority (empty for 0)."""
+def fifo_override(priority) -> Dict[str, int]:
+    """
+    Return the controller's override for a SCHED_FIFO priority ({} for 0).
+
+    The controller raises its own loop thread (its ``fifo_priority`` parameter), never
+    the whole process: ``chrt -f`` would put every middleware thread under FIFO too.
+    """
     level = int(priority)
     if not 0 <= level <= MAX_FIFO_PRIORITY:
         raise ValueError(f'controller_fifo_priority must be in [0, {MAX_FIFO_PRIORITY}], '
                          f'got {priority!r}')
-    return ('chrt', '-f', str(level)) if level else ()
+    return {'fifo_priority': level} if level else {}
 
 
 def closed_loop(scenario='case2', controller='flmpc', lockstep=False, namespace='',
                 controller_fifo_priority=0, recorder=False,
-                stop_at_end=False, managed=False) -> Tuple[NodeSpec, ...]:
+                stop_at_end=False, managed=False,
+                controller_params='flmpc.yaml') -> Tuple[NodeSpec, ...]:
     """
     Return sim_node, controller and reference of the simulated closed loop.
 
@@ -159,6 +177,7 @@ def closed_loop(scenario='case2', controller='flmpc', lockstep=False, namespace=
     the setpoint, so the start gates wait for one more reader. ``stop_at_end``: sim_node
     exits at the scenario's end. These two are the only ways the main job's loop
     differs from the launch file's. ``managed``: the controller is a lifecycle node.
+    ``controller_params``: the controller's parameter file (a config/ name or a path).
     """
     from flmpc_ros.sim.scenario import load_scenario, resolve_scenario
     if controller not in TORQUE_CONTROLLER_NAMES:
@@ -184,9 +203,9 @@ def closed_loop(scenario='case2', controller='flmpc', lockstep=False, namespace=
             # real time: hold the run until the controller (and recorder) read the state
             'realtime_wait_subscribers': 0 if lockstep else 1 + extra}), **common),
         controller_spec(
-            'flmpc.yaml', {'controller_type': controller, 'use_sim_time': lockstep,
-                           'loop_mode': 'per_state' if lockstep else 'timer',
-                           'reliable_state': lockstep},
+            controller_params, {'controller_type': controller, 'use_sim_time': lockstep,
+                                'loop_mode': 'per_state' if lockstep else 'timer',
+                                'reliable_state': lockstep},
             controller_fifo_priority, managed=managed, **common),
         NodeSpec('reference', 'reference', ('reference.yaml',), MappingProxyType({
             'scenario': str(path), 'use_sim_time': lockstep,
@@ -207,9 +226,9 @@ def controller_spec(controller_params: str, overrides: Mapping[str, Any],
     """
     return NodeSpec(
         'controller', 'controller', (controller_params or 'flmpc.yaml', *CONTROLLER_FILES),
-        MappingProxyType({**overrides, **_managed_override(managed)}), remappings,
-        prefix=fifo_prefix(controller_fifo_priority), namespace=namespace,
-        managed=bool(managed))
+        MappingProxyType({**overrides, **fifo_override(controller_fifo_priority),
+                          **_managed_override(managed)}), remappings,
+        namespace=namespace, managed=bool(managed))
 
 
 def _managed_override(managed) -> Dict[str, bool]:
@@ -272,8 +291,8 @@ def updated(specs: Sequence[NodeSpec], overrides: Mapping[str, Mapping[str, Any]
 # ----- launch arguments -------------------------------------------------------------------
 
 
-def flag(text) -> bool:
-    """Read a launch argument as a boolean (true/1/yes/on, false/0/no/off)."""
+def flag(text, name: str = '') -> bool:
+    """Read launch argument ``name`` as a boolean (true/1/yes/on, false/0/no/off)."""
     if isinstance(text, bool):
         return text
     value = str(text).strip().lower()
@@ -281,15 +300,41 @@ def flag(text) -> bool:
         return True
     if value in ('false', '0', 'no', 'off', ''):
         return False
-    raise ValueError(f'expected true or false, got {text!r}')
+    raise ValueError(f'{_argument(name)}expected true or false, got {text!r}')
+
+
+def integer(text, name: str = '') -> int:
+    """Read launch argument ``name`` as an integer; the error names the argument."""
+    try:
+        return int(str(text).strip())
+    except ValueError:
+        raise ValueError(f'{_argument(name)}expected an integer, got {text!r}') from None
+
+
+def number(text, name: str = '') -> float:
+    """Read launch argument ``name`` as a number; the error names the argument."""
+    try:
+        value = float(str(text).strip())
+    except ValueError:
+        raise ValueError(f'{_argument(name)}expected a number, got {text!r}') from None
+    if not math.isfinite(value):
+        raise ValueError(f'{_argument(name)}expected a finite number, got {text!r}')
+    return value
+
+
+def _argument(name: str) -> str:
+    return f'launch argument {name}: ' if name else ''
 
 
 def closed_loop_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...]:
     """Return the closed loop from the text of ``CLOSED_LOOP_ARGUMENTS``, as launch gives it."""
     return closed_loop(scenario=values['scenario'], controller=values['controller'],
-                       lockstep=flag(values['lockstep']), namespace=values['namespace'],
-                       controller_fifo_priority=int(values['controller_fifo_priority']),
-                       managed=flag(values['managed']))
+                       lockstep=flag(values['lockstep'], 'lockstep'),
+                       namespace=values['namespace'],
+                       controller_fifo_priority=integer(values['controller_fifo_priority'],
+                                                        'controller_fifo_priority'),
+                       managed=flag(values['managed'], 'managed'),
+                       controller_params=values['controller_params'])
 
 
 def sitl_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...]:
@@ -297,8 +342,9 @@ def sitl_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...]:
     return sitl(autopilot=values['autopilot'], connection=values['connection'],
                 mask_mode=values['mask_mode'], controller_params=values['controller_params'],
                 loop_mode=values['loop_mode'], namespace=values['namespace'],
-                controller_fifo_priority=int(values['controller_fifo_priority']),
-                controller=values['controller'], managed=flag(values['managed']))
+                controller_fifo_priority=integer(values['controller_fifo_priority'],
+                                                 'controller_fifo_priority'),
+                controller=values['controller'], managed=flag(values['managed'], 'managed'))
 
 
 # ----- renderings -------------------------------------------------------------------------
@@ -411,6 +457,9 @@ PX4_DDS_ARGUMENTS = (
                    PX4_DDS_MODES),
     LaunchArgument('px4_namespace', '',
                    "PX4's PX4_UXRCE_DDS_NS (e.g. px4_1 for /px4_1/fmu/...); empty: /fmu/..."),
+    LaunchArgument('px4_version', 'auto',
+                   'the PX4 release whose topic names the bridge uses (v1.16+: '
+                   'vehicle_status_v1, ...); auto: read them from the graph', PX4_VERSIONS),
     CONTROLLER_PARAMS_ARGUMENT,
     NAMESPACE_ARGUMENT,
     FIFO_ARGUMENT,
@@ -420,13 +469,15 @@ PX4_DDS_ARGUMENTS = (
     LaunchArgument('rate_margin', str(PX4_TORQUE_RATE_MARGIN),
                    "thrust_and_torque: the controller's rate_margin (rad/s, every axis), a "
                    "back-off of the rate bounds for the chain's timing; it wins over the files"),
+    *MANAGED_ARGUMENTS,
 )
 
 
 def px4_dds(mode='thrust_and_torque', px4_namespace='', controller_params='flmpc.yaml',
             namespace='', controller_fifo_priority=0, scenario='',
             actuation_delay_s=PX4_TORQUE_ACTUATION_DELAY_S,
-            rate_margin=PX4_TORQUE_RATE_MARGIN) -> Tuple[NodeSpec, ...]:
+            rate_margin=PX4_TORQUE_RATE_MARGIN, px4_version='auto',
+            managed=False) -> Tuple[NodeSpec, ...]:
     """
     Return the controller and px4_dds_bridge that fly PX4 over uXRCE-DDS.
 
@@ -437,7 +488,12 @@ def px4_dds(mode='thrust_and_torque', px4_namespace='', controller_params='flmpc
     file; '' none): a reference node too, publishing that scenario's setpoint.
     ``actuation_delay_s`` and ``rate_margin`` (one value for every axis) go to the
     controller in thrust_and_torque only (``PX4_TORQUE_ACTUATION_DELAY_S``).
+    ``px4_version``: the bridge's (auto, 1.15, 1.16, 1.17); ``managed``: both are
+    lifecycle nodes.
     """
+    if px4_version not in PX4_VERSIONS:
+        raise ValueError(f'px4_version must be one of {", ".join(PX4_VERSIONS)}, '
+                         f'got {px4_version!r}')
     if mode not in PX4_DDS_MODES:
         raise ValueError(f'mode must be one of {", ".join(PX4_DDS_MODES)}, got {mode!r}')
     namespace = normalize_namespace(namespace)
@@ -447,10 +503,12 @@ def px4_dds(mode='thrust_and_torque', px4_namespace='', controller_params='flmpc
          'delay_compensation': mode == 'thrust_and_torque',
          **({'actuation_delay_s': float(actuation_delay_s),
              'rate_margin': [float(rate_margin)] * 3} if mode == 'thrust_and_torque' else {})},
-        controller_fifo_priority, namespace, remappings=ON_AUTOPILOT_STATE)
+        controller_fifo_priority, namespace, managed=managed, remappings=ON_AUTOPILOT_STATE)
     bridge = NodeSpec('px4_dds_bridge', 'px4_dds_bridge', ('px4_dds_bridge.yaml',),
-                      MappingProxyType({'mode': mode, 'px4_namespace': px4_namespace or ''}),
-                      namespace=namespace)
+                      MappingProxyType({'mode': mode, 'px4_namespace': px4_namespace or '',
+                                        'px4_version': px4_version,
+                                        **_managed_override(managed)}),
+                      namespace=namespace, managed=bool(managed))
     if not scenario:
         return controller, bridge
     from flmpc_ros.sim.scenario import resolve_scenario
@@ -465,6 +523,8 @@ def px4_dds_from_arguments(values: Mapping[str, str]) -> Tuple[NodeSpec, ...]:
     return px4_dds(mode=values['mode'], px4_namespace=values['px4_namespace'],
                    controller_params=values['controller_params'],
                    namespace=values['namespace'],
-                   controller_fifo_priority=int(values['controller_fifo_priority']),
-                   actuation_delay_s=float(values['actuation_delay_s']),
-                   rate_margin=float(values['rate_margin']))
+                   controller_fifo_priority=integer(values['controller_fifo_priority'],
+                                                    'controller_fifo_priority'),
+                   actuation_delay_s=number(values['actuation_delay_s'], 'actuation_delay_s'),
+                   rate_margin=number(values['rate_margin'], 'rate_margin'),
+                   px4_version=values['px4_version'], managed=flag(values['managed']))

@@ -15,6 +15,7 @@ import math
 import os
 from pathlib import Path
 import signal
+import subprocess
 import sys
 import time
 from types import SimpleNamespace
@@ -25,6 +26,7 @@ from flmpc_ros.ros import processes, topics, wiring
 from flmpc_ros.sim import metrics, reproduce
 from flmpc_ros.sim.scenario import load_scenario, resolve_scenario
 from geometry_msgs.msg import WrenchStamped
+from msg_bridge import px4_topics
 import numpy as np
 import pytest
 from std_msgs.msg import Bool
@@ -43,10 +45,9 @@ LOCKSTEP_TIMEOUT_S = 300.0
 
 
 def start_peer(domain_id, record: Path, *options):
-    # vehicle_angular_velocity on, as the bridge's state still pairs it with the attitude
+    """Start the stock PX4 stand-in: vehicle_odometry, vehicle_attitude, sensor_combined."""
     return processes.start_process(
-        [sys.executable, str(PEER), '--record', str(record), '--angular-velocity-hz', '250',
-         *options], domain_id)
+        [sys.executable, str(PEER), '--record', str(record), *options], domain_id)
 
 
 def start_specs(specs, domain_id, params_dir: Path) -> dict:
@@ -111,10 +112,14 @@ def peer_metrics(record: Path) -> dict:
 
 
 def fly_case2(tmp: Path, domain_id: int, peer_options=(), controller=None,
-              lockstep_dt: float = 0.0) -> dict:
-    """Fly case 2 through the peer, then kill the controller; return what was seen."""
+              lockstep_dt: float = 0.0, release: str = '1.15') -> dict:
+    """
+    Fly case 2 through the peer, then kill the controller; return what was seen.
+
+    The peer uses PX4 ``release``'s topic names; the bridge finds them (px4_version auto).
+    """
     record = tmp / 'peer.npz'
-    peer = start_peer(domain_id, record, *peer_options)
+    peer = start_peer(domain_id, record, '--px4-version', release, *peer_options)
     procs = {'peer': peer}
     result = {'record': record}
     try:
@@ -136,7 +141,8 @@ def fly_case2(tmp: Path, domain_id: int, peer_options=(), controller=None,
                 topics.qos(topics.AUTOPILOT_ENGAGED))
             statuses = []
             ros.node.create_subscription(
-                px4_msgs.VehicleStatus, topics.px4_topic(topics.PX4_VEHICLE_STATUS),
+                px4_msgs.VehicleStatus,
+                px4_topics.topic_name(topics.PX4_VEHICLE_STATUS, release),
                 lambda msg: statuses.append((time.monotonic(), msg.nav_state)),
                 topics.px4_qos(topics.PX4_VEHICLE_STATUS))
             specs = wiring.updated(wiring.px4_dds(scenario='case2'),
@@ -145,6 +151,7 @@ def fly_case2(tmp: Path, domain_id: int, peer_options=(), controller=None,
             streaming = bridge_report(ros, START_TIMEOUT_S,
                                       lambda values: values['streaming'] == 'True')
             assert streaming is not None, logs(procs)
+            result['streaming'] = streaming
             result['engaged_before_arming'] = list(engaged)
             answer = call_trigger(ros, topics.PX4_ARM_OFFBOARD)
             assert answer.success, answer.message
@@ -152,9 +159,9 @@ def fly_case2(tmp: Path, domain_id: int, peer_options=(), controller=None,
             assert offboard is not None, logs(procs)
             duration = load_scenario(resolve_scenario('case2')).duration_s
             if lockstep_dt:   # one peer sample per plant step (and a few resends)
-                samples = ros.collect(topics.px4_topic(topics.PX4_VEHICLE_ATTITUDE),
-                                      px4_msgs.VehicleAttitude,
-                                      topics.px4_qos(topics.PX4_VEHICLE_ATTITUDE))
+                samples = ros.collect(topics.px4_topic(topics.PX4_VEHICLE_ODOMETRY),
+                                      px4_msgs.VehicleOdometry,
+                                      topics.px4_qos(topics.PX4_VEHICLE_ODOMETRY))
                 ros.spin_until(lambda: len(samples) >= 1.2 * duration / lockstep_dt,
                                LOCKSTEP_TIMEOUT_S)
             else:
@@ -179,8 +186,14 @@ def fly_case2(tmp: Path, domain_id: int, peer_options=(), controller=None,
 
 @pytest.fixture(name='flown', scope='module')
 def flown_fixture(tmp_path_factory):
-    """Case 2 with the peer in real time (its plant follows the wall clock)."""
+    """Case 2, stock PX4 v1.15 (no vehicle_angular_velocity), the peer in real time."""
     return fly_case2(tmp_path_factory.mktemp('px4_dds_loop'), 92)
+
+
+@pytest.fixture(name='flown_v1_16', scope='module')
+def flown_v1_16_fixture(tmp_path_factory):
+    """Case 2, stock PX4 v1.16 (vehicle_status_v1), the peer in real time."""
+    return fly_case2(tmp_path_factory.mktemp('px4_dds_v1_16'), 91, release='1.16')
 
 
 @pytest.fixture(name='flown_lockstep', scope='module')
@@ -217,16 +230,24 @@ def test_case2_through_the_lockstep_peer_settles_as_in_lockstep(flown_lockstep, 
     assert ours['constraint_violations'] == 0, ours
 
 
-def test_case2_through_the_real_time_peer(flown, tmp_path):
+@pytest.mark.parametrize('flight', ['flown', 'flown_v1_16'])
+def test_case2_through_the_real_time_peer(flight, request, tmp_path):
     """
     Measure case 2 with the peer's plant on the wall clock (docs/px4_dds.md has figures).
 
-    How well it settles depends on how fast this machine runs the three processes, so
-    it is measured and printed here, not asserted (wall-clock performance is
-    flmpc-bench's): the loop must run to the end of the scenario.
+    Both stock set-ups: v1.15 and v1.16's names, state from vehicle_odometry, no
+    vehicle_angular_velocity; the bridge found the names itself. How well it settles
+    depends on how fast this machine runs the three processes, so it is measured and
+    printed here, not asserted (wall-clock performance is flmpc-bench's): the loop must
+    run to the end of the scenario, on the controller's torque (not zero).
     """
-    report, _ = settling_report(flown, tmp_path)   # peer_metrics checks the trace's length
+    flown = request.getfixturevalue(flight)
+    report, ours = settling_report(flown, tmp_path)   # peer_metrics checks the trace's length
     assert set(report) == set(AXES)
+    assert flown['streaming']['px4_version'] == ('1.16' if flight == 'flown_v1_16' else '1.15')
+    assert flown['streaming']['state_source'] == 'odometry'
+    torque = np.load(flown['record'])['torque']
+    assert np.abs(torque).max() > 0.1, 'the plant flew no torque'
 
 
 def test_stream_stops_within_setpoint_timeout_of_killing_the_controller(flown):
@@ -240,7 +261,8 @@ def test_stream_stops_within_setpoint_timeout_of_killing_the_controller(flown):
     print(f'stream stopped {stopped_after:.3f} s after the last torque')
     assert stopped_after <= flown['setpoint_timeout'] + stream_period, stopped_after
     assert flown['after_kill']['streaming'] == 'False'
-    assert flown['after_kill']['not_streaming_reason'] == 'torque setpoint stale'
+    # the controller's status goes quiet with it: the first cause the gate sees
+    assert flown['after_kill']['not_streaming_reason'].startswith('controller/status stale')
     # and the peer, as PX4 would, fell out of offboard once the stream stopped
     final = [nav for t, nav in flown['statuses'] if t > flown['killed_at'] + 1.0]
     assert final and final[-1] != px4_msgs.VehicleStatus.NAVIGATION_STATE_OFFBOARD
@@ -259,8 +281,8 @@ def test_bridge_says_when_px4_flies_the_torque(flown):
 
 def test_clean_inputs_gave_no_rejections(flown):
     values = flown['before_kill']
-    for key in ('rejected_setpoints', 'rejected_attitude', 'rejected_angular_velocity',
-                'not_sent_invalid'):
+    for key in ('rejected_setpoints', 'rejected_odometry', 'rejected_attitude',
+                'rejected_angular_velocity', 'not_sent_invalid', 'rejected_controller_status'):
         assert values[key] == '0', (key, values)
     counts = json.loads(flown['peer_log'].strip().splitlines()[-1])['counts']
     assert counts['bad_torque_setpoints'] == 0 and counts['torque_setpoints'] > 0
@@ -278,22 +300,19 @@ def test_garbage_is_dropped_and_counted_and_no_offboard_without_the_stream(tmp_p
             report = bridge_report(ros, START_TIMEOUT_S,
                                    lambda v: int(v['imu_published']) > 0)
             assert report is not None, logs(procs)
-            assert report['not_streaming_reason'] == 'torque setpoint stale'
+            assert report['not_streaming_reason'] == 'no controller/status from the controller'
             answer = call_trigger(ros, topics.PX4_ARM_OFFBOARD)
             assert not answer.success and 'not streaming' in answer.message
             # PX4's own rule, in the peer: a direct mode command without the stream
             command_pub = ros.publisher(topics.px4_topic(topics.PX4_VEHICLE_COMMAND, ns),
                                         px4_msgs.VehicleCommand,
                                         topics.px4_qos(topics.PX4_VEHICLE_COMMAND))
-            attitude_pub = ros.publisher(topics.px4_topic(topics.PX4_VEHICLE_ATTITUDE, ns),
-                                         px4_msgs.VehicleAttitude,
-                                         topics.px4_qos(topics.PX4_VEHICLE_ATTITUDE))
-            rates_pub = ros.publisher(topics.px4_topic(topics.PX4_ANGULAR_VELOCITY, ns),
-                                      px4_msgs.VehicleAngularVelocity,
-                                      topics.px4_qos(topics.PX4_ANGULAR_VELOCITY))
+            odometry_pub = ros.publisher(topics.px4_topic(topics.PX4_VEHICLE_ODOMETRY, ns),
+                                         px4_msgs.VehicleOdometry,
+                                         topics.px4_qos(topics.PX4_VEHICLE_ODOMETRY))
             torque_pub = ros.publisher(topics.TORQUE_COMMAND, WrenchStamped,
                                        topics.qos(topics.TORQUE_COMMAND))
-            for publisher in (command_pub, attitude_pub, rates_pub, torque_pub):
+            for publisher in (command_pub, odometry_pub, torque_pub):
                 assert ros.wait_for_subscribers(publisher, 10.0)
             for _ in range(5):   # best effort on PX4's side: a just-matched reader may miss one
                 command_pub.publish(px4_msgs.VehicleCommand(
@@ -301,20 +320,23 @@ def test_garbage_is_dropped_and_counted_and_no_offboard_without_the_stream(tmp_p
                     param2=6.0, target_system=1, target_component=1, from_external=True))
                 ros.spin_for(0.1)
             latest = ros.wait_for_message(
-                topics.px4_topic(topics.PX4_ANGULAR_VELOCITY, ns),
-                px4_msgs.VehicleAngularVelocity, topics.px4_qos(topics.PX4_ANGULAR_VELOCITY),
-                10.0)
-            stale_us = int(latest.timestamp) - 1_000_000   # 1 s old in PX4's clock
-            for q in ([math.nan, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]):
-                attitude_pub.publish(px4_msgs.VehicleAttitude(
-                    timestamp=int(latest.timestamp), timestamp_sample=int(latest.timestamp),
-                    q=q))
-            rates_pub.publish(px4_msgs.VehicleAngularVelocity(
-                timestamp=stale_us, timestamp_sample=stale_us, xyz=[0.0, 0.0, 0.0]))
+                topics.px4_topic(topics.PX4_VEHICLE_ODOMETRY, ns), px4_msgs.VehicleOdometry,
+                topics.px4_qos(topics.PX4_VEHICLE_ODOMETRY), 10.0)
+            now_us, stale_us = int(latest.timestamp), int(latest.timestamp) - 1_000_000
+            level = [1.0, 0.0, 0.0, 0.0]
+            for q, frame, rates, stamp in (
+                    ([math.nan, 0.0, 0.0, 0.0], 1, [0.0] * 3, now_us),   # attitude unknown
+                    ([0.0, 0.0, 0.0, 0.0], 1, [0.0] * 3, now_us),        # zero quaternion
+                    (level, 0, [0.0] * 3, now_us),                        # pose frame unknown
+                    (level, 1, [math.nan, 0.0, 0.0], now_us),             # rates unknown
+                    (level, 1, [0.0] * 3, stale_us)):                     # 1 s old
+                odometry_pub.publish(px4_msgs.VehicleOdometry(
+                    timestamp=stamp, timestamp_sample=stamp, pose_frame=frame, q=q,
+                    angular_velocity=rates))
             bad = WrenchStamped()
             bad.wrench.torque.x = math.nan
             torque_pub.publish(bad)
-            report = bridge_report(ros, 10.0, lambda v: int(v['rejected_attitude']) >= 2
+            report = bridge_report(ros, 10.0, lambda v: int(v['rejected_odometry']) >= 4
                                    and int(v['stale_px4_samples']) >= 1
                                    and int(v['rejected_setpoints']) >= 1)
             assert report is not None, logs(procs)
@@ -325,3 +347,18 @@ def test_garbage_is_dropped_and_counted_and_no_offboard_without_the_stream(tmp_p
     assert counts['counts']['offboard_rejected'] >= 1, counts
     assert counts['nav_state'] != px4_msgs.VehicleStatus.NAVIGATION_STATE_OFFBOARD
     assert counts['counts']['torque_setpoints'] == 0   # nothing, not even the NaN, went out
+
+
+def test_without_px4_msgs_the_bridge_says_what_to_install(tmp_path):
+    """An install without px4_msgs: exit 2 and one line saying where to get it."""
+    # a px4_msgs package with no messages in it, first on the path: what a missing or
+    # broken px4_msgs looks like to the bridge (``from px4_msgs.msg import ...`` fails)
+    (tmp_path / 'px4_msgs').mkdir()
+    (tmp_path / 'px4_msgs' / '__init__.py').write_text('')
+    env = {**os.environ, 'PYTHONPATH': str(tmp_path)}
+    done = subprocess.run([processes.installed_executable('px4_dds_bridge')], env=env,
+                          capture_output=True, text=True, timeout=120)
+    lines = [line for line in (done.stdout + done.stderr).splitlines() if line.strip()]
+    assert done.returncode == 2, (done.returncode, lines)
+    assert len(lines) == 1 and 'Traceback' not in lines[0], lines
+    assert 'px4_msgs' in lines[0] and 'release' in lines[0], lines

@@ -118,11 +118,11 @@ def check_cause(ros, stream_times, begin, end, bound_s, label, cleared_by=None):
 # ----- px4_dds_bridge against the PX4 DDS stand-in -----------------------------------------
 
 
-def start_px4(domain_id, tmp_path: Path, release: str, *peer_options):
+def start_px4(domain_id, tmp_path: Path, release: str, *peer_options, managed=False):
     peer = processes.start_process(
         [sys.executable, str(PEER), '--px4-version', release, '--record',
          str(tmp_path / 'peer.npz'), *peer_options], domain_id)
-    spec = wiring.px4_dds(px4_version='auto')[1]
+    spec = wiring.px4_dds(px4_version='auto', managed=managed)[1]
     lib = Path(processes.installed_executable('px4_dds_bridge')).parent
     (line,) = wiring.command_lines((spec,), lib, tmp_path).values()
     return {'peer': peer, 'bridge': processes.start_process(line, domain_id)}
@@ -240,6 +240,31 @@ def test_px4_dds_bridge_never_streams_without_a_state(tmp_path):
             assert report['streaming'] == 'False'
             assert report['not_streaming_reason'] == 'no vehicle state from the autopilot'
             assert not mode_times and not torques
+    finally:
+        processes.stop_processes(list(procs.values()))
+
+
+def test_px4_dds_bridge_managed_sends_nothing_unless_active(tmp_path):
+    """managed: nothing to PX4 while unconfigured or inactive; the stream while active."""
+    domain_id = 99
+    procs = start_px4(domain_id, tmp_path, '1.15', managed=True)
+    try:
+        with RosClient(domain_id) as ros:
+            mode_times = _Times(ros.collect(
+                topics.px4_topic(topics.PX4_OFFBOARD_CONTROL_MODE), px4_msgs.OffboardControlMode,
+                topics.px4_peer_qos(topics.PX4_OFFBOARD_CONTROL_MODE), with_time=True))
+            FakeController(ros)
+            node = '/px4_dds_bridge'
+            assert ros.lifecycle_state(node, START_TIMEOUT_S) == 'unconfigured', logs(procs)
+            assert ros.change_state(node, 'configure', 30.0)[0], logs(procs)
+            ros.spin_for(3.0)
+            assert not list(mode_times), 'a heartbeat while inactive'
+            assert ros.change_state(node, 'activate', 10.0)[0], logs(procs)
+            assert ros.spin_until(lambda: len(list(mode_times)) > 10, 30.0), logs(procs)
+            ok, stopped = ros.change_state(node, 'deactivate', 10.0)
+            assert ok
+            ros.spin_for(1.0)
+            assert not after(mode_times, stopped + 2 * PX4_PERIOD_S), 'sent after deactivate'
     finally:
         processes.stop_processes(list(procs.values()))
 

@@ -141,16 +141,6 @@ def test_offboard_flags_are_the_message_fields():
     assert fields == ['timestamp', *px4_encode.OFFBOARD_FLAGS]
 
 
-def test_topic_versions():
-    assert px4_encode.parse_topic_versions('') == {}
-    assert px4_encode.parse_topic_versions(' vehicle_status:1, vehicle_command:0') == {
-        'vehicle_status': 1, 'vehicle_command': 0}
-    for bad in ('vehicle_status', 'nope:1', 'vehicle_status:x', 'vehicle_status:1,'
-                'vehicle_status:2'):
-        with pytest.raises(ValueError):
-            px4_encode.parse_topic_versions(bad)
-
-
 def test_px4_topic_names():
     assert topics.px4_topic(topics.PX4_VEHICLE_STATUS) == '/fmu/out/vehicle_status'
     assert topics.px4_topic(topics.PX4_VEHICLE_STATUS, 'px4_1', 1) == \
@@ -158,7 +148,7 @@ def test_px4_topic_names():
     assert topics.px4_topic(topics.PX4_TORQUE_SETPOINT, '/px4_2/') == \
         '/px4_2/fmu/in/vehicle_torque_setpoint'
     with pytest.raises(ValueError):
-        topics.px4_topic('fmu/out/sensor_combined')
+        topics.px4_topic('fmu/out/vehicle_gps_position')   # not a topic of this package
 
 
 def test_px4_qos():
@@ -205,7 +195,7 @@ def test_px4_setpoints_reuse_the_mavlink_staleness_rule():
 
 
 @pytest.mark.parametrize('change', [{'px4_namespace': '1px4'}, {'px4_namespace': 'a b'},
-                                    {'topic_versions': 'vehicle_status'},
+                                    {'px4_version': '1.14'}, {'state_source': 'gps'},
                                     {'thrust_units': 'newton'},
                                     {'stream_rate_hz': 5.0},
                                     {'torque_max_nm': [1.0, 0.0, 1.0]}])

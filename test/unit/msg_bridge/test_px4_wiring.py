@@ -15,8 +15,23 @@ def test_px4_dds_set_up():
     assert (topics.STATE_IMU, topics.AUTOPILOT_IMU) in controller.remappings
     assert bridge.executable == 'px4_dds_bridge'
     assert bridge.parameter_files == ('px4_dds_bridge.yaml',)
-    assert dict(bridge.overrides) == {'mode': 'thrust_and_torque', 'px4_namespace': 'px4_1'}
+    assert dict(bridge.overrides) == {'mode': 'thrust_and_torque', 'px4_namespace': 'px4_1',
+                                      'px4_version': 'auto'}
     assert controller.namespace == bridge.namespace == '/uav1'
+    assert not controller.managed and not bridge.managed
+
+
+def test_px4_dds_release_and_lifecycle_from_launch_arguments():
+    values = {argument.name: argument.default for argument in wiring.PX4_DDS_ARGUMENTS}
+    assert values['px4_version'] == 'auto' and values['managed'] == 'false'
+    assert values['autostart'] == 'true'
+    controller, bridge = wiring.px4_dds_from_arguments(
+        {**values, 'px4_version': '1.16', 'managed': 'true'})
+    assert bridge.overrides['px4_version'] == '1.16'
+    assert controller.managed and bridge.managed
+    assert controller.overrides['managed'] is True and bridge.overrides['managed'] is True
+    with pytest.raises(ValueError, match='px4_version'):
+        wiring.px4_dds(px4_version='1.14')
 
 
 def test_px4_dds_rate_and_attitude_modes_leave_delay_compensation_off():
