@@ -70,7 +70,7 @@ declare -A TESTS=(
     [msg_bridge/setpoints.py]="test/unit/msg_bridge/test_setpoints.py test/unit/msg_bridge/test_setpoint_cache.py"
     [msg_bridge/bridge.py]="test/unit/msg_bridge/test_setpoint_cache.py test/unit/msg_bridge/test_mavlink_link.py"
     # sim_node: the node's own behaviour runs as processes (integration)
-    [sim_node/sim_node.py]="test/unit/sim_node/test_torque_timeout.py test/integration/test_sim_seed.py"
+    [sim_node/sim_node.py]="test/unit/sim_node/test_torque_timeout.py test/unit/sim_node/test_sim_settings.py test/integration/test_sim_seed.py"
     [sim_node/reference.py]="test/unit/ros/test_node_config.py"
 )
 # the default list: the five modules that held the survivors of docs/mutation.md first
