@@ -23,4 +23,5 @@
     mavros_thrust_source: parameter  # -, parameter | topic: mavros_hover_thrust, or command/thrust (normalized)
     mavros_hover_thrust: 0.5      # -, [0, 1]: AttitudeTarget's normalized thrust from the parameter
     target_divisor: 1             # steps, [1, 1000]: attitude/rate targets (and AttitudeTarget) every Nth step, each only while subscribed
+    fifo_priority: 0              # -, [0, 99]: SCHED_FIFO priority of the control loop's own thread (middleware threads stay normal); refused while the host has no core to spare; 0: the normal scheduler
     managed: false                # -, a lifecycle node: unconfigured at start, publishes only while active (start-up only)

@@ -57,6 +57,7 @@ Behaviour in brief:
 
 from collections import Counter
 import math
+import os
 import sys
 import time
 from typing import Optional
@@ -77,10 +78,10 @@ from flmpc_ros.ros.mavros_output import mavros_attitude_target_type, MavrosOutpu
 from flmpc_ros.ros.mavros_output import NoMavrosOutput
 from flmpc_ros.ros.messages import NS_PER_S, quaternion_stamped, set_xyz, vector_stamped
 from flmpc_ros.ros.node_runner import NodeHelp, run_node_main, settle_garbage_collector
-from flmpc_ros.ros.params import declare_schema, schema_changes
+from flmpc_ros.ros.params import declare_schema, RuntimeParameters, SettingsGroup
+from flmpc_ros.ros.realtime import lower_thread, request_fifo, thread_policy
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 import numpy as np
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.time import Time
 
@@ -137,10 +138,19 @@ NODE_SCHEMA = (
     ParamSpec('target_divisor', 'int', 'steps',
               'publish the attitude and rate targets (and AttitudeTarget) every this many '
               'steps; each only while it has a subscriber', 1, 1000),
+    ParamSpec('fifo_priority', 'int', '-',
+              "SCHED_FIFO priority of the control loop's own thread (the middleware's threads "
+              'stay on the normal scheduler); refused, with the reason logged, while the host '
+              'has no core to spare beside the FIFO loops already running; 0: the normal '
+              'scheduler', 0, 99),
     ParamSpec('managed', 'bool', '-',
               'a lifecycle node: start unconfigured, publish only while active (read at '
               'start-up only)'),
 )
+# every parameter but managed changes at run time (the controller is rebuilt for a change)
+PARAMETER_SCHEMA = CONTROLLER_SCHEMA + QUADROTOR_SCHEMA + NODE_SCHEMA
+LIVE_PARAMETERS = tuple(spec.name for spec in PARAMETER_SCHEMA if spec.name != 'managed')
+CONTROL_PARAMETERS = frozenset(spec.name for spec in CONTROLLER_SCHEMA + QUADROTOR_SCHEMA)
 NODE_DEFAULTS = load_node_defaults('controller_node.yaml', '/**/controller', NODE_SCHEMA)
 
 
@@ -173,7 +183,6 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._controlling = False  # the last torque out was computed, not the safe one
         self._status_timer = None
         self._safe_since: Optional[Time] = None  # when the watchdog last tripped, if it holds
-        self._pending = None
         self._autopilot = AutopilotInputs(self, self._diagnostics.reject)
         self._publishers = []
         self._loop_timer = self._diagnostics_timer = None
@@ -187,12 +196,32 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._attitude_msg.header.frame_id = topics.WORLD_FRAME_ID
         self._rate_msg = Vector3Stamped()
         self._rate_msg.header.frame_id = topics.BODY_FRAME_ID
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self._runtime_parameters = RuntimeParameters(
+            self, PARAMETER_SCHEMA,
+            SettingsGroup(self._settings, self._model_settings, self._node_settings),
+            LIVE_PARAMETERS, apply=self._apply_parameters, prepare=self._prepare_parameters,
+            triggers=('estimator_reset',))
         summary = (f"{self._settings['controller_type']} at ts={self._settings['ts']} s, "
                    f"state_input={self._option('state_input')}, "
                    f"loop_mode={self._option('loop_mode')}")
         self.start(self._managed, summary)
+        self._set_scheduler(self._option('fifo_priority'))
+
+    def _set_scheduler(self, priority: int):
+        """Put this thread, the executor's (the loop's), under SCHED_FIFO, or back."""
+        # the node is built and spun on one thread, and parameter callbacks run on it too
+        if not priority:
+            if thread_policy() == os.SCHED_FIFO:
+                lower_thread()
+                self.get_logger().info('control loop thread back on the normal scheduler')
+            return
+        refusal = request_fifo(priority)
+        if refusal is None:
+            self.get_logger().info(f'control loop thread at SCHED_FIFO {priority}; the '
+                                   'middleware threads stay on the normal scheduler')
+        else:
+            self.get_logger().error(f'SCHED_FIFO {priority} refused, running on the normal '
+                                    f'scheduler: {refusal}')
 
     @property
     def _state(self) -> Optional[Latest]:
@@ -537,45 +566,22 @@ class ControllerNode(lifecycle.ManagedNode, Node):
 
     # ----- parameters ---------------------------------------------------------------------
 
-    def _on_set_parameters(self, parameters) -> SetParametersResult:
-        """Validate the whole new set and build its controller; refuse with the reason."""
-        self._pending = None
-        controller_changes = schema_changes(parameters, CONTROLLER_SCHEMA)
-        model_changes = schema_changes(parameters, QUADROTOR_SCHEMA)
-        node_changes = schema_changes(parameters, NODE_SCHEMA)
-        if not controller_changes and not model_changes and not node_changes:
-            return SetParametersResult(successful=True)
-        if node_changes.get('managed', self._managed) != self._managed:
-            return SetParametersResult(
-                successful=False, reason='managed is read at start-up: restart the node')
-        if node_changes.get('mavros_output', 'none') != 'none':
-            try:
-                mavros_attitude_target_type()
-            except ValueError as error:
-                return SetParametersResult(successful=False, reason=str(error))
+    def _prepare_parameters(self, values: SettingsGroup, changed: set):
+        """Check what a change needs beyond its schema and build its controller."""
+        if 'mavros_output' in changed and values['mavros_output'] != 'none':
+            mavros_attitude_target_type()  # ValueError: no mavros_msgs here
+        if not changed & CONTROL_PARAMETERS:
+            return None
+        settings, model_settings, _ = values.parts
         try:
-            settings = self._settings.updated(controller_changes)
-            model_settings = self._model_settings.updated(model_changes)
-            node_settings = self._node_settings.updated(node_changes)
-        except ValueError as error:
-            return SetParametersResult(successful=False, reason=str(error))
-        controller = None
-        if controller_changes or model_changes:
-            try:
-                controller = self._build(settings, quadrotor_params(model_settings))
-            except Exception as error:  # noqa: BLE001 - any build failure refuses the change
-                return SetParametersResult(
-                    successful=False, reason=f'cannot build the controller: {error}')
-        self._pending = (settings, model_settings, node_settings, controller)
-        return SetParametersResult(successful=True)
+            return self._build(settings, quadrotor_params(model_settings))
+        except Exception as error:  # noqa: BLE001 - any build failure refuses the change
+            raise ValueError(f'cannot build the controller: {error}') from error
 
-    def _after_set_parameters(self, parameters):
-        # Commit only here: rclpy may still refuse the set in a later on-set callback.
-        if self._pending is None:
-            return
-        (settings, model_settings, node_settings, controller), self._pending = \
-            self._pending, None
-        old, old_node = self._settings, self._node_settings
+    def _apply_parameters(self, old_values, values, changed, controller):
+        """Take a change ``RuntimeParameters`` accepted: commit it and rewire what it moved."""
+        old, _, old_node = old_values.parts
+        settings, model_settings, node_settings = values.parts
         self._settings, self._node_settings = settings, node_settings
         self._model_settings, self._quad = model_settings, quadrotor_params(model_settings)
         configured = self._controller is not None  # managed and unconfigured: not yet
@@ -584,7 +590,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             self._controller = controller
         if old_node['statistics_window'] != node_settings['statistics_window']:
             self._stats.restart_windows(node_settings['statistics_window'])
-        if configured and any(p.name == 'estimator_reset' and p.value for p in parameters):
+        if configured and 'estimator_reset' in changed and node_settings['estimator_reset']:
             # every set to true resets, also when it already was true
             self._controller.reset_estimator()
             self.get_logger().info('online model estimate reset to the nominal model')
@@ -592,6 +598,8 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         def changed(*names):
             return any(old_node[n] != node_settings[n] for n in names)
 
+        if changed('fifo_priority'):
+            self._set_scheduler(node_settings['fifo_priority'])
         if configured and changed('mavros_output', 'mavros_thrust_source'):
             self._wire_mavros()
         if configured:  # else configure wires them all from the new values
@@ -599,7 +607,6 @@ class ControllerNode(lifecycle.ManagedNode, Node):
                        setpoint=changed('setpoint_input'),
                        loop=old['ts'] != settings['ts'],
                        diagnostics=changed('diagnostics_period_s'))
-        self.get_logger().info('parameters updated: ' + ', '.join(p.name for p in parameters))
 
     # ----- diagnostics --------------------------------------------------------------------
 

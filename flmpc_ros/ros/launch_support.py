@@ -32,7 +32,7 @@ def describe(arguments, build) -> LaunchDescription:
         values = {argument.name: LaunchConfiguration(argument.name).perform(context)
                   for argument in arguments}
         config = Path(get_package_share_directory(PACKAGE)) / 'config'
-        autostart = flag(values.get('autostart', 'true'))
+        autostart = flag(values.get('autostart', 'true'), 'autostart')
         actions = []
         for spec in build(values):
             actions.extend(_node_actions(spec, config, autostart))

@@ -28,6 +28,7 @@ CLOSED_LOOP_CASES = [
     {'controller': 'lmpc'}, {'controller': 'ampc', 'lockstep': 'true'},
     {'controller': 'cascaded'}, {'scenario': 'case3', 'controller_fifo_priority': '50'},
     {'managed': 'true'}, {'managed': 'true', 'lockstep': 'true', 'namespace': '/uav4'},
+    {'controller_params': str(ROOT / 'config' / 'flmpc.yaml'), 'lockstep': 'true'},
 ]
 SITL_CASES = [
     {'autopilot': autopilot, 'mask_mode': mask}
@@ -90,7 +91,7 @@ def test_closed_loop_launch_equals_the_cli_but_for_the_recorder(launch, tmp_path
     main_job = {spec.name: spec for spec in wiring.closed_loop(
         values['scenario'], values['controller'], lockstep, values['namespace'],
         int(values['controller_fifo_priority']), recorder=True, stop_at_end=True,
-        managed=wiring.flag(values['managed']))}
+        managed=wiring.flag(values['managed']), controller_params=values['controller_params'])}
     for name, command in from_launch.items():
         spec = main_job[name]
         launched = effective_parameters(command)
@@ -251,12 +252,58 @@ def test_namespaced_lockstep_has_its_own_clock():
         assert spec.remappings == ()
 
 
-def test_fifo_priority_is_the_controller_prefix_only():
-    loop = {spec.name: spec for spec in wiring.closed_loop(controller_fifo_priority=50)}
-    assert loop['controller'].prefix == ('chrt', '-f', '50')
-    assert loop['sim_node'].prefix == () and loop['reference'].prefix == ()
+def test_fifo_priority_is_the_controller_parameter_and_no_process_runs_under_chrt():
+    for specs in (wiring.closed_loop(controller_fifo_priority=50),
+                  wiring.sitl(controller_fifo_priority=50),
+                  wiring.px4_dds(controller_fifo_priority=50)):
+        named = {spec.name: spec for spec in specs}
+        assert named['controller'].overrides['fifo_priority'] == 50
+        assert all(spec.prefix == () for spec in specs)  # the loop thread only, not chrt
+        assert all('fifo_priority' not in spec.overrides for spec in specs
+                   if spec.name != 'controller')
+    plain = {spec.name: spec for spec in wiring.closed_loop()}
+    assert 'fifo_priority' not in plain['controller'].overrides  # 0: the files say 0
     with pytest.raises(ValueError, match='controller_fifo_priority'):
-        wiring.fifo_prefix(100)
+        wiring.fifo_override(100)
+
+
+@pytest.mark.parametrize('arguments, bad, message', [
+    (wiring.CLOSED_LOOP_ARGUMENTS, {'lockstep': 'maybe'},
+     "launch argument lockstep: expected true or false, got 'maybe'"),
+    (wiring.CLOSED_LOOP_ARGUMENTS, {'managed': 'perhaps'},
+     "launch argument managed: expected true or false, got 'perhaps'"),
+    (wiring.CLOSED_LOOP_ARGUMENTS, {'controller_fifo_priority': 'high'},
+     "launch argument controller_fifo_priority: expected an integer, got 'high'"),
+    (wiring.SITL_ARGUMENTS, {'controller_fifo_priority': '5.5'},
+     "launch argument controller_fifo_priority: expected an integer, got '5.5'"),
+    (wiring.PX4_DDS_ARGUMENTS, {'actuation_delay_s': 'soon'},
+     "launch argument actuation_delay_s: expected a number, got 'soon'"),
+    (wiring.PX4_DDS_ARGUMENTS, {'rate_margin': 'nan'},
+     "launch argument rate_margin: expected a finite number, got 'nan'"),
+])
+def test_a_bad_launch_argument_is_named_in_its_error(arguments, bad, message):
+    build = {wiring.CLOSED_LOOP_ARGUMENTS: wiring.closed_loop_from_arguments,
+             wiring.SITL_ARGUMENTS: wiring.sitl_from_arguments,
+             wiring.PX4_DDS_ARGUMENTS: wiring.px4_dds_from_arguments}[arguments]
+    with pytest.raises(ValueError) as error:
+        build({**_defaults(arguments), **bad})
+    assert str(error.value) == message
+
+
+def test_closed_loop_takes_the_controller_parameter_file():
+    mine = str(ROOT / 'config' / 'flmpc.yaml')
+    values = {**_defaults(wiring.CLOSED_LOOP_ARGUMENTS), 'controller_params': mine}
+    named = {spec.name: spec for spec in wiring.closed_loop_from_arguments(values)}
+    assert named['controller'].parameter_files[0] == mine
+    assert _defaults(wiring.CLOSED_LOOP_ARGUMENTS)['controller_params'] == 'flmpc.yaml'
+
+
+def test_the_managed_help_names_the_nodes_each_launch_has():
+    def managed_help(arguments):
+        return next(a.description for a in arguments if a.name == 'managed')
+    assert 'bridge' not in managed_help(wiring.CLOSED_LOOP_ARGUMENTS)
+    assert 'the controller is a lifecycle node' in managed_help(wiring.CLOSED_LOOP_ARGUMENTS)
+    assert 'the controller and the bridge' in managed_help(wiring.SITL_ARGUMENTS)
 
 
 @pytest.mark.parametrize('bad', [
