@@ -41,7 +41,7 @@ from flmpc_ros.ros import lifecycle, topics
 from flmpc_ros.ros.choices import AUTOPILOTS, MASK_MODES, THRUST_SOURCES
 from flmpc_ros.ros.messages import imu_message, quaternion_xyzw, set_xyzw, vector_xyz
 from flmpc_ros.ros.node_runner import NodeHelp, run_node_main
-from flmpc_ros.ros.params import declare_schema
+from flmpc_ros.ros.params import declare_schema, RuntimeParameters
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
 from msg_bridge import encode
 from msg_bridge.link import EchoRoundTrip, LinkSettings, load_signing_key, MavlinkLink
@@ -198,6 +198,13 @@ class MavlinkSetpoints(SetpointCache):
         return encode.attitude_target_fields(self.mask_mode, attitude, rates, thrust)
 
 
+PARAMETER_SCHEMA = BRIDGE_SCHEMA
+# taken at run time: what the stream carries and how fast; the link, the ids, the
+# telemetry requests and the topics are set up once, so the others are read at start-up
+SETPOINT_PARAMETERS = ('mask_mode', 'hover_thrust', 'thrust_scaling', 'setpoint_timeout')
+LIVE_PARAMETERS = (*SETPOINT_PARAMETERS, 'rate_hz', 'frame_id', 'fallback_link_latency_s')
+
+
 class MavlinkBridge(SetpointInputs, GatedStream, lifecycle.ManagedNode, Node):
     """ROS 2 adapter around ``MavlinkLink``; see the module docstring."""
 
@@ -224,6 +231,7 @@ class MavlinkBridge(SetpointInputs, GatedStream, lifecycle.ManagedNode, Node):
         self._last_quaternion_at = -math.inf
         self._accel: Optional[Stamped] = None
         self._entities = []  # what configure created: (destroy, entity)
+        self._stream_timer = None
         summary = (f"{self.settings['autopilot']} on {link_settings(self.settings).connection}, "
                    f"{self.settings['mask_mode']} at {self.settings['rate_hz']:g} Hz")
         self.start(self.managed, summary)
@@ -255,6 +263,7 @@ class MavlinkBridge(SetpointInputs, GatedStream, lifecycle.ManagedNode, Node):
         for destroy, entity in reversed(self._entities):
             destroy(entity)
         self._entities = []
+        self._stream_timer = None
         if self.link is not None:
             self.link.close()
         self.link = None
@@ -266,9 +275,24 @@ class MavlinkBridge(SetpointInputs, GatedStream, lifecycle.ManagedNode, Node):
         autopilot = declare_schema(self, (autopilot_spec,), {'autopilot': 'px4'})['autopilot']
         autopilot_spec.validate(autopilot)
         defaults = shipped_defaults(autopilot)
-        values = declare_schema(self, BRIDGE_SCHEMA[1:], defaults)
+        values = declare_schema(self, BRIDGE_SCHEMA[1:], defaults, live=LIVE_PARAMETERS)
         values['autopilot'] = autopilot
-        return Settings(BRIDGE_SCHEMA, values, check_bridge_settings)
+        settings = Settings(BRIDGE_SCHEMA, values, check_bridge_settings)
+        self._runtime_parameters = RuntimeParameters(
+            self, BRIDGE_SCHEMA, settings, LIVE_PARAMETERS, apply=self._apply_parameters)
+        return settings
+
+    def _apply_parameters(self, old, new, changed, _):
+        """Take a run-time change: RuntimeParameters validated it."""
+        self.settings = new
+        if changed & set(SETPOINT_PARAMETERS):
+            # the latest setpoints carry over: the stream goes on with the new fields
+            previous, self.setpoints = self.setpoints, MavlinkSetpoints(new)
+            for name in ('attitude', 'rates', 'thrust'):
+                setattr(self.setpoints, name, getattr(previous, name, None))
+            self._echo_sends_attitude = encode.uses_attitude(new['mask_mode'])
+        if 'rate_hz' in changed and self._stream_timer is not None:
+            self._stream_timer.timer_period_ns = round(1e9 / new['rate_hz'])
 
     def _configure(self) -> None:
         """Open the link and create every publisher, subscription and timer."""
@@ -310,7 +334,7 @@ class MavlinkBridge(SetpointInputs, GatedStream, lifecycle.ManagedNode, Node):
         subscription(DiagnosticStatus, topics.CONTROLLER_STATUS, self._on_controller_status,
                      topics.qos(topics.CONTROLLER_STATUS))
         timer(1.0 / self.settings['poll_rate_hz'], self._on_poll)
-        timer(1.0 / self.settings['rate_hz'], self._on_stream)
+        self._stream_timer = timer(1.0 / self.settings['rate_hz'], self._on_stream)
         timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         timesync_hz = self.settings['timesync_rate_hz']
         timer(1.0 / timesync_hz if timesync_hz > 0.0 else LINK_LATENCY_PERIOD_S,

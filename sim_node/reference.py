@@ -22,7 +22,9 @@ subscriptions in creation order, so it must subscribe to the setpoint first.)
 
 Parameters: ``scenario`` (a shipped name such as ``case2`` or a path to a scenario file),
 ``rate_hz`` (timer rate in wall-time mode), ``wait_subscribers`` (publish nothing until
-the setpoint topic has that many matched subscribers). On sim time with
+the setpoint topic has that many matched subscribers). All three change at run time
+(``params.RuntimeParameters``): a new scenario is loaded and followed from the time
+reached, a new rate restarts the timer; a scenario that does not load is refused. On sim time with
 ``wait_subscribers`` > 0 the node first sends one priming setpoint and answers no /clock
 until every reader has acknowledged it (see ``ReferenceNode._primed``); sim_node repeats
 its clock meanwhile. That keeps the first setpoint of a run from reaching the simulator
@@ -36,7 +38,7 @@ from flmpc_ros.core.config import load_node_defaults, ParamSpec, Settings
 from flmpc_ros.ros import frames, topics
 from flmpc_ros.ros.messages import set_xyz, stamp_header, stamp_s
 from flmpc_ros.ros.node_runner import NodeHelp, run_node_main
-from flmpc_ros.ros.params import declare_schema
+from flmpc_ros.ros.params import declare_schema, RuntimeParameters
 from flmpc_ros.sim.scenario import load_scenario, resolve_scenario
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.duration import Duration
@@ -53,6 +55,8 @@ REFERENCE_SCHEMA = (
               'publish only while the setpoint topic has at least this many matched '
               'subscribers (lockstep start-up: controller, simulator, recorders)', 0, 100),
 )
+PARAMETER_SCHEMA = REFERENCE_SCHEMA
+LIVE_PARAMETERS = ('scenario', 'rate_hz', 'wait_subscribers')  # the others: start-up only
 REFERENCE_DEFAULTS = load_node_defaults('reference.yaml', '/**/reference',
                                         REFERENCE_SCHEMA)
 
@@ -71,13 +75,18 @@ class ReferenceNode(Node):
     def __init__(self, **kwargs):
         super().__init__('reference', **kwargs)
         try:
-            values = declare_schema(self, REFERENCE_SCHEMA, REFERENCE_DEFAULTS)
+            values = declare_schema(self, REFERENCE_SCHEMA, REFERENCE_DEFAULTS,
+                                    live=LIVE_PARAMETERS)
         except ParameterException as error:
             raise ValueError(f'{error} (write rate_hz as a double, e.g. 100.0)') from error
         settings = Settings(REFERENCE_SCHEMA, values)
         name, rate_hz = settings['scenario'], settings['rate_hz']
         self._wait_subscribers = settings['wait_subscribers']
         self.scenario = load_scenario(resolve_scenario(name))
+        self._runtime_parameters = RuntimeParameters(
+            self, REFERENCE_SCHEMA, settings, LIVE_PARAMETERS, apply=self._apply,
+            prepare=self._prepare)
+        self._timer = None
         self._publisher = self.create_publisher(
             Vector3Stamped, topics.SETPOINT_EULER, topics.qos(topics.SETPOINT_EULER))
         self._start = None
@@ -88,10 +97,24 @@ class ReferenceNode(Node):
                                      topics.qos(topics.CLOCK))
             mode = 'on every /clock message (sim time)'
         else:
-            self.create_timer(1.0 / rate_hz, self._on_timer)
+            self._timer = self.create_timer(1.0 / rate_hz, self._on_timer)
             mode = f'at {rate_hz:g} Hz (node clock)'
         self.get_logger().info(f'publishing the {self.scenario.name} reference on '
                                f'{self._publisher.topic_name} {mode}')
+
+    @staticmethod
+    def _prepare(settings, changed):
+        """Load a new scenario before the change is taken (ValueError refuses it)."""
+        if 'scenario' in changed:
+            return load_scenario(resolve_scenario(settings['scenario']))
+        return None
+
+    def _apply(self, old, new, changed, scenario):
+        self._wait_subscribers = new['wait_subscribers']
+        if scenario is not None:
+            self.scenario = scenario  # followed from the time reached
+        if 'rate_hz' in changed and self._timer is not None:
+            self._timer.timer_period_ns = round(1e9 / new['rate_hz'])
 
     def _matched(self) -> bool:
         return self._publisher.get_subscription_count() >= self._wait_subscribers

@@ -61,7 +61,7 @@ from flmpc_ros.ros import messages
 from flmpc_ros.ros import topics
 from flmpc_ros.ros.messages import NS_PER_S, stamp_from_ns, stamp_ns
 from flmpc_ros.ros.node_runner import NodeHelp, run_node_main, spin_node
-from flmpc_ros.ros.params import declare_schema
+from flmpc_ros.ros.params import declare_schema, RuntimeParameters
 from flmpc_ros.sim.scenario import load_scenario
 from flmpc_ros.sim.scenario import MeasurementNoise
 from flmpc_ros.sim.scenario import PlantChange
@@ -153,6 +153,15 @@ SIM_SCHEMA = (
               "is zero (an ESC's or an autopilot's offboard loss); 0 = hold it forever",
               0.0, 600.0),
 )
+PARAMETER_SCHEMA = SIM_SCHEMA
+# taken at run time (the noise and disturbance restart from their seeds, the state timer
+# from now, initial_state at the next reset); the others are read at start-up only
+NOISE_PARAMETERS = ('angle_noise_std_rad', 'rate_noise_std_rad_s', 'seed')
+DISTURBANCE_PARAMETERS = ('torque_disturbance_nm', 'torque_noise_std_nm', 'disturbance_seed')
+LIVE_PARAMETERS = (*NOISE_PARAMETERS, *DISTURBANCE_PARAMETERS, 'state_rate_hz',
+                   'initial_state', 'max_sim_time_s', 'lockstep_timeout_s',
+                   'lockstep_setpoint_settle_s', 'lockstep_wait_subscribers',
+                   'realtime_wait_subscribers')
 FIXED_DEFAULTS = load_node_defaults('sim_node.yaml', '/**/sim_node', SIM_SCHEMA)
 SCENARIO_SPEC = SIM_SCHEMA[0]
 
@@ -248,15 +257,33 @@ class SimNode(Node):
 
     def _read_parameters(self) -> Settings:
         try:
-            name = declare_schema(self, (SCENARIO_SPEC,), FIXED_DEFAULTS)['scenario']
+            name = declare_schema(self, (SCENARIO_SPEC,), FIXED_DEFAULTS,
+                                  live=LIVE_PARAMETERS)['scenario']
             self.scenario = load_scenario(resolve_scenario(name)) if name else None
             defaults = {**FIXED_DEFAULTS, **scenario_defaults(self.scenario)}
-            values = declare_schema(self, SIM_SCHEMA[1:], defaults)
+            values = declare_schema(self, SIM_SCHEMA[1:], defaults, live=LIVE_PARAMETERS)
         except ParameterException as error:
             # The usual cause: `-p rate_hz:=1000` is an integer to ROS, not a double.
             raise ValueError(f'{error} (write doubles with a decimal point: 1000.0, '
                              '[0.0, 0.0, 0.0])') from error
-        return Settings(SIM_SCHEMA, {'scenario': name, **values}, check_sim_settings)
+        settings = Settings(SIM_SCHEMA, {'scenario': name, **values}, check_sim_settings)
+        self._runtime_parameters = RuntimeParameters(
+            self, SIM_SCHEMA, settings, LIVE_PARAMETERS, apply=self._apply_parameters)
+        return settings
+
+    def _apply_parameters(self, old, new, changed, _):
+        """Take a run-time change: RuntimeParameters validated it."""
+        self.settings = new
+        if changed & set(NOISE_PARAMETERS):
+            self._noise = MeasurementNoise(new['angle_noise_std_rad'],
+                                           new['rate_noise_std_rad_s'], new['seed'])
+            self._variances = self._noise.std ** 2 if self._noise.active else None
+        if changed & set(DISTURBANCE_PARAMETERS):
+            self._disturbance = TorqueDisturbance(new['torque_disturbance_nm'],
+                                                  new['torque_noise_std_nm'],
+                                                  new['disturbance_seed'])
+        if 'state_rate_hz' in changed and not new['lockstep']:
+            self._timer.timer_period_ns = round(1e9 / new['state_rate_hz'])
 
     def _setup_plant(self):
         s = self.settings

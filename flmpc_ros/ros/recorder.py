@@ -29,7 +29,7 @@ from flmpc_ros.core.config import ParamSpec, Settings
 from flmpc_ros.ros import topics
 from flmpc_ros.ros.bag import BagTap, BagWriter, message_class, RECEIPT, STAMP_RULES
 from flmpc_ros.ros.node_runner import NodeHelp, run_node_main, spin_node
-from flmpc_ros.ros.params import declare_schema
+from flmpc_ros.ros.params import declare_schema, RuntimeParameters
 from rclpy.node import Node
 
 DISCOVERY_PERIOD_S = 0.5
@@ -50,6 +50,8 @@ RECORDER_SCHEMA = (
     ParamSpec('max_duration_s', 'float', 's', 'stop after this wall time; 0: until stopped',
               0.0, 1e9),
 )
+PARAMETER_SCHEMA = RECORDER_SCHEMA
+LIVE_PARAMETERS = ('max_duration_s',)  # a bag's topics, file and format are fixed at start
 RECORDER_DEFAULTS = {'output': '', 'topics': ','.join(DEFAULT_TOPICS), 'stamps': RECEIPT,
                      'storage': 'mcap', 'compress': True, 'overwrite': False,
                      'max_duration_s': 0.0}
@@ -74,8 +76,10 @@ class RecorderNode(Node):
 
     def __init__(self):
         super().__init__('recorder')
-        settings = Settings(RECORDER_SCHEMA,
-                            declare_schema(self, RECORDER_SCHEMA, RECORDER_DEFAULTS))
+        settings = Settings(RECORDER_SCHEMA, declare_schema(
+            self, RECORDER_SCHEMA, RECORDER_DEFAULTS, live=LIVE_PARAMETERS))
+        self._runtime_parameters = RuntimeParameters(
+            self, RECORDER_SCHEMA, settings, LIVE_PARAMETERS, apply=self._apply_parameters)
         output = settings['output'] or time.strftime('bag_%Y%m%d_%H%M%S', time.gmtime())
         names, stamps = settings['topics'], settings['stamps']
         storage, compress, overwrite = (settings[name]
@@ -121,6 +125,9 @@ class RecorderNode(Node):
                 msg_class, resolved, subscription_qos(offered))
             del self.pending[resolved]
             self.get_logger().info(f'{resolved}: recording {type_name}')
+
+    def _apply_parameters(self, old, new, changed, _):
+        self.max_duration_s = float(new['max_duration_s'])
 
     def close(self):
         """Close the bag and log what it holds."""
