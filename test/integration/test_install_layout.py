@@ -34,7 +34,7 @@ def _environment(domain_id: int, **extra) -> dict:
     return env
 
 
-@pytest.fixture(name='prefix')
+@pytest.fixture(name='prefix', scope='module')
 def prefix_fixture() -> Path:
     """Return the install prefix of the package, as the ament index resolves it."""
     packages = pytest.importorskip('ament_index_python.packages')
@@ -51,13 +51,35 @@ def test_ament_index_resolves_the_package(prefix):
     assert Path(get_package_share_directory(PACKAGE)) == prefix / 'share' / PACKAGE
 
 
+@pytest.fixture(name='help_runs', scope='module')
+def help_runs_fixture(prefix):
+    """Start every executable's ``--help`` at once (each only reads), then collect them."""
+    runs = {}
+    for exe, domain_id in EXECUTABLES.items():
+        path = prefix / 'lib' / PACKAGE / exe
+        if path.is_file() and os.access(path, os.X_OK):
+            runs[exe] = subprocess.Popen(
+                [str(path), '--help'], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                text=True, env=_environment(domain_id), stdin=subprocess.DEVNULL)
+    done = {}
+    try:
+        for exe, proc in runs.items():
+            stdout, stderr = proc.communicate(timeout=120)
+            done[exe] = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
+    finally:
+        for proc in runs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return done
+
+
 @pytest.mark.parametrize('exe', sorted(EXECUTABLES))
-def test_executable_is_installed_and_answers_help(prefix, exe):
+def test_executable_is_installed_and_answers_help(prefix, help_runs, exe):
     path = prefix / 'lib' / PACKAGE / exe
     assert path.is_file(), f'{path} missing'
     assert os.access(path, os.X_OK), f'{path} is not executable'
-    done = subprocess.run([str(path), '--help'], capture_output=True, text=True, timeout=60,
-                          env=_environment(EXECUTABLES[exe]), stdin=subprocess.DEVNULL)
+    done = help_runs[exe]
     assert done.returncode == 0, done.stdout + done.stderr
     assert done.stdout.strip(), f'{exe} --help printed nothing'
 
