@@ -46,7 +46,7 @@ from flmpc_ros.ros.choices import PX4_DDS_MODES, THRUST_SOURCES
 from flmpc_ros.ros.messages import quaternion_xyzw, stamp_ns
 from flmpc_ros.ros.messages import vector_xyz
 from flmpc_ros.ros.node_runner import NodeHelp, run_node_main
-from flmpc_ros.ros.params import declare_schema
+from flmpc_ros.ros.params import declare_schema, RuntimeParameters
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 from msg_bridge import px4_encode, px4_topics
 from msg_bridge.px4_state import Px4Release, Px4StateInput, STATE_COUNTS
@@ -235,15 +235,27 @@ class AttitudeOutput:
 OUTPUTS = {output.mode: output for output in (TorqueOutput, RatesOutput, AttitudeOutput)}
 
 
+PARAMETER_SCHEMA = PX4_DDS_SCHEMA
+# taken at run time: the thrust, the timeouts, the stream's rate and the torque scale; the
+# mode (PX4's publishers and the controller input), PX4's names and the ids are set up
+# once, so they and the others are read at start-up
+SETPOINT_PARAMETERS = ('hover_thrust', 'hover_thrust_n', 'setpoint_timeout')
+LIVE_PARAMETERS = (*SETPOINT_PARAMETERS, 'state_timeout', 'stream_rate_hz', 'torque_max_nm',
+                   'attitude_pairing_s', 'frame_id')
+
+
 class Px4DdsBridge(SetpointInputs, GatedStream, Px4Release, Px4StateInput,
                    lifecycle.ManagedNode, Node):
     """ROS 2 adapter between the controller and PX4's uXRCE-DDS topics."""
 
     def __init__(self, **kwargs):
         Node.__init__(self, NODE_NAME, **kwargs)
-        self.settings = Settings(PX4_DDS_SCHEMA,
-                                 declare_schema(self, PX4_DDS_SCHEMA, shipped_defaults()),
-                                 check_px4_dds_settings)
+        self.settings = Settings(PX4_DDS_SCHEMA, declare_schema(
+            self, PX4_DDS_SCHEMA, shipped_defaults(), live=LIVE_PARAMETERS),
+            check_px4_dds_settings)
+        self._runtime_parameters = RuntimeParameters(
+            self, PX4_DDS_SCHEMA, self.settings, LIVE_PARAMETERS, apply=self._apply_parameters)
+        self._stream_timer = None
         self.mode = self.settings['mode']
         self.managed = self.settings['managed']
         self.active = not self.managed  # unmanaged: streams from the start
@@ -295,6 +307,7 @@ class Px4DdsBridge(SetpointInputs, GatedStream, Px4Release, Px4StateInput,
         for destroy, entity in reversed(self._entities):
             destroy(entity)
         self._entities = []
+        self._stream_timer = None
         self.release = None
         self.output = None
         self._reset_state()
@@ -348,9 +361,23 @@ class Px4DdsBridge(SetpointInputs, GatedStream, Px4Release, Px4StateInput,
             Trigger, topics.PX4_ARM_OFFBOARD, self._on_arm_offboard))
         self._keep(self.destroy_service, self.create_service(
             Trigger, topics.PX4_DISARM, self._on_disarm))
-        self._timer(1.0 / self.settings['stream_rate_hz'], self._on_stream)
+        self._stream_timer = self._timer(1.0 / self.settings['stream_rate_hz'], self._on_stream)
         self._timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         self._start_release(self._make_px4_interfaces, self._timer)
+
+    def _apply_parameters(self, old, new, changed, _):
+        """Take a run-time change: RuntimeParameters validated it."""
+        self.settings = new
+        if changed & set(SETPOINT_PARAMETERS):
+            # the latest setpoints carry over: the stream goes on with the new thrust
+            previous, self.setpoints = self.setpoints, px4_setpoints(new)
+            for name in ('attitude', 'rates', 'torque', 'thrust'):
+                if hasattr(previous, name) and hasattr(self.setpoints, name):
+                    setattr(self.setpoints, name, getattr(previous, name))
+        self.gate.state_timeout = float(new['state_timeout'])
+        self.gate.status_timeout = float(new['setpoint_timeout'])
+        if 'stream_rate_hz' in changed and self._stream_timer is not None:
+            self._stream_timer.timer_period_ns = round(1e9 / new['stream_rate_hz'])
 
     def _make_px4_interfaces(self, release: str) -> None:
         """PX4's endpoints under the names of ``release``."""
