@@ -30,6 +30,10 @@ from msg_bridge import px4_encode, px4_topics
 
 AUTO_POLL_S = 0.5        # how often auto looks at the graph
 AUTO_WARN_S = 5.0        # auto warns once when nothing settled by then
+# While more than one release fits (PX4's endpoints still being discovered), auto waits
+# this long from when PX4 first showed before it takes one of them: they name every topic
+# the bridge uses alike, but the one it reports should be the one PX4 runs.
+AUTO_SETTLE_S = 3.0
 WARN_THROTTLE_S = 5.0
 STATE_COUNTS = ('imu_published', 'rejected_attitude', 'rejected_angular_velocity',
                 'rejected_odometry', 'stale_px4_samples', 'unpaired_rates')
@@ -43,6 +47,7 @@ class Px4Release:
         self.release: Optional[str] = None
         self._on_release = on_release
         self._auto_since = time.monotonic()
+        self._px4_seen_at: Optional[float] = None
         self._auto_warned = False
         self._auto_timer = None
         fixed = self.settings['px4_version']
@@ -56,11 +61,17 @@ class Px4Release:
         if self.release is not None:
             return
         graph = self.get_topic_names_and_types()
-        release = px4_topics.detect_release(graph, self.settings['mode'],
-                                            self.settings['state_source'],
-                                            self.settings['px4_namespace'])
-        if release is not None:
-            self._settle(release)
+        namespace = self.settings['px4_namespace']
+        candidates = px4_topics.release_candidates(graph, namespace)
+        now = time.monotonic()
+        if candidates and self._px4_seen_at is None:
+            self._px4_seen_at = now
+        release = px4_topics.choose_release(
+            candidates, px4_topics.needed_topics(self.settings['mode'],
+                                                 self.settings['state_source']), namespace)
+        if release is not None and (len(candidates) == 1 or
+                                    now - self._px4_seen_at >= AUTO_SETTLE_S):
+            self._settle(release, candidates)
             return
         if not self._auto_warned and time.monotonic() - self._auto_since > AUTO_WARN_S:
             self._auto_warned = True
@@ -71,14 +82,18 @@ class Px4Release:
                 'streamed until one does. Is the uXRCE-DDS agent running, and '
                 'px4_namespace right? Set px4_version to 1.15, 1.16 or 1.17 to fix it.')
 
-    def _settle(self, release: str) -> None:
+    def _settle(self, release: str, candidates=()) -> None:
         self.release = release
         if self._auto_timer is not None:
             self._auto_timer.cancel()
+        found = ''
+        if self.settings['px4_version'] == px4_topics.AUTO:
+            found = ' found in the graph' + (
+                f" (it fits {' and '.join(candidates)} alike, whose names for these topics "
+                'are the same)' if len(candidates) > 1 else '')
         self.get_logger().info(
             f'PX4 {release} topic names ({self.px4_name(topics.PX4_VEHICLE_STATUS)}, ...)'
-            + (' found in the graph' if self.settings['px4_version'] == px4_topics.AUTO
-               else ''))
+            + found)
         self._on_release(release)
 
     def px4_name(self, topic: str) -> str:

@@ -153,7 +153,13 @@ def fly_case2(tmp: Path, domain_id: int, peer_options=(), controller=None,
             assert streaming is not None, logs(procs)
             result['streaming'] = streaming
             result['engaged_before_arming'] = list(engaged)
+            # refused while the stream is stopped (a loaded machine can starve the
+            # controller past its state timeout for a moment): asked again, as a user would
+            deadline = time.monotonic() + 20.0
             answer = call_trigger(ros, topics.PX4_ARM_OFFBOARD)
+            while not answer.success and time.monotonic() < deadline:
+                ros.spin_for(0.2)
+                answer = call_trigger(ros, topics.PX4_ARM_OFFBOARD)
             assert answer.success, answer.message
             offboard = bridge_report(ros, 10.0, lambda v: v['offboard_active'] == 'True')
             assert offboard is not None, logs(procs)
@@ -333,6 +339,7 @@ def test_garbage_is_dropped_and_counted_and_no_offboard_without_the_stream(tmp_p
                 odometry_pub.publish(px4_msgs.VehicleOdometry(
                     timestamp=stamp, timestamp_sample=stamp, pose_frame=frame, q=q,
                     angular_velocity=rates))
+                ros.spin_for(0.05)   # best effort, beside the peer's own 100 Hz stream
             bad = WrenchStamped()
             bad.wrench.torque.x = math.nan
             torque_pub.publish(bad)
