@@ -58,17 +58,22 @@ class Px4Release:
         self._look_for_release()
 
     def _look_for_release(self) -> None:
-        if self.release is not None:
-            return
         graph = self.get_topic_names_and_types()
         namespace = self.settings['px4_namespace']
         candidates = px4_topics.release_candidates(graph, namespace)
         now = time.monotonic()
+        if self.release is not None:   # settled on names two releases share: which is it
+            if len(candidates) == 1 and candidates[0] != self.release and \
+                    px4_topics.choose_release(candidates + [self.release], self._needed(),
+                                              namespace) is not None:
+                self.get_logger().info(f'PX4 is {candidates[0]} (the same topic names)')
+                self.release = candidates[0]
+            if len(candidates) == 1:
+                self._auto_timer.cancel()
+            return
         if candidates and self._px4_seen_at is None:
             self._px4_seen_at = now
-        release = px4_topics.choose_release(
-            candidates, px4_topics.needed_topics(self.settings['mode'],
-                                                 self.settings['state_source']), namespace)
+        release = px4_topics.choose_release(candidates, self._needed(), namespace)
         if release is not None and (len(candidates) == 1 or
                                     now - self._px4_seen_at >= AUTO_SETTLE_S):
             self._settle(release, candidates)
@@ -82,10 +87,13 @@ class Px4Release:
                 'streamed until one does. Is the uXRCE-DDS agent running, and '
                 'px4_namespace right? Set px4_version to 1.15, 1.16 or 1.17 to fix it.')
 
+    def _needed(self):
+        return px4_topics.needed_topics(self.settings['mode'], self.settings['state_source'])
+
     def _settle(self, release: str, candidates=()) -> None:
         self.release = release
-        if self._auto_timer is not None:
-            self._auto_timer.cancel()
+        if self._auto_timer is not None and len(candidates) <= 1:
+            self._auto_timer.cancel()   # else it goes on telling the two apart
         found = ''
         if self.settings['px4_version'] == px4_topics.AUTO:
             found = ' found in the graph' + (
