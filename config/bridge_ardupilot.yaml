@@ -22,7 +22,7 @@
     hover_thrust: 0.5                    # -, [0.0, 1.0]: 0.5 = zero climb rate (thrust with GUID_OPTIONS 8)
     thrust_scaling: 1.0                  # -, [0.0, 10.0]: factor before clamping to [0, 1]
     setpoint_timeout: 0.2                # s, (0.0, 10.0]: older controller setpoints stop the stream
-    state_timeout: 0.2                   # s, (0.0, 10.0]: no attitude from the autopilot this long stops the stream
+    state_timeout: 0.5                   # s, (0.0, 10.0]: no attitude from the autopilot this long stops the stream
     telemetry_rate_hz: 100.0             # Hz, (0.0, 1000.0]: ATTITUDE_QUATERNION, ATTITUDE, HIGHRES_IMU
     target_echo_rate_hz: 10.0            # Hz, [0.0, 100.0]: ATTITUDE_TARGET echo; 0: not requested
     request_highres_imu: true            # -, ask for HIGHRES_IMU (optional: a refusal is not an error)

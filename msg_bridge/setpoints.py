@@ -28,7 +28,7 @@ import time
 from typing import Dict, Optional, Sequence, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from flmpc_ros.ros import controller_status
+from flmpc_ros.ros import controller_status, topics
 from flmpc_ros.ros.messages import produced_monotonic
 import numpy as np
 from std_msgs.msg import Float32
@@ -229,6 +229,9 @@ class SetpointInputs:
 # ----- the one rule both bridges stream by -------------------------------------------------
 
 STREAM_CAUSES = ('no_state', 'state_stale', 'controller_stale', 'setpoints_stale')
+# the controller's status is older than this many of its periods at the least before it
+# counts as stale: a dead controller's setpoints go stale at setpoint_timeout anyway
+STATUS_PERIODS = 4
 
 
 class StreamGate:
@@ -251,10 +254,20 @@ class StreamGate:
 
     def __init__(self, state_timeout: float, status_timeout: float):
         self.state_timeout = float(state_timeout)
-        self.status_timeout = float(status_timeout)
+        self.status_timeout = status_timeout
         self.counts = dict.fromkeys(STREAM_CAUSES, 0)
         self.cause = None          # of the last check; None before any
         self.status: Optional[Stamped] = None   # the controller's latest ControllerStatus
+
+    @property
+    def status_timeout(self) -> float:
+        """How old controller/status may be: the timeout given, and STATUS_PERIODS at least."""
+        return self._status_timeout
+
+    @status_timeout.setter
+    def status_timeout(self, seconds: float) -> None:
+        self._status_timeout = max(float(seconds),
+                                   STATUS_PERIODS * topics.CONTROLLER_STATUS_PERIOD_S)
 
     def reason(self, now: float, state_age: float, setpoints: 'SetpointCache'):
         """Return (cause, text) for now, without counting; ('', '') when it may stream."""

@@ -52,6 +52,14 @@ def test_no_old_or_unwilling_controller_streams():
     assert gate.counts['controller_stale'] == 3
 
 
+def test_the_status_timeout_has_a_floor_of_some_status_periods():
+    from flmpc_ros.ros import topics
+    gate = StreamGate(state_timeout=0.1, status_timeout=0.05)
+    assert gate.status_timeout == pytest.approx(4 * topics.CONTROLLER_STATUS_PERIOD_S)
+    gate.status_timeout = 1.0
+    assert gate.status_timeout == 1.0
+
+
 def test_stale_setpoints_and_resumption():
     gate, setpoints = ready()
     setpoints.torque = Stamped(((0.0, 0.0, 0.0), False), 10.0 - TIMEOUT - 1e-3)
