@@ -4,8 +4,9 @@ Launch the simulated closed loop: sim_node, controller and reference.
 Arguments (``ros2 launch flmpc_ros closed_loop.launch.py --show-args`` lists them):
 ``scenario`` (case2), ``controller`` (flmpc), ``lockstep`` (false: wall time; true:
 sim_node owns /clock and steps once per torque command), ``namespace`` (none; in
-lockstep /clock is remapped into it) and ``controller_fifo_priority`` (0; P > 0 runs
-the controller under ``chrt -f P``).
+lockstep /clock is remapped into it), ``controller_params`` (flmpc.yaml) and
+``controller_fifo_priority`` (0; P > 0 raises the controller's loop thread to SCHED_FIFO
+P, its middleware threads staying normal).
 
 Example: ``ros2 launch flmpc_ros closed_loop.launch.py scenario:=case3 lockstep:=true``.
 The nodes, their parameter files, overrides and remappings are
