@@ -82,7 +82,8 @@
       failure_streak: 10          # steps, [1, 1e6]: this many QP fallbacks in a row enter recovery
       handback_attitude_error_rad: 0.2  # rad, (0, 3.141592653589793]: rotation to the reference below this for a hand-back
       attitude_entry_rad: 2.0     # rad, (0, 3.141592653589793]: a rotation to the reference above this enters recovery
-      handback_dwell_s: 0.1       # s, [0, 10]: time inside the hand-back region before the hand-back
+      handback_dwell_s: 0.2       # s, [0, 10]: time inside the hand-back region before the hand-back
+      handback_max_state_age_s: 0.05  # s, (0, 10]: an older state (the node's age) restarts the dwell
       handback_blend_s: 0.2       # s, [0, 10]: after a hand-back, torque steps slew-limited for this long
       handback_torque_slew_nm_s: 20.0  # N*m/s, (0, 1e6]: largest torque rate of change while blending
       attitude_p: [6.0, 6.0, 5.0]      # 1/s, (0, 100]: recovery law's quaternion attitude P gain

@@ -424,6 +424,9 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             self._controller.reset()
             self._compensation.clear()
             stats.steps_not_engaged += 1
+        note_state_age = getattr(self._controller, 'note_state_age', None)
+        if note_state_age is not None:  # the recovery supervisor hands back on a fresh stream
+            note_state_age(self._state_age(now))
         try:
             started = time.perf_counter_ns()
             predicted = self._compensation.state_for_step(state)

@@ -8,16 +8,24 @@ A tumbled vehicle through ROS, in real time: sim_node, controller and reference 
   recovery (an entry, time spent in it).
 - sim_node's ``torque_timeout_s``: a controller that falls silent no longer drives the
   plant; the torque goes to zero and the timeout is counted.
+- A controller frozen by SIGSTOP for 0.5 s mid-flight (bringing the vehicle back from an
+  offset, at full torque): once resumed it brings the vehicle back within 0.02 rad (and
+  0.05 rad/s) inside the bound from the rates at its resumption, with finite torques
+  within their limits, and ``recovery`` in /diagnostics if the rates left the entry region.
 
-Each test uses its own ROS_DOMAIN_ID (81, 82).
+Each test uses its own ROS_DOMAIN_ID (81, 82, 87).
 """
 
 import json
+import math
+import os
 from pathlib import Path
+import signal
 import subprocess
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from flmpc_ros.bench import envelope
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.ros import frames
@@ -36,7 +44,9 @@ from support.ros_helpers import stop
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 RUN_TIMEOUT_S = 150.0
-TUMBLE_DOMAIN, TIMEOUT_DOMAIN = 81, 82
+TUMBLE_DOMAIN, TIMEOUT_DOMAIN, FREEZE_DOMAIN = 81, 82, 87
+START_TIMEOUT_S = 90.0  # a loaded machine starts four Python processes slowly
+FREEZE_S = 0.5
 
 
 def test_a_vehicle_spinning_at_100_rad_s_is_brought_back_within_the_bound(tmp_path):
@@ -117,3 +127,80 @@ def test_a_silent_controller_no_longer_drives_the_plant_in_real_time():
     log = read_log(sim)
     assert code == 0, log
     assert 'applying zero torque' in log
+
+
+def _controller_figures(diagnostics: list) -> dict:
+    """Return the key-values of the controller's last /diagnostics status (empty if none)."""
+    for msg in reversed(diagnostics):
+        for status in msg.status:
+            if status.name.startswith('/controller:'):
+                return {kv.key: kv.value for kv in status.values}
+    return {}
+
+
+def test_a_controller_frozen_mid_flight_brings_the_vehicle_back_within_the_bound():
+    """SIGSTOP for 0.5 s while the controller flies the vehicle back from an offset; SIGCONT."""
+    settings, quad = load_controller_settings(), load_quadrotor_params()
+    x0 = [0.3, -0.2, 0.1, 1.0, -1.0, 0.0]  # no yaw rate: the held yaw is the first state's
+    controller = start_node('controller', FREEZE_DOMAIN, params={
+        'controller_type': 'flmpc', 'loop_mode': 'timer', 'state_input': 'imu'})
+    sim = start_node('sim_node', FREEZE_DOMAIN, params={
+        'initial_state': x0, 'realtime_wait_subscribers': 2})
+    try:
+        with RosClient(FREEZE_DOMAIN) as ros:
+            received = ros.collect(topics.TRUE_STATE_IMU, Imu, topics.qos(topics.TRUE_STATE_IMU),
+                                   with_time=True)
+            ros.collect(topics.STATE_IMU, Imu, topics.qos(topics.STATE_IMU))
+            commands = ros.collect(topics.TORQUE_COMMAND, WrenchStamped,
+                                   topics.qos(topics.TORQUE_COMMAND), with_time=True)
+            diagnostics = ros.collect(topics.DIAGNOSTICS, DiagnosticArray,
+                                      topics.qos(topics.DIAGNOSTICS))
+
+            def controlling():  # a computed (non-zero) torque has arrived: mid-flight
+                return any(abs(m.wrench.torque.x) + abs(m.wrench.torque.y) > 1e-3
+                           for _, m in commands)
+
+            assert ros.spin_until(controlling, START_TIMEOUT_S), \
+                read_log(sim) + read_log(controller)
+            ros.spin_for(0.05)
+            os.killpg(controller.pid, signal.SIGSTOP)
+            stopped = time.monotonic()
+            try:
+                ros.spin_for(FREEZE_S)
+            finally:
+                os.killpg(controller.pid, signal.SIGCONT)
+            resumed = time.monotonic()
+            ros.spin_for(0.05)
+            at_resume = _core_state(next(m for at, m in received if at >= resumed - 0.01))
+            bound = envelope.bound_time_s(at_resume, quad, settings)
+            ros.spin_for(bound + 1.5)
+            ros.spin_for(1.5)  # the diagnostics' period: a status from after the recovery
+            figures = _controller_figures(diagnostics)
+    finally:
+        code = stop(controller)
+        stop(sim)
+    logs = read_log(controller) + read_log(sim)
+    assert code == 0, logs
+    times = np.array([at for at, _ in received])
+    states = np.array([_core_state(m) for _, m in received])
+    after = times >= resumed
+    held_yaw = states[0, 2]  # before a setpoint the controller holds level at this yaw
+    recovered_at = envelope.recovery_time(times[after] - resumed, states[after],
+                                          np.array([0.0, 0.0, held_yaw]))
+    assert np.isfinite(recovered_at), f'not back at the end: {states[-1].tolist()}' + logs
+    assert recovered_at <= bound, (recovered_at, bound, at_resume.tolist())
+    torques = np.array([[m.wrench.torque.x, m.wrench.torque.y, m.wrench.torque.z]
+                        for _, m in commands])
+    assert np.all(np.isfinite(torques)), 'a non-finite torque was published'
+    limit = np.maximum(-settings['torque_min'], settings['torque_max'])
+    assert np.all(np.abs(torques) <= limit + 1e-9)  # FLU and FRD differ in sign only
+    # the freeze left the plant on its last torque for torque_timeout_s, then on none
+    frozen = (times > stopped) & (times < resumed + 0.1)
+    entry = settings['recovery.rate_entry_factor'] * np.minimum(-settings['rate_min'],
+                                                                settings['rate_max'])
+    assert figures, 'no /diagnostics from the controller' + logs
+    if np.any(np.abs(states[frozen, 3:6]) > entry):
+        assert int(figures['recovery_entries']) >= 1, figures
+        assert float(figures['time_in_recovery_s']) > 0.0, figures
+    assert int(figures['non_finite_outputs']) == 0, figures
+    assert not math.isnan(float(figures['time_in_recovery_s'])), figures

@@ -24,14 +24,18 @@ Entry (any of): |theta| (canonical) above ``pitch_entry_deg``; a body rate beyon
 rotation to the reference above ``attitude_entry_rad`` (the MPC's Euler-angle path and its
 rate bounds make a turn that large slower than the shortest rotation).
 Hand-back (all of, for ``handback_dwell_s``): |theta| below ``pitch_handback_deg``, every
-rate within ``rate_handback_factor`` times its bound, the rotation to the reference
-below ``handback_attitude_error_rad``. The wrapped controller then restarts from the
-state with the recovery torque as its last input (``seed``), and for ``handback_blend_s``
-each torque step is limited to ``handback_torque_slew_nm_s`` Ts, the inner memory
-re-seeded with what was applied. For flmpc_rate the output is body-rate targets (within
-the autopilot's rate bounds, those RateFLMPC clips its commands to) and the attitude
-they lead to one lookahead ahead; its inner controller restarts holding the last rate
-target. The nominal path costs a few float comparisons per step.
+rate within ``rate_handback_factor`` times its bound, the rotation to the reference below
+``handback_attitude_error_rad``, and a state no older than ``handback_max_state_age_s``
+when the caller reports the state's age (``note_state_age``: the ROS node does, the
+core's simulations do not and count as fresh). The nominal laws have far less delay
+margin than the saturated recovery law: handed a vehicle on a late state stream they
+build an oscillation the recovery law would not. The wrapped controller then restarts
+from the state with the recovery torque as its last input (``seed``), and for
+``handback_blend_s`` each torque step is limited to ``handback_torque_slew_nm_s`` Ts, the
+inner memory re-seeded with what was applied. For flmpc_rate the output is body-rate
+targets (within the autopilot's rate bounds, those RateFLMPC clips its commands to) and
+the attitude they lead to one lookahead ahead; its inner controller restarts holding the
+last rate target. The nominal path costs a few float comparisons per step.
 """
 
 import math
@@ -105,7 +109,7 @@ class RecoverySupervisor:
         'entry_high', 'handback_low', 'handback_high', 'failure_streak', 'handback_error',
         'entry_error', 'dwell_steps', 'blend_steps', 'slew_step', 'lookahead', 'recovering',
         'entries', 'recovery_steps', 'streak', 'inside_steps', 'blend_left', 'last_output',
-        '_seedable'))
+        '_seedable', 'handback_max_age', 'state_age_s'))
 
     def __init__(self, inner, settings, quad):
         set_own = object.__setattr__
@@ -135,6 +139,8 @@ class RecoverySupervisor:
             'blend_steps': int(math.ceil(settings['recovery.handback_blend_s'] / ts - 1e-9)),
             'slew_step': settings['recovery.handback_torque_slew_nm_s'] * ts,
             'lookahead': settings['target_lookahead_s'],
+            'handback_max_age': settings['recovery.handback_max_state_age_s'],
+            'state_age_s': 0.0,  # no age reported: the state is taken as fresh
             '_seedable': hasattr(inner, 'seed') and not rates_out,
         }
         for name, value in values.items():
@@ -177,6 +183,10 @@ class RecoverySupervisor:
         recovering = self.recovering
         self._clear()
         self.recovering = recovering
+
+    def note_state_age(self, age_s: float):
+        """Tell how old the next step's state is (s): a late one defers a hand-back."""
+        self.state_age_s = age_s
 
     @property
     def recovery_time_s(self) -> float:
@@ -269,7 +279,9 @@ class RecoverySupervisor:
         rate_sp = self.law.rate_setpoint(attitude, reference)
         torque = self.law.torque(rates, rate_sp)
         self.recovery_steps += 1
-        inside = (abs(attitude[1]) < self.handback_pitch
+        # a late state restarts the dwell: the nominal law takes over only on a fresh stream
+        inside = (self.state_age_s <= self.handback_max_age
+                  and abs(attitude[1]) < self.handback_pitch
                   and not self._beyond(rates, self.handback_low, self.handback_high)
                   and rotation_angle(attitude_error(attitude, reference)) < self.handback_error)
         self.inside_steps = self.inside_steps + 1 if inside else 0

@@ -204,7 +204,7 @@ def test_the_supervisor_never_engages_in_the_harshest_autopilot_cells(monkeypatc
     monkeypatch.setattr(bench_autopilot, 'make_controller', recording)
     for scenario in bench_autopilot.SCENARIOS:
         cell = bench_autopilot.Cell('px4_pid', 0.0, 0.1, 25.0, scenario)
-        bench_autopilot.run_cell(cell, 'new', duration_s=3.0)
+        bench_autopilot.run_cell(cell, 'flmpc_rate', duration_s=3.0)
     assert len(built) == len(bench_autopilot.SCENARIOS)
     assert all(controller.entries == 0 for controller in built)
 
@@ -294,3 +294,24 @@ def test_a_reset_mid_recovery_keeps_the_recovery_law_in_charge():
     controller.reset()  # as the node does after a stale state
     _, info = controller.step([0.1, 0.0, 0.0, 1.2, 0.0, 0.0], np.zeros(3))
     assert info.mode == 'recovery' and not info.entered_recovery and controller.entries == 1
+
+
+def test_a_late_state_stream_defers_the_hand_back_and_the_recovery_law_holds_the_vehicle():
+    """A state older than handback_max_state_age_s restarts the dwell; a fresh stream ends it."""
+    settings = settings_for('flmpc')
+    max_age = settings['recovery.handback_max_state_age_s']
+    dwell = int(math.ceil(settings['recovery.handback_dwell_s'] / TS - 1e-9))
+    controller = make_controller('flmpc', settings, QUAD)
+    controller.note_state_age(2.0 * max_age)
+    states, _, infos = fly(controller, [2.5, 0.3, -1.0, 30.0, -20.0, 10.0], 500)
+    assert all(info.mode == 'recovery' for info in infos)
+    assert rotation_angle(attitude_error(states[-1, :3], np.zeros(3))) < 0.02
+    assert np.all(np.abs(states[-1, 3:]) < 0.05)  # the recovery law alone brings it back
+    # one late state inside a fresh stream restarts the dwell
+    modes = []
+    for step in range(3 * dwell):
+        controller.note_state_age(2.0 * max_age if step == dwell // 2 else 0.5 * max_age)
+        _, info = controller.step(states[-1], np.zeros(3))
+        modes.append(info.mode)
+    # the dwell's last step is still the recovery law's; the next is FLMPC's
+    assert modes.index('flmpc') == dwell // 2 + 1 + dwell
