@@ -50,7 +50,7 @@ declare -A TESTS=(
     [flmpc_ros/ros/frames.py]="test/unit/ros/test_frames.py"
     [flmpc_ros/ros/topics.py]="test/unit/ros/test_wiring.py test/unit/msg_bridge/test_px4_wiring.py"
     [flmpc_ros/ros/wiring.py]="test/unit/ros/test_wiring.py test/unit/ros/test_node_config.py"
-    [flmpc_ros/ros/params.py]="test/unit/ros/test_runtime_parameters.py test/unit/ros/test_node_help.py"
+    [flmpc_ros/ros/params.py]="test/unit/ros/test_params_runtime.py test/unit/ros/test_node_help.py"
     [flmpc_ros/ros/processes.py]="test/unit/ros/test_processes.py"
     [flmpc_ros/ros/realtime.py]="test/unit/ros/test_realtime.py"
     [flmpc_ros/ros/controller_status.py]="test/unit/ros/test_controller_status.py"
@@ -67,7 +67,7 @@ declare -A TESTS=(
     [msg_bridge/mavros_encode.py]="test/unit/msg_bridge/test_px4_encode.py"
     [msg_bridge/px4_encode.py]="test/unit/msg_bridge/test_pair_fresh.py test/unit/msg_bridge/test_px4_encode.py"
     [msg_bridge/px4_topics.py]="test/unit/msg_bridge/test_px4_topics.py"
-    [msg_bridge/setpoints.py]="test/unit/msg_bridge/test_setpoints.py test/unit/msg_bridge/test_setpoint_cache.py"
+    [msg_bridge/setpoints.py]="test/unit/msg_bridge/test_setpoints.py test/unit/msg_bridge/test_setpoint_cache.py test/unit/msg_bridge/test_setpoints_stream_gate.py"
     [msg_bridge/bridge.py]="test/unit/msg_bridge/test_setpoint_cache.py test/unit/msg_bridge/test_mavlink_link.py"
     # sim_node: the node's own behaviour runs as processes (integration)
     [sim_node/sim_node.py]="test/unit/sim_node/test_torque_timeout.py test/unit/sim_node/test_sim_settings.py test/integration/test_sim_seed.py"

@@ -1,4 +1,4 @@
-"""params.RuntimeParameters on a real rclpy node: live, start-up only, refused, when applied."""
+"""params.RuntimeParameters on a real rclpy node: live, start-up only, refused, applied."""
 
 from flmpc_ros.core.config import ParamSpec, Settings
 from flmpc_ros.ros import params
