@@ -16,7 +16,7 @@
     target_system: 0                     # -, [0, 255]: 0 adopts it from the autopilot's heartbeat
     target_component: 0                  # -, [0, 255]: 0 adopts it from the autopilot's heartbeat
     rate_hz: 50.0                        # Hz, (2.0, 500.0]: SET_ATTITUDE_TARGET rate (PX4 needs > 2)
-    mask_mode: attitude_rates            # -, one of attitude, rates, attitude_rates: fields sent
+    mask_mode: rates                     # -, one of attitude, rates, attitude_rates: fields sent
     thrust_source: parameter             # -, one of parameter, topic: hover_thrust or command/thrust
     hover_thrust: 0.5                    # -, [0.0, 1.0]: normalized collective thrust (PX4: MPC_THR_HOVER)
     thrust_scaling: 1.0                  # -, [0.0, 10.0]: factor before clamping to [0, 1]

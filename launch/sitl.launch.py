@@ -9,7 +9,8 @@ autopilot as SET_ATTITUDE_TARGET. Usage::
     ros2 launch flmpc_ros sitl.launch.py autopilot:=ardupilot connection:=tcp:127.0.0.1:5760
 
 Arguments: ``autopilot`` (px4 | ardupilot: config/bridge_<autopilot>.yaml),
-``connection`` (pymavlink string; empty: that file's default), ``mask_mode``,
+``connection`` (pymavlink string; empty: that file's default), ``mask_mode`` (empty:
+that file's, rates for PX4 and attitude_rates for ArduPilot),
 ``controller_params`` (a config/ name or a path), ``loop_mode``, ``namespace`` and
 ``controller_fifo_priority``. The setpoint goes to ``setpoint/euler`` in that namespace.
 The nodes are ``flmpc_ros.ros.wiring.sitl``.

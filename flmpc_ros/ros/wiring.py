@@ -131,8 +131,10 @@ SITL_ARGUMENTS = (
     LaunchArgument('connection', '',
                    'pymavlink connection string; empty: the default of '
                    'config/bridge_<autopilot>.yaml'),
-    LaunchArgument('mask_mode', 'attitude_rates', 'SET_ATTITUDE_TARGET fields the bridge sends',
-                   MASK_MODES),
+    LaunchArgument('mask_mode', '',
+                   'SET_ATTITUDE_TARGET fields the bridge sends; empty: the default of '
+                   'config/bridge_<autopilot>.yaml (px4: rates, ardupilot: attitude_rates)',
+                   ('',) + MASK_MODES),
     CONTROLLER_PARAMS_ARGUMENT,
     LaunchArgument('loop_mode', 'per_state',
                    "the controller's loop: one step per autopilot state, or one every ts",
@@ -236,14 +238,17 @@ def _managed_override(managed) -> Dict[str, bool]:
     return {'managed': True} if managed else {}
 
 
-def mavlink_bridge(autopilot='px4', connection='', mask_mode='attitude_rates',
+def mavlink_bridge(autopilot='px4', connection='', mask_mode='',
                    namespace='', managed=False) -> NodeSpec:
     """Return the MAVLink bridge for ``autopilot`` (its config/bridge_<autopilot>.yaml)."""
     if autopilot not in AUTOPILOTS:
         raise ValueError(f'autopilot must be one of {", ".join(AUTOPILOTS)}, got {autopilot!r}')
-    if mask_mode not in MASK_MODES:
+    if mask_mode and mask_mode not in MASK_MODES:
         raise ValueError(f'mask_mode must be one of {", ".join(MASK_MODES)}, got {mask_mode!r}')
-    overrides = {'autopilot': autopilot, 'mask_mode': mask_mode, **_managed_override(managed)}
+    overrides = {'autopilot': autopilot, **_managed_override(managed)}
+    # Empty: the autopilot's file decides, so the file stays the one place of each default.
+    if mask_mode:
+        overrides['mask_mode'] = mask_mode
     if connection:
         overrides['connection'] = connection
     return NodeSpec('mavlink_bridge', 'mavlink_bridge', (f'bridge_{autopilot}.yaml',),
@@ -251,7 +256,7 @@ def mavlink_bridge(autopilot='px4', connection='', mask_mode='attitude_rates',
                     managed=bool(managed))
 
 
-def sitl(autopilot='px4', connection='', mask_mode='attitude_rates',
+def sitl(autopilot='px4', connection='', mask_mode='',
          controller_params='flmpc.yaml', loop_mode='per_state', namespace='',
          controller_fifo_priority=0, controller=AUTOPILOT_CONTROLLER,
          managed=False) -> Tuple[NodeSpec, ...]:

@@ -153,7 +153,9 @@ def test_udp_px4_fields_rate_heartbeat_requests_and_echo(ros_processes):
     port = free_port()
     with MavlinkPeer('udp', port=port, autopilot='px4', echo_rate_hz=10.0) as peer, \
             RosClient(160) as ros:
-        proc = start_bridge(ros_processes, 160, f'udpin:{LOCALHOST}:{port}')
+        # attitude_rates, not PX4's default rates: the quaternion's frame change is checked too
+        proc = start_bridge(ros_processes, 160, f'udpin:{LOCALHOST}:{port}',
+                            mask_mode='attitude_rates')
         echoes = ros.collect(topics.AUTOPILOT_TARGET_ECHO, QuaternionStamped,
                              topics.qos(topics.AUTOPILOT_TARGET_ECHO))
         diagnostics = bridge_diagnostics(ros)
@@ -170,7 +172,7 @@ def test_udp_px4_fields_rate_heartbeat_requests_and_echo(ros_processes):
         assert crc_is_valid(command)
         assert (command.get_srcSystem(), command.get_srcComponent()) == (1, 191)
         assert (command.target_system, command.target_component) == (1, 1)
-        assert command.type_mask == 0  # default attitude_rates: nothing ignored, never 64
+        assert command.type_mask == 0  # attitude_rates: nothing ignored, never 64
         assert np.allclose(command.q, (SQRT_HALF, 0.0, 0.0, SQRT_HALF), atol=1e-6)
         assert command.thrust == pytest.approx(0.5)
 

@@ -115,7 +115,10 @@ def test_sitl_launch_equals_the_wiring(launch, tmp_path, arguments):
         {name: _without_files(c) for name, c in from_launch.items()}
     bridge = effective_parameters(from_launch['mavlink_bridge'])
     assert bridge['autopilot'] == values['autopilot']
-    assert bridge['mask_mode'] == values['mask_mode']
+    # an empty mask_mode leaves the autopilot's file to decide: PX4 rates, ArduPilot both
+    expected_mask = values['mask_mode'] or \
+        {'px4': 'rates', 'ardupilot': 'attitude_rates'}[values['autopilot']]
+    assert bridge['mask_mode'] == expected_mask
     if values['connection']:
         assert bridge['connection'] == values['connection']
     controller = from_launch['controller']
