@@ -38,7 +38,7 @@ from typing import Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from flmpc_ros.core.config import config_dir, ParamSpec, read_parameter_file, Settings
 from flmpc_ros.ros import lifecycle, topics
-from flmpc_ros.ros.choices import AUTOPILOTS, MASK_MODES, THRUST_SOURCES
+from flmpc_ros.ros.choices import AUTOPILOTS, MASK_MODES
 from flmpc_ros.ros.messages import imu_message, quaternion_xyzw, set_xyzw, vector_xyz
 from flmpc_ros.ros.node_runner import NodeHelp, run_node_main
 from flmpc_ros.ros.params import declare_schema, RuntimeParameters
@@ -46,9 +46,9 @@ from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
 from msg_bridge import encode
 from msg_bridge.link import EchoRoundTrip, LinkSettings, load_signing_key, MavlinkLink
 from msg_bridge.link import StreamSpec
-from msg_bridge.setpoints import (DIAGNOSTICS_PERIOD_S, GatedStream, prefixed_rates,
-                                  RateMeter, SetpointCache, SetpointInputs, Stamped,
-                                  StreamGate, ThrustInput, WARN_THROTTLE_S)
+from msg_bridge.setpoints import (DIAGNOSTICS_PERIOD_S, GatedStream, prefixed_rates, RateMeter,
+                                  SETPOINT_TIMEOUT_SPEC, SetpointCache, SetpointInputs, Stamped,
+                                  StreamGate, THRUST_SOURCE_SPEC, ThrustInput, WARN_THROTTLE_S)
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float32
@@ -79,15 +79,12 @@ BRIDGE_SCHEMA = (
               2.0, 500.0, low_open=True),
     ParamSpec('mask_mode', 'str', '-', 'which setpoint fields are sent',
               choices=MASK_MODES),
-    ParamSpec('thrust_source', 'str', '-',
-              'parameter: hover_thrust; topic: command/thrust (stale: no stream)',
-              choices=THRUST_SOURCES),
+    THRUST_SOURCE_SPEC,
     ParamSpec('hover_thrust', 'float', '-', 'thrust sent when thrust_source is parameter',
               0.0, 1.0),
     ParamSpec('thrust_scaling', 'float', '-', 'factor on the thrust before clamping to [0, 1]',
               0.0, 10.0),
-    ParamSpec('setpoint_timeout', 'float', 's', 'older setpoints stop the stream',
-              0.0, 10.0, low_open=True),
+    SETPOINT_TIMEOUT_SPEC,
     ParamSpec('state_timeout', 'float', 's',
               'no attitude from the autopilot for this long stops the stream',
               0.0, 10.0, low_open=True),
@@ -230,7 +227,6 @@ class MavlinkBridge(SetpointInputs, GatedStream, lifecycle.ManagedNode, Node):
         self.not_streaming_reason = 'starting'
         self._last_quaternion_at = -math.inf
         self._accel: Optional[Stamped] = None
-        self._entities = []  # what configure created: (destroy, entity)
         self._stream_timer = None
         summary = (f"{self.settings['autopilot']} on {link_settings(self.settings).connection}, "
                    f"{self.settings['mask_mode']} at {self.settings['rate_hz']:g} Hz")
@@ -238,31 +234,13 @@ class MavlinkBridge(SetpointInputs, GatedStream, lifecycle.ManagedNode, Node):
 
     # ----- lifecycle (managed: true; configure opens the link: lifecycle.ManagedNode) ---
 
-    def on_activate(self, state):
-        result = super().on_activate(state)  # the publishers first
-        if result == lifecycle.SUCCESS:
-            self.active = True
-            self.get_logger().info('activated: streaming while the setpoints are fresh')
-        return result
-
-    def on_deactivate(self, state):
-        """Stop the stream at once: the autopilot's own offboard-loss failsafe takes over."""
-        self._stop_stream()
+    def _after_deactivate(self) -> None:
         self._update_engaged()  # while the publisher still publishes
-        self.get_logger().info('deactivated: stream stopped')
-        return super().on_deactivate(state)
-
-    def _stop_stream(self) -> None:
-        self.active = False
-        self.streaming = False
-        self.not_streaming_reason = 'inactive (lifecycle)'
 
     def _tear_down(self) -> None:
         """Destroy what configure created and close the link."""
         self._stop_stream()
-        for destroy, entity in reversed(self._entities):
-            destroy(entity)
-        self._entities = []
+        self._destroy_kept()
         self._stream_timer = None
         if self.link is not None:
             self.link.close()
@@ -297,54 +275,34 @@ class MavlinkBridge(SetpointInputs, GatedStream, lifecycle.ManagedNode, Node):
     def _configure(self) -> None:
         """Open the link and create every publisher, subscription and timer."""
         self.link = MavlinkLink(link_settings(self.settings))
-        # managed: lifecycle publishers, which drop everything while the node is inactive
-        if self.managed:
-            def publisher(*args):
-                return self._keep(self.destroy_lifecycle_publisher,
-                                  self.create_lifecycle_publisher(*args))
-        else:
-            publisher = self.create_publisher
-
-        def subscription(*args):
-            return self._keep(self.destroy_subscription, self.create_subscription(*args))
-
-        def timer(*args):
-            return self._keep(self.destroy_timer, self.create_timer(*args))
-
         reliable = self.settings['reliable_state']
-        self.imu_pub = publisher(
+        self.imu_pub = self._publisher(
             Imu, topics.AUTOPILOT_IMU, topics.qos(topics.AUTOPILOT_IMU, reliable_state=reliable))
-        self.echo_pub = publisher(
+        self.echo_pub = self._publisher(
             QuaternionStamped, topics.AUTOPILOT_TARGET_ECHO,
             topics.qos(topics.AUTOPILOT_TARGET_ECHO))
-        self.diagnostics_pub = publisher(
+        self.diagnostics_pub = self._publisher(
             DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
-        self.latency_pub = publisher(
+        self.latency_pub = self._publisher(
             Float32, topics.AUTOPILOT_LINK_LATENCY, topics.qos(topics.AUTOPILOT_LINK_LATENCY))
-        self.engaged_pub = publisher(
+        self.engaged_pub = self._publisher(
             Bool, topics.AUTOPILOT_ENGAGED, topics.qos(topics.AUTOPILOT_ENGAGED))
         self.engaged = None
-        subscription(QuaternionStamped, topics.ATTITUDE_TARGET, self._on_attitude_target,
-                     topics.qos(topics.ATTITUDE_TARGET))
-        subscription(Vector3Stamped, topics.RATE_TARGET, self._on_rate_target,
-                     topics.qos(topics.RATE_TARGET))
+        self._subscription(QuaternionStamped, topics.ATTITUDE_TARGET,
+                           self._on_attitude_target, topics.qos(topics.ATTITUDE_TARGET))
+        self._subscription(Vector3Stamped, topics.RATE_TARGET, self._on_rate_target,
+                           topics.qos(topics.RATE_TARGET))
         if self.settings['thrust_source'] == 'topic':
-            subscription(Float32, topics.THRUST_COMMAND, self._on_thrust,
-                         topics.qos(topics.THRUST_COMMAND))
-        subscription(DiagnosticStatus, topics.CONTROLLER_STATUS, self._on_controller_status,
-                     topics.qos(topics.CONTROLLER_STATUS))
-        timer(1.0 / self.settings['poll_rate_hz'], self._on_poll)
-        self._stream_timer = timer(1.0 / self.settings['rate_hz'], self._on_stream)
-        timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+            self._subscription(Float32, topics.THRUST_COMMAND, self._on_thrust,
+                               topics.qos(topics.THRUST_COMMAND))
+        self._subscription(DiagnosticStatus, topics.CONTROLLER_STATUS,
+                           self._on_controller_status, topics.qos(topics.CONTROLLER_STATUS))
+        self._timer(1.0 / self.settings['poll_rate_hz'], self._on_poll)
+        self._stream_timer = self._timer(1.0 / self.settings['rate_hz'], self._on_stream)
+        self._timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         timesync_hz = self.settings['timesync_rate_hz']
-        timer(1.0 / timesync_hz if timesync_hz > 0.0 else LINK_LATENCY_PERIOD_S,
-              self._publish_link_latency)
-
-    def _keep(self, destroy, entity):
-        """Remember ``entity`` for the tear-down of a managed node; return it."""
-        if self.managed:
-            self._entities.append((destroy, entity))
-        return entity
+        self._timer(1.0 / timesync_hz if timesync_hz > 0.0 else LINK_LATENCY_PERIOD_S,
+                    self._publish_link_latency)
 
     # ----- setpoints from the controller --------------------------------------------------
 

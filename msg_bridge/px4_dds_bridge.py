@@ -42,7 +42,7 @@ from typing import Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from flmpc_ros.core.config import config_dir, ParamSpec, read_parameter_file, Settings
 from flmpc_ros.ros import lifecycle, topics
-from flmpc_ros.ros.choices import PX4_DDS_MODES, THRUST_SOURCES
+from flmpc_ros.ros.choices import PX4_DDS_MODES
 from flmpc_ros.ros.messages import quaternion_xyzw, stamp_ns
 from flmpc_ros.ros.messages import vector_xyz
 from flmpc_ros.ros.node_runner import NodeHelp, run_node_main
@@ -50,9 +50,9 @@ from flmpc_ros.ros.params import declare_schema, RuntimeParameters
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
 from msg_bridge import px4_encode, px4_topics
 from msg_bridge.px4_state import Px4Release, Px4StateInput, STATE_COUNTS
-from msg_bridge.setpoints import (DIAGNOSTICS_PERIOD_S, GatedStream, prefixed_rates,
-                                  RateMeter, SetpointCache, SetpointInputs, StreamGate,
-                                  ThrustInput)
+from msg_bridge.setpoints import (DIAGNOSTICS_PERIOD_S, GatedStream, prefixed_rates, RateMeter,
+                                  SETPOINT_TIMEOUT_SPEC, SetpointCache, SetpointInputs, StreamGate,
+                                  THRUST_SOURCE_SPEC, ThrustInput)
 try:
     from px4_msgs.msg import OffboardControlMode, VehicleAttitudeSetpoint, VehicleCommand
     from px4_msgs.msg import VehicleRatesSetpoint, VehicleStatus, VehicleThrustSetpoint
@@ -93,9 +93,7 @@ PX4_DDS_SCHEMA = (
     ParamSpec('torque_max_nm', 'float_array', 'N*m',
               "body torque (x, y, z) that PX4's normalized +-1 stands for", 0.0, 100.0,
               low_open=True, length=3),
-    ParamSpec('thrust_source', 'str', '-',
-              'parameter: hover_thrust; topic: command/thrust (stale: no stream)',
-              choices=THRUST_SOURCES),
+    THRUST_SOURCE_SPEC,
     ParamSpec('thrust_units', 'str', '-',
               'units of command/thrust: normalized [0, 1], or newton (x hover_thrust / '
               'hover_thrust_n)', choices=('normalized', 'newton')),
@@ -103,8 +101,7 @@ PX4_DDS_SCHEMA = (
               0.0, 1.0),
     ParamSpec('hover_thrust_n', 'float', 'N', 'thrust at hover (mass x g)', 0.0, 10000.0,
               low_open=True),
-    ParamSpec('setpoint_timeout', 'float', 's', 'older controller outputs stop the stream',
-              0.0, 10.0, low_open=True),
+    SETPOINT_TIMEOUT_SPEC,
     ParamSpec('state_timeout', 'float', 's',
               'older PX4 samples are dropped; no newer state: the stream stops',
               0.0, 10.0, low_open=True),
@@ -275,63 +272,26 @@ class Px4DdsBridge(SetpointInputs, GatedStream, Px4Release, Px4StateInput,
         self.not_streaming_reason = 'starting'
         self.status: Optional[VehicleStatus] = None
         self._reset_state()
-        self._entities = []  # what configure created: (destroy, entity)
         self.start(self.managed, f"{self.mode} to PX4 (px4_version {self.settings['px4_version']}"
                                  f", state from {self.settings['state_source']})")
 
     # ----- lifecycle (managed: true; lifecycle.ManagedNode) ------------------------------
 
-    def on_activate(self, state):
-        result = super().on_activate(state)  # the publishers first
-        if result == lifecycle.SUCCESS:
-            self.active = True
-            self._publish_engaged(bool(self.engaged))
-            self.get_logger().info('activated: streaming while state, controller and '
-                                   'setpoints are fresh')
-        return result
+    ACTIVE_SAYS = 'streaming while state, controller and setpoints are fresh'
 
-    def on_deactivate(self, state):
-        """Stop the stream at once: PX4's own offboard-loss failsafe takes over."""
-        self._stop_stream()
-        self.get_logger().info('deactivated: stream stopped')
-        return super().on_deactivate(state)
-
-    def _stop_stream(self) -> None:
-        self.active = False
-        self.streaming = False
-        self.not_streaming_reason = 'inactive (lifecycle)'
+    def _after_activate(self) -> None:
+        self._publish_engaged(bool(self.engaged))
 
     def _tear_down(self) -> None:
         """Destroy what configure created (PX4's endpoints too)."""
         self._stop_stream()
-        for destroy, entity in reversed(self._entities):
-            destroy(entity)
-        self._entities = []
+        self._destroy_kept()
         self._stream_timer = None
         self.release = None
         self.output = None
         self._reset_state()
 
-    def _keep(self, destroy, entity):
-        """Remember ``entity`` for the tear-down of a managed node; return it."""
-        if self.managed:
-            self._entities.append((destroy, entity))
-        return entity
-
     # ----- set-up -------------------------------------------------------------------------
-
-    def _publisher(self, msg_type, name: str, qos):
-        if self.managed:  # lifecycle publishers drop everything while the node is inactive
-            return self._keep(self.destroy_lifecycle_publisher,
-                              self.create_lifecycle_publisher(msg_type, name, qos))
-        return self.create_publisher(msg_type, name, qos)
-
-    def _subscription(self, msg_type, name: str, callback, qos):
-        return self._keep(self.destroy_subscription,
-                          self.create_subscription(msg_type, name, callback, qos))
-
-    def _timer(self, period: float, callback):
-        return self._keep(self.destroy_timer, self.create_timer(period, callback))
 
     def _px4_publisher(self, msg_type, topic: str):
         publisher = self._publisher(msg_type, self.px4_name(topic), topics.px4_qos(topic))

@@ -28,7 +28,9 @@ import time
 from typing import Dict, Optional, Sequence, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from flmpc_ros.ros import controller_status, topics
+from flmpc_ros.core.config import ParamSpec
+from flmpc_ros.ros import controller_status, lifecycle, topics
+from flmpc_ros.ros.choices import THRUST_SOURCES
 from flmpc_ros.ros.messages import produced_monotonic
 import numpy as np
 from std_msgs.msg import Float32
@@ -38,6 +40,13 @@ WARN_THROTTLE_S = 5.0
 HOP_WINDOW = 1000            # setpoints in the controller -> bridge hop statistics
 THRUST_MIN = 0.0
 THRUST_MAX = 1.0
+SETPOINT_TIMEOUT_SPEC = ParamSpec('setpoint_timeout', 'float', 's',
+                                  'older controller setpoints stop the stream', 0.0, 10.0,
+                                  low_open=True)
+# the thrust input both bridges take: a parameter, or command/thrust (stale: no stream)
+THRUST_SOURCE_SPEC = ParamSpec('thrust_source', 'str', '-',
+                               'parameter: hover_thrust; topic: command/thrust (stale: no '
+                               'stream)', choices=THRUST_SOURCES)
 STALE_REASONS = {'attitude': 'attitude setpoint stale', 'rates': 'rate setpoint stale',
                  'torque': 'torque setpoint stale', 'thrust': 'thrust stale'}
 SETPOINT_NAMES = tuple(STALE_REASONS)
@@ -311,8 +320,38 @@ class GatedStream:
 
     The node provides ``gate`` (a ``StreamGate``), ``setpoints``, ``counts`` (with
     'rejected_controller_status') and subscribes ``controller/status`` to
-    ``_on_controller_status``.
+    ``_on_controller_status``. Managed, the stream runs only while the node is active:
+    ``ACTIVE_SAYS`` is what activating logs, and ``_after_activate`` /
+    ``_after_deactivate`` are each bridge's own part of those transitions.
     """
+
+    ACTIVE_SAYS = 'streaming while the setpoints are fresh'
+
+    def on_activate(self, state):
+        result = super().on_activate(state)  # the publishers first
+        if result == lifecycle.SUCCESS:
+            self.active = True
+            self._after_activate()
+            self.get_logger().info(f'activated: {self.ACTIVE_SAYS}')
+        return result
+
+    def on_deactivate(self, state):
+        """Stop the stream at once: the autopilot's own offboard-loss failsafe takes over."""
+        self._stop_stream()
+        self._after_deactivate()
+        self.get_logger().info('deactivated: stream stopped')
+        return super().on_deactivate(state)
+
+    def _after_activate(self) -> None:
+        """Do the bridge's own part of activating (nothing by default)."""
+
+    def _after_deactivate(self) -> None:
+        """Do the bridge's own part of deactivating (nothing by default)."""
+
+    def _stop_stream(self) -> None:
+        self.active = False
+        self.streaming = False
+        self.not_streaming_reason = 'inactive (lifecycle)'
 
     # Two parameters: the source timestamp ages the status, as it does a setpoint.
     def _on_controller_status(self, msg, info) -> None:

@@ -161,6 +161,8 @@ def time_pieces(controller, states, references):
 @contextmanager
 def _timed_pieces(controller, times, calls):
     """Wrap the step's pieces in clocks for the duration of the block."""
+    # a recovery supervisor passes attribute writes to its MPC: time (and restore) that one
+    controller = getattr(controller, 'inner', controller)
     kernels = {name: getattr(mpc, name) for names in KERNELS.values() for name in names}
     controller._prepare = _timed(controller._prepare, times['input checks'])
     controller._linearize = _timed(controller._linearize, times['linearize'])

@@ -201,6 +201,28 @@ def euler_to_rotation(euler) -> Rotation:
     return Rotation.from_euler('ZYX', [euler[2], euler[1], euler[0]])
 
 
+def euler_quaternion(roll: float, pitch: float, yaw: float) -> tuple:
+    """Return the unit quaternion (x, y, z, w) of Z-Y-X Euler angles; see quaternion_to_euler."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+
+
+def quaternion_product(p, q) -> tuple:
+    """Hamilton product p q of (x, y, z, w) quaternions: q first, then p."""
+    px, py, pz, pw = p
+    qx, qy, qz, qw = q
+    return (pw * qx + px * qw + py * qz - pz * qy, pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw, pw * qw - px * qx - py * qy - pz * qz)
+
+
+def quaternion_conjugate(q) -> tuple:
+    """Return the inverse rotation of a unit quaternion (x, y, z, w)."""
+    return (-q[0], -q[1], -q[2], q[3])
+
+
 # Below this distance of pitch from +-90 deg (rad) roll and yaw are not separable: roll is
 # set to 0 and yaw carries the combined angle. The attitude then moves by at most about
 # this much, far below what any sensor resolves.

@@ -57,7 +57,6 @@ Behaviour in brief:
 
 from collections import Counter
 import math
-import os
 import sys
 import time
 from typing import Optional
@@ -76,11 +75,12 @@ from flmpc_ros.ros.controller_status import ControllerStatus
 from flmpc_ros.ros.delay_compensation import DelayCompensation
 from flmpc_ros.ros.mavros_output import mavros_attitude_target_type, MavrosOutput
 from flmpc_ros.ros.mavros_output import NoMavrosOutput
-from flmpc_ros.ros.messages import NS_PER_S, quaternion_stamped, set_xyz, vector_stamped
+from flmpc_ros.ros.messages import NS_PER_S, set_xyz
 from flmpc_ros.ros.node_runner import NodeHelp, run_node_main, settle_garbage_collector
 from flmpc_ros.ros.params import declare_schema, RuntimeParameters, SettingsGroup
-from flmpc_ros.ros.realtime import lower_thread, request_fifo, thread_policy
-from geometry_msgs.msg import QuaternionStamped, Vector3Stamped, WrenchStamped
+from flmpc_ros.ros.realtime import set_loop_thread_priority
+from flmpc_ros.ros.target_outputs import TargetOutputs
+from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rclpy.node import Node
 from rclpy.time import Time
@@ -187,15 +187,12 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._publishers = []
         self._loop_timer = self._diagnostics_timer = None
         self._mavros = NoMavrosOutput()
+        self._targets: Optional[TargetOutputs] = None  # built on configure
         self._mavros_counts = Counter()  # kept across rewiring, like every other count
         self._targets_due = 1  # steps until the targets go out again (target_divisor)
         # built once and refilled each cycle: a publish serializes the message at once
         self._torque_msg = WrenchStamped()
         self._torque_msg.header.frame_id = topics.BODY_FRAME_ID
-        self._attitude_msg = QuaternionStamped()
-        self._attitude_msg.header.frame_id = topics.WORLD_FRAME_ID
-        self._rate_msg = Vector3Stamped()
-        self._rate_msg.header.frame_id = topics.BODY_FRAME_ID
         self._runtime_parameters = RuntimeParameters(
             self, PARAMETER_SCHEMA,
             SettingsGroup(self._settings, self._model_settings, self._node_settings),
@@ -205,23 +202,8 @@ class ControllerNode(lifecycle.ManagedNode, Node):
                    f"state_input={self._option('state_input')}, "
                    f"loop_mode={self._option('loop_mode')}")
         self.start(self._managed, summary)
-        self._set_scheduler(self._option('fifo_priority'))
-
-    def _set_scheduler(self, priority: int):
-        """Put this thread, the executor's (the loop's), under SCHED_FIFO, or back."""
-        # the node is built and spun on one thread, and parameter callbacks run on it too
-        if not priority:
-            if thread_policy() == os.SCHED_FIFO:
-                lower_thread()
-                self.get_logger().info('control loop thread back on the normal scheduler')
-            return
-        refusal = request_fifo(priority)
-        if refusal is None:
-            self.get_logger().info(f'control loop thread at SCHED_FIFO {priority}; the '
-                                   'middleware threads stay on the normal scheduler')
-        else:
-            self.get_logger().error(f'SCHED_FIFO {priority} refused, running on the normal '
-                                    f'scheduler: {refusal}')
+        # the node is built and spun on one thread (the loop's); parameter callbacks too
+        set_loop_thread_priority(self._option('fifo_priority'), self.get_logger())
 
     @property
     def _state(self) -> Optional[Latest]:
@@ -283,6 +265,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         for publisher in self._publishers:
             self.destroy_lifecycle_publisher(publisher)
         self._publishers = []
+        self._targets = None
         self._diagnostics.retire(self._controller)
         self._controller = None
 
@@ -325,16 +308,13 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         create = self.make_publisher
         self._torque_pub = create(
             WrenchStamped, topics.TORQUE_COMMAND, topics.qos(topics.TORQUE_COMMAND))
-        self._attitude_pub = create(
-            QuaternionStamped, topics.ATTITUDE_TARGET, topics.qos(topics.ATTITUDE_TARGET))
-        self._rate_pub = create(
-            Vector3Stamped, topics.RATE_TARGET, topics.qos(topics.RATE_TARGET))
+        self._targets = TargetOutputs(self, self._stats.targets_published)
         self._diagnostics_pub = create(
             DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
         self._status_pub = create(
             DiagnosticStatus, topics.CONTROLLER_STATUS, topics.qos(topics.CONTROLLER_STATUS))
         if self._managed:
-            self._publishers = [self._torque_pub, self._attitude_pub, self._rate_pub,
+            self._publishers = [self._torque_pub, *self._targets.publishers,
                                 self._diagnostics_pub, self._status_pub]
         self._wire_mavros()
 
@@ -470,25 +450,11 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         if self._targets_due > 0:
             return
         self._targets_due = self._option('target_divisor')
-        mavros = self._mavros.wanted()
-        attitude_wanted = self._attitude_pub.get_subscription_count()
-        rate_wanted = self._rate_pub.get_subscription_count()
-        if not (attitude_wanted or rate_wanted or mavros):
+        if not self._targets.wanted(self._mavros):
             return
-        attitude = frames.core_euler_to_ros_quaternion(info.predicted_attitude)
-        rates_flu = frames.body_frd_to_flu(info.predicted_rates)
-        if not (np.all(np.isfinite(attitude)) and np.all(np.isfinite(rates_flu))):
+        if not self._targets.publish(info, stamp, self._mavros):
             stats.non_finite_outputs += 1  # the torque was finite and went out
             return
-        if attitude_wanted:
-            self.publish_timed(self._attitude_pub,
-                               quaternion_stamped(self._attitude_msg, stamp, attitude))
-            stats.targets_published['attitude'] += 1
-        if rate_wanted:
-            self.publish_timed(self._rate_pub, vector_stamped(self._rate_msg, stamp, rates_flu))
-            stats.targets_published['rate'] += 1
-        if mavros:
-            self._mavros.publish(attitude, rates_flu, stamp)
         stats.record_piece('publish_targets', started)
 
     def _publish_torque(self, torque_flu, stamp: TimeMsg):
@@ -602,7 +568,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             return any(old_node[n] != node_settings[n] for n in names)
 
         if changed('fifo_priority'):
-            self._set_scheduler(node_settings['fifo_priority'])
+            set_loop_thread_priority(node_settings['fifo_priority'], self.get_logger())
         if configured and changed('mavros_output', 'mavros_thrust_source'):
             self._wire_mavros()
         if configured:  # else configure wires them all from the new values

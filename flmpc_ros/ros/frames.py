@@ -21,7 +21,8 @@ the combined angle). The tests check every function against hand-written rotatio
 
 import math
 
-from flmpc_ros.core.model import euler_to_rotation, quaternion_to_euler, rotation_to_euler
+from flmpc_ros.core.model import (
+    euler_quaternion, euler_to_rotation, quaternion_to_euler, rotation_to_euler)
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -60,15 +61,6 @@ def _change_attitude_frame(q_xyzw) -> list:
     """ROS <-> core quaternion (x, y, z, w): the fixed linear map of ATTITUDE_FRAME_MAP."""
     return [a * q_xyzw[0] + b * q_xyzw[1] + c * q_xyzw[2] + d * q_xyzw[3]
             for a, b, c, d in _MAP_ROWS]
-
-
-def _euler_to_quaternion(euler) -> list:
-    """Z-Y-X Euler (roll, pitch, yaw) -> unit quaternion [x, y, z, w]."""
-    cr, sr = math.cos(0.5 * euler[0]), math.sin(0.5 * euler[0])
-    cp, sp = math.cos(0.5 * euler[1]), math.sin(0.5 * euler[1])
-    cy, sy = math.cos(0.5 * euler[2]), math.sin(0.5 * euler[2])
-    return [sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy]
 
 
 def checked_vector(v, what: str) -> np.ndarray:
@@ -117,7 +109,7 @@ def ros_quaternion_to_core_euler(q_xyzw) -> np.ndarray:
 def core_euler_to_ros_quaternion(euler) -> np.ndarray:
     """Core (phi, theta, psi) NED/FRD -> ROS orientation ENU/FLU (x, y, z, w)."""
     euler = [float(v) for v in euler]
-    return np.array(_change_attitude_frame(_euler_to_quaternion(euler)))
+    return np.array(_change_attitude_frame(euler_quaternion(euler[0], euler[1], euler[2])))
 
 
 def ros_rpy_to_core_euler(rpy) -> np.ndarray:

@@ -13,7 +13,9 @@ is.
 
 ``ManagedNode`` is what both nodes share: start as a lifecycle node or configure at once,
 configure / cleanup / shutdown / error processing through the node's ``_configure`` and
-``_tear_down``. Each node adds its own activate and deactivate.
+``_tear_down``, and the entities a managed node creates in ``_configure`` (lifecycle
+publishers, subscriptions, timers), kept so that ``_destroy_kept`` undoes them. Each node
+adds its own activate and deactivate.
 """
 
 from typing import Tuple
@@ -44,6 +46,33 @@ class ManagedNode(LifecycleNodeMixin):
 
     def _after_configure(self) -> None:
         """Do what a managed node does once configured (nothing by default)."""
+
+    # ----- what configure creates (the node has ``managed``) -------------------------------
+
+    def _keep(self, destroy, entity):
+        """Remember ``entity`` for the tear-down of a managed node; return it."""
+        if self.managed:
+            self.__dict__.setdefault('_kept', []).append((destroy, entity))
+        return entity
+
+    def _destroy_kept(self) -> None:
+        """Destroy what ``_keep`` remembered, newest first."""
+        for destroy, entity in reversed(self.__dict__.pop('_kept', [])):
+            destroy(entity)
+
+    def _publisher(self, msg_type, name: str, qos):
+        """Create a publisher; managed: a lifecycle one, which drops all while inactive."""
+        if self.managed:
+            return self._keep(self.destroy_lifecycle_publisher,
+                              self.create_lifecycle_publisher(msg_type, name, qos))
+        return self.create_publisher(msg_type, name, qos)
+
+    def _subscription(self, msg_type, name: str, callback, qos):
+        return self._keep(self.destroy_subscription,
+                          self.create_subscription(msg_type, name, callback, qos))
+
+    def _timer(self, period: float, callback):
+        return self._keep(self.destroy_timer, self.create_timer(period, callback))
 
     def on_configure(self, state):
         self._configure()

@@ -137,3 +137,19 @@ def request_fifo(priority: int) -> Optional[str]:
         return f'SCHED_FIFO {priority} not permitted here ({error}: needs CAP_SYS_NICE or ' \
             'an rtprio limit)'
     return None
+
+
+def set_loop_thread_priority(priority: int, logger) -> None:
+    """Put the calling thread (a node's loop) under SCHED_FIFO ``priority``, 0: back; log it."""
+    if not priority:
+        if thread_policy() == os.SCHED_FIFO:
+            lower_thread()
+            logger.info('control loop thread back on the normal scheduler')
+        return
+    refusal = request_fifo(priority)
+    if refusal is None:
+        logger.info(f'control loop thread at SCHED_FIFO {priority}; the middleware threads '
+                    'stay on the normal scheduler')
+    else:
+        logger.error(f'SCHED_FIFO {priority} refused, running on the normal scheduler: '
+                     f'{refusal}')

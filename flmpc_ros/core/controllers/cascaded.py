@@ -16,6 +16,7 @@ import math
 import time
 
 from flmpc_ros.core.controllers.base import AttitudeController, StepInfo
+from flmpc_ros.core.model import euler_quaternion, quaternion_conjugate, quaternion_product
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -28,27 +29,6 @@ def attitude_rate_setpoint(attitude: Rotation, setpoint: Rotation, gains) -> np.
     """PX4 AttitudeControl::update: body-rate setpoint from the attitude error."""
     return np.array(quaternion_rate_setpoint(attitude.as_quat().tolist(),
                                              setpoint.as_quat().tolist(), gains))
-
-
-def euler_quaternion(phi: float, theta: float, psi: float) -> tuple:
-    """Return the unit quaternion (x, y, z, w) of Z-Y-X Euler angles (body to world)."""
-    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
-    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
-
-
-def _product(p, q) -> tuple:
-    """Hamilton product p q of (x, y, z, w) quaternions: q first, then p."""
-    px, py, pz, pw = p
-    qx, qy, qz, qw = q
-    return (pw * qx + px * qw + py * qz - pz * qy, pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw, pw * qw - px * qx - py * qy - pz * qz)
-
-
-def _conjugate(q) -> tuple:
-    return (-q[0], -q[1], -q[2], q[3])
 
 
 def _unit(q) -> tuple:
@@ -77,14 +57,16 @@ def _tilt(e_z, e_z_d) -> tuple:
 def quaternion_rate_setpoint(attitude, setpoint, gains) -> tuple:
     """``attitude_rate_setpoint`` on unit quaternions (x, y, z, w); returns (p, q, r)."""
     attitude, setpoint = _unit(attitude), _unit(setpoint)
-    reduced = _product(_tilt(_thrust_axis(attitude), _thrust_axis(setpoint)), attitude)
+    tilt = _tilt(_thrust_axis(attitude), _thrust_axis(setpoint))
+    reduced = quaternion_product(tilt, attitude)
     yaw_weight = min(max(gains[2] / gains[0], 0.0), 1.0) if gains[0] > 0 else 0.0
-    mix = _product(_conjugate(reduced), setpoint)
+    mix = quaternion_product(quaternion_conjugate(reduced), setpoint)
     if mix[3] < 0:
         mix = (-mix[0], -mix[1], -mix[2], -mix[3])
     yaw_part = _unit((0.0, 0.0, math.sin(yaw_weight * math.asin(min(max(mix[2], -1.0), 1.0))),
                       math.cos(yaw_weight * math.acos(min(max(mix[3], -1.0), 1.0)))))
-    error = _product(_conjugate(attitude), _product(reduced, yaw_part))
+    error = quaternion_product(quaternion_conjugate(attitude),
+                               quaternion_product(reduced, yaw_part))
     scale = 2.0 if error[3] >= 0 else -2.0
     return (scale * error[0] * gains[0], scale * error[1] * gains[1],
             scale * error[2] * gains[0])

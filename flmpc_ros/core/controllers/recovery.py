@@ -43,8 +43,8 @@ import time
 
 from flmpc_ros.core.controllers.base import (
     canonical_attitude, check_state_and_reference, HALF_PI, StepInfo, TWO_PI)
-from flmpc_ros.core.controllers.cascaded import _conjugate, _product, euler_quaternion
-from flmpc_ros.core.model import quaternion_to_euler
+from flmpc_ros.core.model import (
+    euler_quaternion, quaternion_conjugate, quaternion_product, quaternion_to_euler)
 import numpy as np
 
 RECOVERY = 'recovery'
@@ -56,7 +56,8 @@ def attitude_error(attitude, reference) -> tuple:
 
     ``attitude``, ``reference``: Z-Y-X Euler (phi, theta, psi), any number of turns.
     """
-    error = _product(_conjugate(euler_quaternion(*attitude)), euler_quaternion(*reference))
+    error = quaternion_product(quaternion_conjugate(euler_quaternion(*attitude)),
+                               euler_quaternion(*reference))
     return error if error[3] >= 0.0 else (-error[0], -error[1], -error[2], -error[3])
 
 
@@ -318,5 +319,5 @@ class RecoverySupervisor:
         angle = math.sqrt(rx * rx + ry * ry + rz * rz)
         if angle > 0.0:  # q times the turn about the body axis
             s = math.sin(0.5 * angle) / angle
-            q = _product(q, (s * rx, s * ry, s * rz, math.cos(0.5 * angle)))
+            q = quaternion_product(q, (s * rx, s * ry, s * rz, math.cos(0.5 * angle)))
         return np.array(quaternion_to_euler(q))
