@@ -265,9 +265,12 @@ def test_solver_failure_injected_counted_bounded_and_recovers(ros_processes, ros
     # no delay compensation: it predicts the held state forward with the last (saturated)
     # torque, past the hard rate bounds, so some QPs are infeasible without any injection;
     # state_timeout_s 0.5: a pause of this process's state stream must not trip the watchdog
-    # (its safe output would pass for a step that was not solved)
+    # (its safe output would pass for a step that was not solved). No recovery supervisor:
+    # this is the MPC's own fallback; a streak of failures on this frozen state, 1.5 rad
+    # from the setpoint, would hand the vehicle to the recovery law for good (its hand-back
+    # needs the attitude near the reference), which test_recovery and test_tumble cover.
     c = Controller(ros_processes, ros_client_factory, 181, delay_compensation=False,
-                   state_timeout_s=0.5)
+                   state_timeout_s=0.5, **{'recovery.enabled': False})
     pub = c.state_publisher()
     # far from the setpoint: the torque bounds are active, so the QP needs iterations
     stream_states(c, pub, lambda: imu_msg(c.ros, rates_flu=(0.3, -0.3, 0.2)))

@@ -217,8 +217,10 @@ def test_link_diagnostics_report_mode_armed_setpoint_age_and_echo_round_trip(ros
     port = free_port()
     with AutopilotPeer('px4', 'udp', port=port, rate_loop='ideal', latency_s=ECHO_LATENCY_S,
                        jitter_s=0.0) as peer, RosClient(173) as ros:
+        # the attitude is sent (not PX4's default rates), so that each echo can be matched
         proc = start_bridge(ros_processes, 173, f'udpin:{LOCALHOST}:{port}',
-                            target_echo_rate_hz=ECHO_RATE_HZ, timesync_rate_hz=10.0)
+                            target_echo_rate_hz=ECHO_RATE_HZ, timesync_rate_hz=10.0,
+                            mask_mode='attitude_rates')
         diagnostics = bridge_diagnostics(ros)
         engaged = ros.collect(topics.AUTOPILOT_ENGAGED, Bool,
                               topics.qos(topics.AUTOPILOT_ENGAGED))
@@ -320,7 +322,9 @@ def test_read_back_on_imu_in_rep103(ros_processes):
 def test_stale_setpoint_stops_stream_within_two_periods_and_resumes(ros_processes):
     port = free_port()
     with MavlinkPeer('udp', port=port) as peer, RosClient(162) as ros:
-        proc = start_bridge(ros_processes, 162, f'udpin:{LOCALHOST}:{port}')
+        # both fields sent (not PX4's default rates): a broken attitude must stop it too
+        proc = start_bridge(ros_processes, 162, f'udpin:{LOCALHOST}:{port}',
+                            mask_mode='attitude_rates')
         source = SetpointSource(ros)
         wait_streaming(ros, peer, proc, count=20)
         source.enabled = False
