@@ -27,7 +27,6 @@ import math
 
 import numpy as np
 from scipy.optimize import brentq, least_squares
-from scipy.signal import lfilter
 
 STEP_LEVEL = 1.0 - math.exp(-1.0)
 TAU_BOUNDS_S = (0.002, 2.0)        # a rate loop faster than 2 ms or slower than 2 s: no fit
@@ -177,6 +176,9 @@ def lag_input(effect_times, commands, times, tau2, base):
 
 def simulate_axis(t, setpoint, tau1, tau2, delay):
     """Return the model's rate at t (uniform grid) from rest at 0, the setpoint held."""
+    # imported here: scipy.signal takes about 0.6 s to import, and only the fits use it,
+    # so a node that never identifies (the default) does not pay it at every start
+    from scipy.signal import lfilter
     dt = t[1] - t[0]
     out = np.interp(t - delay, t, setpoint, left=setpoint[0])
     for tau in (tau2, tau1):
