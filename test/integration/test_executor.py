@@ -355,6 +355,8 @@ def test_shutdown_from_another_thread_ends_an_untimed_spin_once():
 
 
 SPIN_FOREVER = """
+import faulthandler, signal
+faulthandler.register(signal.SIGUSR1)  # a hung spin says where it hangs (the test asks)
 import rclpy
 from flmpc_ros.ros import executor as executor_module
 from flmpc_ros.ros.executor import ControlExecutor
@@ -378,13 +380,21 @@ def test_a_signal_ends_an_untimed_spin_in_its_own_process(tmp_path: Path, signal
     script = tmp_path / 'spin_forever.py'
     script.write_text(SPIN_FOREVER)
     process = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE,
-                               text=True, env=ros_environment(203, os.environ))
+                               stderr=subprocess.PIPE, text=True,
+                               env=ros_environment(203, os.environ))
     try:
         assert process.stdout.readline().strip() == 'spinning'
         time.sleep(0.5)
         started = time.monotonic()
         process.send_signal(signal_number)
-        out, _ = process.communicate(timeout=10.0)
+        try:
+            out, _ = process.communicate(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            process.send_signal(signal.SIGUSR1)  # its threads' stacks, to stderr
+            time.sleep(1.0)
+            process.kill()
+            _, err = process.communicate()
+            pytest.fail(f'{signal_number.name} did not end the spin in 10 s; its stacks:\n{err}')
     finally:
         if process.poll() is None:
             process.kill()

@@ -246,7 +246,13 @@ def test_link_diagnostics_report_mode_armed_setpoint_age_and_echo_round_trip(ros
         assert ros.spin_until(lambda: any(settled(d) for d in diagnostics), 10.0), \
             f'no settled report: {diagnostics[-1:]}; log:\n{read_log(proc)}'
         first = next(d for d in diagnostics if settled(d))
-        ros.spin_for(1.5)
+
+        def matched_since_first(d):
+            return int(d['echo_matched']) - int(first['echo_matched'])
+        # reports come once a second: wait for one that has 50 more echoes matched (about
+        # 1 s at 50 Hz), not a fixed time, which may hold one report or two
+        assert ros.spin_until(lambda: matched_since_first(diagnostics[-1]) >= 50, 5.0), \
+            f'fewer than 50 echoes matched in 5 s: {diagnostics[-1]}'
         last = diagnostics[-1]
         assert settled(last) and last['_level'] == DiagnosticStatus.OK
         assert last['_message'] == 'streaming in OFFBOARD, armed' and last['armed'] == 'True'
