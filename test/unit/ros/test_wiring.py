@@ -148,7 +148,7 @@ def test_every_override_takes_effect_under_rcl_precedence(launch, arguments):
     ('sitl.launch.py', {'managed': 'true'}, {'controller', 'mavlink_bridge'}),
     ('sitl.launch.py', {'managed': 'true', 'autostart': 'false'},
      {'controller', 'mavlink_bridge'}),
-], ids=str)
+], ids=lambda value: str(sorted(value)) if isinstance(value, set) else str(value))
 def test_managed_nodes_are_lifecycle_nodes_configured_then_activated(
         monkeypatch, file_name, arguments, managed):
     """managed:=true: LifecycleNodes with managed true, configured at start, activated once."""
