@@ -33,6 +33,7 @@ WARMUP_S = 5.0
 START_TIMEOUT_S = 60.0
 STOP_TARGET_S = 5.0
 RATE_TARGET = 0.95
+DRAIN_WAITS = 50   # waits per probe cycle at most, to take what queued meanwhile
 
 
 def _loop_commands(count: int, priority: int, work: Path) -> dict:
@@ -94,7 +95,13 @@ def measure_fifo_loops(count: int, priority: int, duration: float, domain_id: in
             before = time.monotonic()
             time.sleep(0.01)
             lateness.append(time.monotonic() - before - 0.01)
-            executor.spin_once(timeout_sec=0.0)
+            # a wait takes one message per subscription: take until nothing is left, or
+            # this probe's own cadence (10 ms plus its lateness) would be the rate measured
+            for _ in range(DRAIN_WAITS):
+                taken = sum(map(len, published.values()))
+                executor.spin_once(timeout_sec=0.0)
+                if sum(map(len, published.values())) == taken:
+                    break
             if len(lateness) % 500 == 0:
                 load.append(os.getloadavg()[0])
         recording['on'] = False
