@@ -292,11 +292,7 @@ class MavlinkBridge(SetpointInputs, GatedStream, lifecycle.ManagedNode, Node):
                            self._on_attitude_target, topics.qos(topics.ATTITUDE_TARGET))
         self._subscription(Vector3Stamped, topics.RATE_TARGET, self._on_rate_target,
                            topics.qos(topics.RATE_TARGET))
-        if self.settings['thrust_source'] == 'topic':
-            self._subscription(Float32, topics.THRUST_COMMAND, self._on_thrust,
-                               topics.qos(topics.THRUST_COMMAND))
-        self._subscription(DiagnosticStatus, topics.CONTROLLER_STATUS,
-                           self._on_controller_status, topics.qos(topics.CONTROLLER_STATUS))
+        self._subscribe_thrust_and_status()
         self._timer(1.0 / self.settings['poll_rate_hz'], self._on_poll)
         self._stream_timer = self._timer(1.0 / self.settings['rate_hz'], self._on_stream)
         self._timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)

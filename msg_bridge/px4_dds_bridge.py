@@ -63,7 +63,7 @@ else:
     PX4_MSGS_MISSING = None
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
-from std_msgs.msg import Bool, Float32
+from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 NODE_NAME = 'px4_dds_bridge'
@@ -312,11 +312,7 @@ class Px4DdsBridge(SetpointInputs, GatedStream, Px4Release, Px4StateInput,
         output_type = OUTPUTS[self.mode]
         self._subscription(output_type.input_type, output_type.input_topic, self._on_output,
                            topics.qos(output_type.input_topic))
-        if self.settings['thrust_source'] == 'topic':
-            self._subscription(Float32, topics.THRUST_COMMAND, self._on_thrust,
-                               topics.qos(topics.THRUST_COMMAND))
-        self._subscription(DiagnosticStatus, topics.CONTROLLER_STATUS,
-                           self._on_controller_status, topics.qos(topics.CONTROLLER_STATUS))
+        self._subscribe_thrust_and_status()
         self._keep(self.destroy_service, self.create_service(
             Trigger, topics.PX4_ARM_OFFBOARD, self._on_arm_offboard))
         self._keep(self.destroy_service, self.create_service(

@@ -342,6 +342,14 @@ class GatedStream:
         self.get_logger().info('deactivated: stream stopped')
         return super().on_deactivate(state)
 
+    def _subscribe_thrust_and_status(self) -> None:
+        """Subscribe command/thrust (thrust_source topic) and controller/status, in that order."""
+        if self.settings['thrust_source'] == 'topic':
+            self._subscription(Float32, topics.THRUST_COMMAND, self._on_thrust,
+                               topics.qos(topics.THRUST_COMMAND))
+        self._subscription(DiagnosticStatus, topics.CONTROLLER_STATUS,
+                           self._on_controller_status, topics.qos(topics.CONTROLLER_STATUS))
+
     def _after_activate(self) -> None:
         """Do the bridge's own part of activating (nothing by default)."""
 

@@ -7,7 +7,9 @@ Separate processes on a private ROS domain, LOCALHOST only, MAVLink on 127.0.0.1
     reference (case-2 setpoints)        ->                                -> UDP peer
 
 The peer is a minimal autopilot written here (pymavlink): it sends a heartbeat
-(armed, offboard) every second and counts the SET_ATTITUDE_TARGET it receives.
+(armed, offboard) every second and its attitude (level, at rest) at 100 Hz, and counts
+the SET_ATTITUDE_TARGET it receives. Without the attitude the bridge would stream
+nothing: it sends only while it has a fresh state from the autopilot (the stream rule).
 This process subscribes to the torque and /diagnostics and reports:
 
 - the RSS growth of each process, from /proc, from the end of the warm-up (``WARMUP_S``
@@ -48,6 +50,7 @@ START_TIMEOUT_S = 60.0  # for the loop's first torque
 RSS_SAMPLE_S = 5.0
 TS = 0.01
 BRIDGE_RATE_HZ = 50.0
+ATTITUDE_PERIOD_S = 0.01  # the peer's ATTITUDE_QUATERNION, as PX4 streams it at 100 Hz
 
 
 def build_parser():
@@ -79,14 +82,14 @@ def main(argv=None) -> int:
 
 
 class MinimalPeer:
-    """A UDP autopilot: heartbeats out, SET_ATTITUDE_TARGET counted (127.0.0.1 only)."""
+    """A UDP autopilot: heartbeats and attitude out, SET_ATTITUDE_TARGET counted (127.0.0.1)."""
 
     def __init__(self, bridge_port: int):
         from pymavlink.dialects.v20 import common as mavlink
         self._mavlink = mavlink
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._socket.bind(('127.0.0.1', 0))
-        self._socket.settimeout(0.05)
+        self._socket.settimeout(ATTITUDE_PERIOD_S / 2.0)
         self._address = ('127.0.0.1', bridge_port)
         self._tx = mavlink.MAVLink(self, 1, 1)
         self._rx = mavlink.MAVLink(None)
@@ -111,12 +114,17 @@ class MinimalPeer:
             6 << 16, m.MAV_STATE_ACTIVE)  # PX4 OFFBOARD
 
     def _run(self):
-        next_heartbeat = 0.0
+        next_heartbeat = next_attitude = 0.0
+        started = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
             if now >= next_heartbeat:
                 self._heartbeat()
                 next_heartbeat = now + 1.0
+            if now >= next_attitude:
+                self._tx.attitude_quaternion_send(
+                    int(1e3 * (now - started)), 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                next_attitude = now + ATTITUDE_PERIOD_S
             try:
                 data = self._socket.recv(65536)
             except (socket.timeout, OSError):
