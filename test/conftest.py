@@ -30,3 +30,4 @@ def pytest_configure(config):
     config.addinivalue_line('markers', 'integration: starts real processes (ROS nodes)')
     config.addinivalue_line('markers', 'slow: takes more than a few seconds')
     config.addinivalue_line('markers', 'lint: ament_flake8 / ament_pep257 style checks')
+    config.addinivalue_line('markers', 'serial: real-time; run alone after the parallel phase')

@@ -374,6 +374,7 @@ print('stopped', flush=True)
 """
 
 
+@pytest.mark.serial  # its timing bound assumes no other worker on the cores
 @pytest.mark.parametrize('signal_number', [signal.SIGINT, signal.SIGTERM],
                          ids=['SIGINT', 'SIGTERM'])
 def test_a_signal_ends_an_untimed_spin_in_its_own_process(tmp_path: Path, signal_number):

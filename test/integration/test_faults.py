@@ -635,6 +635,7 @@ def assert_state_ages_follow_the_flood(c, since_s, until_s, sent_ns, command_tim
     assert len(excess) >= 10 and max(excess) < 2.0 * TS, (excess, c.log())
 
 
+@pytest.mark.serial  # its timing bound assumes no other worker on the cores
 def test_state_flood_5khz_keeps_cadence_memory_and_latest_state(
         ros_processes, ros_client_factory):
     c = Controller(ros_processes, ros_client_factory, 189)

@@ -202,6 +202,7 @@ ECHO_LATENCY_S = 0.025   # the peer's one-way latency, each direction
 ECHO_RATE_HZ = 50.0      # ATTITUDE_TARGET requested at this rate
 
 
+@pytest.mark.serial  # its timing bound assumes no other worker on the cores
 def test_link_diagnostics_report_mode_armed_setpoint_age_and_echo_round_trip(ros_processes):
     """
     The bridge's /diagnostics against an autopilot with 25 ms of latency each way.

@@ -41,7 +41,8 @@ from support.ros_helpers import RosClient
 from support.ros_helpers import start_node
 from support.ros_helpers import stop
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+# serial: a real-time plant and controller, each test judged against a wall-clock bound
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.serial]
 
 RUN_TIMEOUT_S = 150.0
 TUMBLE_DOMAIN, TIMEOUT_DOMAIN, FREEZE_DOMAIN = 81, 82, 87
