@@ -228,6 +228,9 @@ def settling_report(flown, tmp_path):
     return report, ours
 
 
+# serial: once, beside the other worker, the stream rule's wall-clock timeouts stopped this
+# lockstep chain and nothing settled (docs/testing.md)
+@pytest.mark.serial
 def test_case2_through_the_lockstep_peer_settles_as_in_lockstep(flown_lockstep, tmp_path):
     report, ours = settling_report(flown_lockstep, tmp_path)
     for axis, (mine, theirs) in report.items():
