@@ -276,16 +276,16 @@ class MavlinkBridge(SetpointInputs, GatedStream, lifecycle.ManagedNode, Node):
         """Open the link and create every publisher, subscription and timer."""
         self.link = MavlinkLink(link_settings(self.settings))
         reliable = self.settings['reliable_state']
-        self.imu_pub = self._publisher(
+        self.imu_pub = self.make_publisher(
             Imu, topics.AUTOPILOT_IMU, topics.qos(topics.AUTOPILOT_IMU, reliable_state=reliable))
-        self.echo_pub = self._publisher(
+        self.echo_pub = self.make_publisher(
             QuaternionStamped, topics.AUTOPILOT_TARGET_ECHO,
             topics.qos(topics.AUTOPILOT_TARGET_ECHO))
-        self.diagnostics_pub = self._publisher(
+        self.diagnostics_pub = self.make_publisher(
             DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
-        self.latency_pub = self._publisher(
+        self.latency_pub = self.make_publisher(
             Float32, topics.AUTOPILOT_LINK_LATENCY, topics.qos(topics.AUTOPILOT_LINK_LATENCY))
-        self.engaged_pub = self._publisher(
+        self.engaged_pub = self.make_publisher(
             Bool, topics.AUTOPILOT_ENGAGED, topics.qos(topics.AUTOPILOT_ENGAGED))
         self.engaged = None
         self._subscription(QuaternionStamped, topics.ATTITUDE_TARGET,

@@ -294,19 +294,19 @@ class Px4DdsBridge(SetpointInputs, GatedStream, Px4Release, Px4StateInput,
     # ----- set-up -------------------------------------------------------------------------
 
     def _px4_publisher(self, msg_type, topic: str):
-        publisher = self._publisher(msg_type, self.px4_name(topic), topics.px4_qos(topic))
+        publisher = self.make_publisher(msg_type, self.px4_name(topic), topics.px4_qos(topic))
         if self.managed and self.active:  # the release settled after activate: enable it
             publisher.on_activate(None)
         return publisher
 
     def _configure(self) -> None:
         """Create the ROS side now, PX4's endpoints once their names' release is known."""
-        self.imu_pub = self._publisher(
+        self.imu_pub = self.make_publisher(
             Imu, topics.AUTOPILOT_IMU,
             topics.qos(topics.AUTOPILOT_IMU, reliable_state=self.settings['reliable_state']))
-        self.diagnostics_pub = self._publisher(
+        self.diagnostics_pub = self.make_publisher(
             DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
-        self.engaged_pub = self._publisher(
+        self.engaged_pub = self.make_publisher(
             Bool, topics.AUTOPILOT_ENGAGED, topics.qos(topics.AUTOPILOT_ENGAGED))
         self._publish_engaged(False)  # until PX4 says it is armed in offboard
         output_type = OUTPUTS[self.mode]

@@ -170,8 +170,8 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._model_settings = load_quadrotor_settings(overrides=model_values)
         self._node_settings = Settings(NODE_SCHEMA, node_values)
         self._quad = quadrotor_params(self._model_settings)
-        self._managed = self._option('managed')
-        self._active = not self._managed  # unmanaged: active from the start, as always
+        self.managed = self._option('managed')
+        self._active = not self.managed  # unmanaged: active from the start, as always
         self._controller = None  # built on configure (unmanaged: now)
         self._diagnostics = ControllerDiagnostics(self, self._option('statistics_window'))
         self._stats = self._diagnostics.stats
@@ -184,7 +184,6 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._status_timer = None
         self._safe_since: Optional[Time] = None  # when the watchdog last tripped, if it holds
         self._autopilot = AutopilotInputs(self, self._diagnostics.reject)
-        self._publishers = []
         self._loop_timer = self._diagnostics_timer = None
         self._mavros = NoMavrosOutput()
         self._targets: Optional[TargetOutputs] = None  # built on configure
@@ -201,7 +200,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         summary = (f"{self._settings['controller_type']} at ts={self._settings['ts']} s, "
                    f"state_input={self._option('state_input')}, "
                    f"loop_mode={self._option('loop_mode')}")
-        self.start(self._managed, summary)
+        self.start(self.managed, summary)
         # the node is built and spun on one thread (the loop's); parameter callbacks too
         set_loop_thread_priority(self._option('fifo_priority'), self.get_logger())
 
@@ -262,9 +261,7 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         self._autopilot.destroy()
         self._mavros.destroy()
         self._mavros = NoMavrosOutput()
-        for publisher in self._publishers:
-            self.destroy_lifecycle_publisher(publisher)
-        self._publishers = []
+        self._destroy_kept()  # the publishers (make_publisher keeps them when managed)
         self._targets = None
         self._diagnostics.retire(self._controller)
         self._controller = None
@@ -313,9 +310,6 @@ class ControllerNode(lifecycle.ManagedNode, Node):
             DiagnosticArray, topics.DIAGNOSTICS, topics.qos(topics.DIAGNOSTICS))
         self._status_pub = create(
             DiagnosticStatus, topics.CONTROLLER_STATUS, topics.qos(topics.CONTROLLER_STATUS))
-        if self._managed:
-            self._publishers = [self._torque_pub, *self._targets.publishers,
-                                self._diagnostics_pub, self._status_pub]
         self._wire_mavros()
 
     def _wire_mavros(self):
@@ -325,20 +319,8 @@ class ControllerNode(lifecycle.ManagedNode, Node):
         if self._option('mavros_output') == 'none':
             return
         self._mavros = MavrosOutput(self, self._mavros_counts)
-        if self._managed and self._active:
+        if self.managed and self._active:
             self._mavros.publisher.on_activate(None)  # created while active: enable it now
-
-    def make_publisher(self, msg_type, topic, qos):
-        """Create a publisher; managed: a lifecycle one, which drops all while inactive."""
-        create = self.create_lifecycle_publisher if self._managed else self.create_publisher
-        return create(msg_type, topic, qos)
-
-    def destroy_publisher_of_kind(self, publisher):
-        """Destroy a publisher ``make_publisher`` made."""
-        if self._managed:
-            self.destroy_lifecycle_publisher(publisher)
-        else:
-            self.destroy_publisher(publisher)
 
     def _wire(self, state=False, setpoint=False, loop=False, diagnostics=False):
         """(Re)create the subscriptions and timers whose parameters changed."""

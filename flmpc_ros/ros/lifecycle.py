@@ -14,7 +14,8 @@ is.
 ``ManagedNode`` is what both nodes share: start as a lifecycle node or configure at once,
 configure / cleanup / shutdown / error processing through the node's ``_configure`` and
 ``_tear_down``, and the entities a managed node creates in ``_configure`` (lifecycle
-publishers, subscriptions, timers), kept so that ``_destroy_kept`` undoes them. Each node
+publishers through ``make_publisher``, subscriptions, timers), kept so that
+``_destroy_kept`` undoes them. Each node
 adds its own activate and deactivate.
 """
 
@@ -60,12 +61,22 @@ class ManagedNode(LifecycleNodeMixin):
         for destroy, entity in reversed(self.__dict__.pop('_kept', [])):
             destroy(entity)
 
-    def _publisher(self, msg_type, name: str, qos):
+    def make_publisher(self, msg_type, name: str, qos):
         """Create a publisher; managed: a lifecycle one, which drops all while inactive."""
         if self.managed:
             return self._keep(self.destroy_lifecycle_publisher,
                               self.create_lifecycle_publisher(msg_type, name, qos))
         return self.create_publisher(msg_type, name, qos)
+
+    def destroy_made_publisher(self, publisher) -> None:
+        """Destroy one publisher ``make_publisher`` made now (and forget it if kept)."""
+        kept = self.__dict__.get('_kept', [])
+        for index, (destroy, entity) in enumerate(kept):
+            if entity is publisher:
+                del kept[index]
+                destroy(entity)
+                return
+        self.destroy_publisher(publisher)
 
     def _subscription(self, msg_type, name: str, callback, qos):
         return self._keep(self.destroy_subscription,

@@ -52,7 +52,7 @@ class MavrosOutput:
     The AttitudeTarget publisher of a node and its thrust input.
 
     ``node`` provides ``make_publisher(msg_type, topic, qos)`` (lifecycle or not),
-    ``destroy_publisher_of_kind(publisher)``, ``publish_timed(publisher, msg)`` and
+    ``destroy_made_publisher(publisher)``, ``publish_timed(publisher, msg)`` and
     ``_option(name)``.
     """
 
@@ -77,7 +77,7 @@ class MavrosOutput:
 
     def destroy(self) -> None:
         """Destroy the publisher and the thrust subscription."""
-        self.node.destroy_publisher_of_kind(self.publisher)
+        self.node.destroy_made_publisher(self.publisher)
         if self._thrust_sub is not None:
             self.node.destroy_subscription(self._thrust_sub)
         self._thrust_sub = self._thrust = None

@@ -74,7 +74,7 @@ def test_a_failed_configure_ends_unconfigured_and_can_be_retried(
     assert node.trigger_configure() == TransitionCallbackReturn.ERROR
     # on_error dropped what configure had begun: back to unconfigured, nothing left over
     assert lifecycle.current_state(node)[1] == lifecycle.UNCONFIGURED
-    assert node._controller is None and node._loop_timer is None and not node._publishers
+    assert node._controller is None and node._loop_timer is None and not node.__dict__.get('_kept')
     monkeypatch.undo()
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
     assert node._controller is not None and node._loop_timer.is_canceled()
@@ -91,3 +91,39 @@ def test_managed_cannot_be_changed_at_run_time(managed_controller):
     assert node.set_parameters([Parameter('ts', value=0.02)])[0].successful
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
     assert node._loop_timer.timer_period_ns == 20_000_000
+
+
+def _publisher_topics(node) -> set:
+    return {publisher.topic_name for publisher in node.publishers}
+
+
+def test_cleanup_destroys_every_publisher_configure_made_once_mavros_was_rewired(
+        managed_controller):
+    """
+    Destroy the MAVROS drop-in alone when rewired, and the rest at cleanup, once each.
+
+    make_publisher keeps what configure makes; destroy_made_publisher forgets what it
+    destroys, so cleanup neither misses a publisher nor destroys one twice.
+    """
+    from flmpc_ros.ros import topics
+    node = managed_controller
+    before = _publisher_topics(node)
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    made = _publisher_topics(node) - before
+    assert {f'/{topics.TORQUE_COMMAND}', f'/{topics.CONTROLLER_STATUS}'} <= made
+    mavros = f'/{topics.MAVROS_ATTITUDE_TARGET}'
+    assert mavros not in made
+    assert node.set_parameters([Parameter('mavros_output', value='attitude')])[0].successful
+    assert mavros in _publisher_topics(node)
+    assert node.set_parameters([Parameter('mavros_output', value='none')])[0].successful
+    assert mavros not in _publisher_topics(node)   # destroyed alone, and forgotten
+    kept = [entity.topic_name for _, entity in node.__dict__['_kept']]
+    assert sorted(kept) == sorted(made)
+    assert node.set_parameters([Parameter('mavros_output', value='rates')])[0].successful
+    assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+    assert _publisher_topics(node) == before
+    assert not node.__dict__.get('_kept')
+    # configured again from scratch: the same publishers, once each
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert sorted(p.topic_name for p in node.publishers if p.topic_name in made | {mavros}) \
+        == sorted(made | {mavros})
