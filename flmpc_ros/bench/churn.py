@@ -19,7 +19,9 @@ Reported per rate:
   with the plant's QoS (as sim_node does) and takes the longest interval between
   receipts; beside it the longest interval between the torques' DDS source timestamps
   (when the controller published them) and between the states' (when sim_node
-  published them), which tell a block in the middleware from a starved process;
+  published them), which tell a block in the middleware from a starved process; and the
+  longest interval between the torques' middleware receipts in this process (Fast DDS's
+  reception timestamp), which tells the delivery from this Python probe's own scheduling;
 - the kills by signal, and the load average over the run.
 
 ``--fastdds-profile``: the loop's processes (and this probe, a stand-in for the plant)
@@ -167,6 +169,7 @@ class _PlantProbe:
         self.executor.add_node(self.node)
         self.recording = False
         self.torque_received, self.torque_published, self.state_published = [], [], []
+        self.torque_delivered = []  # the middleware's receipt (s, system clock)
         self.report = {}
         # the plant's own QoS for the torque (sim_node's subscription)
         self.node.create_subscription(WrenchStamped, topics.TORQUE_COMMAND, self._on_torque,
@@ -180,6 +183,7 @@ class _PlantProbe:
         if self.recording:
             self.torque_received.append(time.monotonic())
             self.torque_published.append(info['source_timestamp'] * 1e-9)
+            self.torque_delivered.append(info['received_timestamp'] * 1e-9)
         self.answering = True
 
     def _on_state(self, msg, info):
@@ -279,6 +283,7 @@ def measure_churn(rate: float, duration: float, domain_id: int, profile=None,
         'torque_gaps_received_over_2ts': int(np.count_nonzero(received > 2 * ts)),
         'torque_gap_received_ms': percentiles(received * 1e3),
         'worst_torque_gap_published_s': _max_gap(probe.torque_published, sort=True),
+        'worst_torque_gap_delivered_s': _max_gap(probe.torque_delivered, sort=True),
         'worst_state_gap_published_s': _max_gap(probe.state_published, sort=True),
         'logs': str(work),
     }
@@ -297,6 +302,11 @@ def _by_topic(stalls) -> dict:
     for topic, _ in stalls:
         counts[topic] = counts.get(topic, 0) + 1
     return counts
+
+
+def _delivered(figures) -> str:
+    gap = figures.get('worst_torque_gap_delivered_s')
+    return '' if gap is None else f'; as the middleware delivered it {gap * 1e3:.1f} ms'
 
 
 def _float(text):
@@ -339,7 +349,8 @@ def format_churn(results) -> str:
             f'p99 {gap["p99"]:.2f} max {gap["max"]:.2f}; gaps > 2 Ts: '
             f'{figures["torque_gaps_received_over_2ts"]}; worst gap of the published '
             f'{figures["worst_torque_gap_published_s"] * 1e3:.1f} ms, of the states '
-            f'{figures["worst_state_gap_published_s"] * 1e3:.1f} ms')
+            f'{figures["worst_state_gap_published_s"] * 1e3:.1f} ms'
+            + _delivered(figures))
         for target, met in verdicts(figures).items():
             lines.append(f'  {target}: ' + ('met' if met else 'MISSED'))
     return '\n'.join(lines)

@@ -47,8 +47,9 @@ def test_the_report_says_where_shared_memory_is_and_the_verdicts():
                'publish_blocks_by_topic': {}, 'torques_received': 300000,
                'torque_gap_received_ms': {'p50': 2.0, 'p99': 2.5, 'max': 3.0},
                'torque_gaps_received_over_2ts': 0, 'worst_torque_gap_published_s': 0.0029,
-               'worst_state_gap_published_s': 0.0031}
+               'worst_state_gap_published_s': 0.0031, 'worst_torque_gap_delivered_s': 0.0042}
     text = churn.format_churn([figures])
+    assert 'as the middleware delivered it 4.2 ms' in text
     assert 'fastdds_loopback_udp.xml' in text
     assert 'shared memory mapped in: churn subscriber' in text
     assert 'worst none > Ts' in text
