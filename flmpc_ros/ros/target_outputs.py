@@ -38,10 +38,6 @@ class TargetOutputs:
         self._rate_msg.header.frame_id = topics.BODY_FRAME_ID
         self._wanted = (False, False, False)  # attitude, rate, mavros: set by wanted()
 
-    @property
-    def publishers(self) -> tuple:
-        return (self.attitude_pub, self.rate_pub)
-
     def wanted(self, mavros) -> bool:
         """Say whether anyone subscribes to a target or ``mavros`` wants one; kept for publish."""
         self._wanted = (bool(self.attitude_pub.get_subscription_count()),
