@@ -40,6 +40,7 @@ STATE_TIMEOUT_S = PX4_DEFAULTS['state_timeout']
 CONTROLLING = ControllerStatus(True, False, 0.005, True, False)
 WATCHDOG = ControllerStatus(False, True, 0.3, True, False)   # its zero torque: not a setpoint
 HOLD_S = 1.0        # how long each cause is held
+SYSTEM_TO_MONOTONIC_S = time.time() - time.monotonic()  # a DDS source timestamp, monotonic
 
 
 class FakeController:
@@ -154,21 +155,24 @@ def test_px4_dds_bridge_stops_for_each_cause_and_resumes(tmp_path):
     procs = start_px4(domain_id, tmp_path, '1.16', '--state-gap', '3.0', str(2 * HOLD_S))
     try:
         with RosClient(domain_id) as ros:
-            mode_times = ros.collect(
+            # when the bridge and the peer published (DDS source timestamps), not when this
+            # process got round to a message: a delivery held up here under load once read
+            # as a 1.3 s late stop
+            stream_times = _Times(ros.collect_publish_times(
                 topics.px4_topic(topics.PX4_OFFBOARD_CONTROL_MODE), px4_msgs.OffboardControlMode,
-                topics.px4_peer_qos(topics.PX4_OFFBOARD_CONTROL_MODE), with_time=True)
-            stream_times = _Times(mode_times)
-            odometry_times = _Times(ros.collect(
+                topics.px4_peer_qos(topics.PX4_OFFBOARD_CONTROL_MODE)), SYSTEM_TO_MONOTONIC_S)
+            odometry_times = _Times(ros.collect_publish_times(
                 topics.px4_topic(topics.PX4_VEHICLE_ODOMETRY), px4_msgs.VehicleOdometry,
-                topics.px4_qos(topics.PX4_VEHICLE_ODOMETRY), with_time=True))
+                topics.px4_qos(topics.PX4_VEHICLE_ODOMETRY)), SYSTEM_TO_MONOTONIC_S)
             controller = FakeController(ros)
             report = px4_report(ros, START_TIMEOUT_S, lambda v: v['streaming'] == 'True')
             assert report is not None, logs(procs)
             assert report['px4_version'] == '1.16'
 
-            # 1. state stale: the peer's estimator pauses 3 s after the stream began
+            # 1. state stale: the peer's estimator pauses (2 s) 3 s after the stream began;
+            # half a second of silence is that pause, not a hiccup of a loaded machine
             def gap_began():
-                assert ros.spin_until(lambda: odometry_times.gap(0.1), 10.0), 'no gap'
+                assert ros.spin_until(lambda: odometry_times.gap(0.5), 10.0), 'no gap'
                 return odometry_times.last()
 
             def gap_ended():
@@ -270,16 +274,22 @@ def test_px4_dds_bridge_managed_sends_nothing_unless_active(tmp_path):
 
 
 class _Times:
-    """Arrival times of a ``collect(..., with_time=True)`` list."""
+    """
+    The times of a ``collect(..., with_time=True)`` list, on the monotonic clock.
 
-    def __init__(self, collected):
+    ``offset_s``: subtracted from each time, for a ``collect_publish_times`` list (system
+    clock): ``SYSTEM_TO_MONOTONIC_S``.
+    """
+
+    def __init__(self, collected, offset_s: float = 0.0):
         self.collected = collected
+        self.offset_s = offset_s
 
     def __iter__(self):
-        return iter(t for t, _ in self.collected)
+        return iter(t - self.offset_s for t, _ in self.collected)
 
     def last(self) -> float:
-        return self.collected[-1][0] if self.collected else -float('inf')
+        return self.collected[-1][0] - self.offset_s if self.collected else -float('inf')
 
     def gap(self, seconds: float) -> bool:
         """Say whether nothing came for ``seconds`` (after something did)."""
