@@ -15,8 +15,7 @@ is.
 configure / cleanup / shutdown / error processing through the node's ``_configure`` and
 ``_tear_down``, and the entities a managed node creates in ``_configure`` (lifecycle
 publishers through ``make_publisher``, subscriptions, timers), kept so that
-``_destroy_kept`` undoes them. Each node
-adds its own activate and deactivate.
+``_destroy_kept`` undoes them. Each node adds its own activate and deactivate.
 """
 
 from typing import Tuple
