@@ -145,8 +145,7 @@ def test_a_controller_frozen_mid_flight_brings_the_vehicle_back_within_the_bound
     x0 = [0.3, -0.2, 0.1, 1.0, -1.0, 0.0]  # no yaw rate: the held yaw is the first state's
     controller = start_node('controller', FREEZE_DOMAIN, params={
         'controller_type': 'flmpc', 'loop_mode': 'timer', 'state_input': 'imu'})
-    sim = start_node('sim_node', FREEZE_DOMAIN, params={
-        'initial_state': x0, 'realtime_wait_subscribers': 2})
+    sim = None
     try:
         with RosClient(FREEZE_DOMAIN) as ros:
             received = ros.collect(topics.TRUE_STATE_IMU, Imu, topics.qos(topics.TRUE_STATE_IMU),
@@ -156,6 +155,13 @@ def test_a_controller_frozen_mid_flight_brings_the_vehicle_back_within_the_bound
                                    topics.qos(topics.TORQUE_COMMAND), with_time=True)
             diagnostics = ros.collect(topics.DIAGNOSTICS, DiagnosticArray,
                                       topics.qos(topics.DIAGNOSTICS))
+            # The plant waits for its state subscribers, not for this client's torque
+            # subscription: started before that matched, the flight back (about a second
+            # of non-zero torque) can be over before the client hears any of it.
+            assert ros.wait_for_publishers(topics.TORQUE_COMMAND, START_TIMEOUT_S), \
+                read_log(controller)
+            sim = start_node('sim_node', FREEZE_DOMAIN, params={
+                'initial_state': x0, 'realtime_wait_subscribers': 2})
 
             def controlling():  # a computed (non-zero) torque has arrived: mid-flight
                 return any(abs(m.wrench.torque.x) + abs(m.wrench.torque.y) > 1e-3
@@ -179,7 +185,8 @@ def test_a_controller_frozen_mid_flight_brings_the_vehicle_back_within_the_bound
             figures = _controller_figures(diagnostics)
     finally:
         code = stop(controller)
-        stop(sim)
+        if sim is not None:
+            stop(sim)
     logs = read_log(controller) + read_log(sim)
     assert code == 0, logs
     times = np.array([at for at, _ in received])
