@@ -57,7 +57,11 @@ if command -v flock >/dev/null 2>&1; then
     flock 9
 fi
 
-want=$(sha256sum requirements.txt | cut -d" " -f1)
+# uv (pinned here) installs requirements.txt when it can: the same wheels pip resolves,
+# several times faster, and without byte-compiling every module up front (the timings are
+# in docs/testing.md, "Set-up"). Where uv does not install, pip does the same job.
+uv_requirement="uv==0.13.8"
+want=$({ cat requirements.txt; echo "$uv_requirement"; } | sha256sum | cut -d" " -f1)
 have=$(cat "$venv/.requirements.sha256" 2>/dev/null || true)
 if [ ! -x "$venv/bin/python" ] || [ "$want" != "$have" ]; then
     if [ ! -x "$venv/bin/python" ]; then
@@ -72,7 +76,12 @@ if [ ! -x "$venv/bin/python" ] || [ "$want" != "$have" ]; then
         run_quiet "$py" -m venv --clear "$venv"
     fi
     echo "env.sh: installing requirements.txt into $venv" >&2
-    run_quiet "$venv/bin/python" -m pip install -q -r requirements.txt
+    if "$venv/bin/python" -m pip install -q "$uv_requirement" >"$log" 2>&1; then
+        run_quiet "$venv/bin/uv" pip install -q --python "$venv/bin/python" -r requirements.txt
+    else
+        echo "env.sh: $uv_requirement did not install; installing with pip" >&2
+        run_quiet "$venv/bin/python" -m pip install -q -r requirements.txt
+    fi
     printf "%s\n" "$want" >"$venv/.requirements.sha256"
 fi
 
