@@ -58,8 +58,10 @@ if command -v flock >/dev/null 2>&1; then
 fi
 
 # uv (pinned here) installs requirements.txt when it can: the same wheels pip resolves,
-# several times faster, and without byte-compiling every module up front (the timings are
-# in docs/testing.md, "Set-up"). Where uv does not install, pip does the same job.
+# several times faster (the timings are in docs/testing.md, "Set-up"). It byte-compiles
+# them as pip does: where PYTHONDONTWRITEBYTECODE is set (as on this machine), every node
+# process would otherwise compile the modules it imports at each start. Where uv does not
+# install, pip does the same job.
 uv_requirement="uv==0.13.8"
 want=$({ cat requirements.txt; echo "$uv_requirement"; } | sha256sum | cut -d" " -f1)
 have=$(cat "$venv/.requirements.sha256" 2>/dev/null || true)
@@ -76,10 +78,10 @@ if [ ! -x "$venv/bin/python" ] || [ "$want" != "$have" ]; then
         run_quiet "$py" -m venv --clear "$venv"
     fi
     echo "env.sh: installing requirements.txt into $venv" >&2
-    if "$venv/bin/python" -m pip install -q "$uv_requirement" >"$log" 2>&1; then
-        run_quiet "$venv/bin/uv" pip install -q --python "$venv/bin/python" -r requirements.txt
-    else
-        echo "env.sh: $uv_requirement did not install; installing with pip" >&2
+    if ! { "$venv/bin/python" -m pip install -q "$uv_requirement" \
+           && "$venv/bin/uv" pip install -q --compile-bytecode --python "$venv/bin/python" \
+                  -r requirements.txt; } >"$log" 2>&1; then
+        echo "env.sh: uv did not install the requirements ($(tail -n 1 "$log")); using pip" >&2
         run_quiet "$venv/bin/python" -m pip install -q -r requirements.txt
     fi
     printf "%s\n" "$want" >"$venv/.requirements.sha256"
