@@ -62,7 +62,7 @@
       integrator_limit: [0.3, 0.3, 0.3]        # N*m, [0, 100]: PX4 MC_RR_INT_LIM style clamp
     # model-error estimate and rate back-off (docs/estimator.md); none keeps the paper's FLMPC
     estimator: none               # -, none | rls: learn 1/I of each axis online (FLMPC, AMPC; LMPC ignores it)
-    rate_margin: [0.0, 0.0, 0.0]  # rad/s, [0, 50]: back-off of the rate bounds by hand (added to the estimator's)
+    rate_margin: [0.0, 0.0, 0.0]  # rad/s, [0, 50]: back-off of the rate bounds by hand, below the smaller bound (the estimator raises it to at most a quarter of the bound)
     rls:
       forgetting: 0.98            # -, (0.5, 1]: forgetting factor lambda (1/I only on excited samples)
       inertia_scale_range: [0.5, 2.0]  # -, (0, 100]: estimate clipped to these times the nominal inertia

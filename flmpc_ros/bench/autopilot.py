@@ -142,7 +142,7 @@ def make_vehicle(cell: Cell, quad, x0, settings):
 @functools.lru_cache(maxsize=16)
 def identified_model(yaw_time_s: float, motor_tau_s: float, seed: int = 5):
     """
-    Return ((tau1, tau2, delay), uncertainty, overshoot) of the px4_like vehicle's rate steps.
+    Return ((tau1, tau2, delay), uncertainty, peak gain) of the px4_like vehicle's rate steps.
 
     What a user does with flmpc-identify on a log of the real autopilot: random rate
     steps held 1.5 s on each axis (open loop), fitted by flmpc_ros.core.rate_loop.
@@ -163,19 +163,28 @@ def identified_model(yaw_time_s: float, motor_tau_s: float, seed: int = 5):
     params = tuple(tuple(float(getattr(f, key)) for f in fits)
                    for key in ('tau1_s', 'tau2_s', 'delay_s'))
     uncertainty = max(max(f.relative_uncertainty() for f in fits), MODEL_UNCERTAINTY_FLOOR)
-    return params, uncertainty, tuple(step_overshoot(t, setpoints, rates, 150))
+    return params, uncertainty, tuple(step_peak_gain(t, setpoints, rates, 150))
 
 
-def step_overshoot(t, setpoints, rates, hold: int) -> np.ndarray:
-    """Return per axis the largest overshoot of the rate over its setpoint steps (fraction)."""
-    worst = np.zeros(3)
+def step_peak_gain(t, setpoints, rates, hold: int) -> np.ndarray:
+    """
+    Return per axis the largest peak gain of the rate loop seen over its setpoint steps.
+
+    The peak gain of a linear loop, the most its output can reach per unit of a bounded
+    input whatever the input's shape, is the L1 norm of its impulse response: the total
+    variation of its unit step response. A step's overshoot alone undercounts it (a
+    response that overshoots by M and comes back has travelled 1 + 2 M), and commands that
+    reverse near the bound meet the whole of it. The tail after the window is taken as a
+    monotone approach to the setpoint.
+    """
+    worst = np.ones(3)
     for start in range(hold, len(t) - hold + 1, hold):
-        before, after = setpoints[start - 1], setpoints[start]
-        step = after - before
-        held = rates[start:start + hold]
+        step = setpoints[start] - setpoints[start - 1]
         with np.errstate(divide='ignore', invalid='ignore'):
-            beyond = np.max((held - after) * np.sign(step), axis=0) / np.abs(step)
-        worst = np.maximum(worst, np.where(np.abs(step) > 0.1, beyond, 0.0))
+            unit = (rates[start - 1:start + hold] - rates[start - 1]) / step
+        variation = (np.sum(np.abs(np.diff(unit, axis=0)), axis=0)
+                     + np.abs(1.0 - unit[-1]))
+        worst = np.maximum(worst, np.where(np.abs(step) > 0.1, variation, 1.0))
     return worst
 
 
@@ -183,13 +192,13 @@ def identified_settings(cell: Cell, settings, ratio: float = 1.0):
     """Return ``settings`` with the px4_like cell's identified model (times / ``ratio``)."""
     if cell.rate_loop != 'px4_like':
         return settings
-    (tau1, tau2, delay), uncertainty, overshoot = identified_model(cell.yaw_time_s,
+    (tau1, tau2, delay), uncertainty, peak_gain = identified_model(cell.yaw_time_s,
                                                                    cell.motor_tau_s)
     scale = 1.0 / ratio
-    # the model has no overshoot; the loop's does: the rate bounds backed off by it
+    # the model has no overshoot; the loop's does: the rate bounds backed off by its peak
+    # gain, so that no command within them can drive the rate past the bound
     rate_max = np.asarray(settings['rate_max'], dtype=float)
-    margin = np.maximum(settings['rate_margin'], rate_max * (1.0 - 1.0 / (1.0 + np.array(
-        overshoot))))
+    margin = np.maximum(settings['rate_margin'], rate_max * (1.0 - 1.0 / np.array(peak_gain)))
     return settings.replace(rate_loop_tau_s=[v * scale for v in tau1],
                             rate_loop_tau2_s=[v * scale for v in tau2],
                             rate_loop_delay_s=[min(v * scale, 0.2) for v in delay],

@@ -413,6 +413,13 @@ def check_controller_settings(settings: Settings):
         if np.any(lo >= hi):
             axis = int(np.argmax(lo >= hi))
             raise ValueError(f'{low}[{axis}]={lo[axis]} must be below {high}[{axis}]={hi[axis]}')
+    room = np.minimum(-settings['rate_min'], settings['rate_max'])
+    no_room = (settings['rate_margin'] > 0.0) & (settings['rate_margin'] >= room)
+    if np.any(no_room):
+        axis = int(np.argmax(no_room))
+        raise ValueError(f"rate_margin[{axis}]={settings['rate_margin'][axis]} must be below "
+                         f'the smaller rate bound of that axis, {room[axis]} rad/s (it would '
+                         'leave the rates no room)')
 
 
 def load_node_defaults(file_name: str, node_name: str, schema: Sequence[ParamSpec]) -> dict:

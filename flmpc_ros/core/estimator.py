@@ -40,7 +40,7 @@ import numpy as np
 
 ESTIMATOR_KINDS = ('none', 'rls')
 CONVERGED_RELATIVE_STD = 0.05  # sqrt(P_bb) / b below this (and learnt from data): converged
-MAX_MARGIN_FRACTION = 0.25     # the back-off never takes more than this share of a bound
+MAX_MARGIN_FRACTION = 0.25     # the estimate's back-off never takes more than this of a bound
 GATE_FACTOR = 2.0              # reject accelerations beyond this times the largest possible
 NOISE_AVERAGING = 0.1          # weight of a new innovation in the noise-variance average
 NOISE_FLOOR_FRACTION = 0.05    # the learnt noise std never goes below this share of the prior
@@ -182,7 +182,9 @@ def estimate_step_kernel(table, tuning, counters, x, have_sample, limits, scale_
             bounds[1, axis] = limits[1, axis] / row[INERTIA]
         spread = row[MARGIN_SCALE] * row[MARGIN_SCALE] * row[P_GG] + noise_var
         back = row[MANUAL_MARGIN] + tuning[MARGIN_SIGMAS] * tuning[TS] * math.sqrt(spread)
-        back = min(back, MAX_MARGIN_FRACTION * min(-limits[2, axis], limits[3, axis]))
+        # the estimate's share is capped; a larger back-off set by hand is the user's
+        back = min(back, max(row[MANUAL_MARGIN],
+                             MAX_MARGIN_FRACTION * min(-limits[2, axis], limits[3, axis])))
         row[MARGIN] = back
         bounds[2, axis] = limits[2, axis] + back
         bounds[3, axis] = limits[3, axis] - back
@@ -319,6 +321,11 @@ class InertiaEstimator:
 
 
 def rate_bounds_with_margin(rate_min, rate_max, margin):
-    """Return the rate bounds backed off by ``margin``, never by more than a quarter of each."""
-    margin = np.minimum(margin, MAX_MARGIN_FRACTION * np.minimum(-rate_min, rate_max))
+    """
+    Return the rate bounds backed off by ``margin`` (rad/s per axis), as set.
+
+    A back-off set by hand is what the user measured their rate loop to need (its peak
+    gain, docs/autopilot_controller.md); settings refuse one that leaves no box
+    (``check_controller_settings``).
+    """
     return rate_min + margin, rate_max - margin

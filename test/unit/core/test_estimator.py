@@ -207,6 +207,29 @@ def test_manual_rate_margin_backs_the_rate_bounds_off():
     np.testing.assert_allclose(controller.margin, [0.1, 0.2, 0.0])
 
 
+def test_a_hand_set_margin_beyond_a_quarter_is_kept_and_the_estimate_stays_capped():
+    """The estimate's back-off stays within a quarter of a bound; a larger one by hand holds."""
+    quarter = 0.25 * np.minimum(-SETTINGS['rate_min'], SETTINGS['rate_max'])
+    controller = build('flmpc', estimator='rls', rate_margin=[0.6, 0.1, 0.0])
+    plant = QuadrotorPlant(QUAD, max_substep=TS / 10)
+    margins = []
+    for _ in range(3):  # from P = P0: the estimate asks for the largest back-off first
+        controller.step(plant.state, (0.2, 0.8, 1.3))
+        margins.append(controller.margin.copy())
+    margins = np.array(margins)
+    np.testing.assert_allclose(margins[:, 0], 0.6)
+    assert np.all(margins[:, 1:] <= quarter[1:] + 1e-12)
+    assert np.all(margins[:, 1] >= 0.1)
+    np.testing.assert_allclose(margins[0, 1:], quarter[1:])  # the cap is what binds at P0
+    np.testing.assert_allclose(controller._bounds[3, 0], SETTINGS['rate_max'][0] - 0.6)
+
+
+def test_a_margin_that_leaves_the_rates_no_room_is_refused_with_the_reason():
+    with pytest.raises(ValueError, match=r'rate_margin\[2\]=1.5 must be below'):
+        build('flmpc', rate_margin=[0.0, 0.0, 1.5])
+    assert build('flmpc', rate_margin=[0.0, 0.0, 1.4]).margin[2] == pytest.approx(1.4)
+
+
 def test_ampc_uses_the_estimate_and_lmpc_says_it_does_not():
     true = QUAD.replace(ixx=QUAD.ixx * 1.3, iyy=QUAD.iyy * 1.3, izz=QUAD.izz * 1.3)
     ampc = build('ampc', estimator='rls')
