@@ -54,7 +54,11 @@ RATE_LOOP_CELLS = (('ideal', 0.0), ('first_order', 0.01), ('first_order', 0.03),
                    ('first_order', 0.06), ('px4_pid', 0.0))
 # px4_like: (yaw loop 63 % time s, motor lag s)
 PX4_LIKE_CELLS = tuple((yaw, motor) for yaw in (0.1, 0.3, 0.6) for motor in (0.015, 0.04))
-PX4_LIKE_DURATION_S = 8.0   # a 0.6 s yaw loop: the outer loop several times slower still
+# the run behind a yaw loop up to 0.3 s to 63 %; behind a slower one longer in proportion:
+# PX4's own attitude law needs 14 s to settle case 2's yaw behind the 0.6 s loop
+# (docs/autopilot_controller.md)
+PX4_LIKE_DURATION_S = 8.0
+PX4_LIKE_DURATION_YAW_S = 0.3
 ROBUSTNESS_RATIOS = (0.25, 0.5, 1.0, 2.0, 4.0)
 CONTROLLERS = ('flmpc_rate', 'flmpc')
 LATENCIES_S = (0.0, 0.02, 0.05, 0.1)
@@ -207,7 +211,11 @@ def identified_settings(cell: Cell, settings, ratio: float = 1.0):
 
 
 def cell_duration(cell: Cell, duration_s: float = DURATION_S) -> float:
-    return max(duration_s, PX4_LIKE_DURATION_S) if cell.rate_loop == 'px4_like' else duration_s
+    """Return a cell's run time: px4_like runs stretched with the yaw loop's 63 % time."""
+    if cell.rate_loop != 'px4_like':
+        return duration_s
+    return max(duration_s, PX4_LIKE_DURATION_S * max(1.0, cell.yaw_time_s
+                                                     / PX4_LIKE_DURATION_YAW_S))
 
 
 def run_cell(cell: Cell, controller: str = 'flmpc_rate', settings=None, quad=None,
@@ -331,7 +339,8 @@ def format_row(cell: Cell, row: dict, other=None) -> str:
                 f"{state:8s} {row['cpu_ms_per_step']:5.2f}")
     text = f'{cell.label} | {part(row)}'
     if cell.rate_loop == 'px4_like' and cell.scenario != 'yaw_wrap':
-        bound = own_attitude_settling(cell.scenario, cell.yaw_time_s, cell.motor_tau_s)
+        bound = own_attitude_settling(cell.scenario, cell.yaw_time_s, cell.motor_tau_s,
+                                      cell_duration(cell))
         text += f' | own loop {_format_settling(bound)}'
     if other is not None:
         text += f' | {part(other)}'
