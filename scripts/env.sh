@@ -58,10 +58,10 @@ if command -v flock >/dev/null 2>&1; then
 fi
 
 # uv (pinned here) installs requirements.txt when it can: the same wheels pip resolves,
-# several times faster (the timings are in docs/testing.md, "Set-up"). It byte-compiles
-# them as pip does: where PYTHONDONTWRITEBYTECODE is set (as on this machine), every node
-# process would otherwise compile the modules it imports at each start. Where uv does not
-# install, pip does the same job.
+# several times faster (timed in docs/history.md, on the duration of the test suite). It
+# byte-compiles them as pip does: where PYTHONDONTWRITEBYTECODE is set (as on this
+# machine), every node process would otherwise compile the modules it imports at each
+# start. Where uv does not install, pip does the same job.
 uv_requirement="uv==0.13.8"
 want=$({ cat requirements.txt; echo "$uv_requirement"; } | sha256sum | cut -d" " -f1)
 have=$(cat "$venv/.requirements.sha256" 2>/dev/null || true)
