@@ -42,7 +42,8 @@ import sys
 
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.core.controllers import make_controller
-from flmpc_ros.core.rate_loop import fit_rate_loop, MODEL_UNCERTAINTY_FLOOR
+from flmpc_ros.core.rate_loop import (
+    fit_rate_loop, margin_for_peak_gain, MODEL_UNCERTAINTY_FLOOR, peak_gains)
 from flmpc_ros.ros import wiring
 from flmpc_ros.sim.autopilot import AutopilotVehicle, DelayLine, run_autopilot_loop
 from flmpc_ros.sim.metrics import (
@@ -167,29 +168,8 @@ def identified_model(yaw_time_s: float, motor_tau_s: float, seed: int = 5):
     params = tuple(tuple(float(getattr(f, key)) for f in fits)
                    for key in ('tau1_s', 'tau2_s', 'delay_s'))
     uncertainty = max(max(f.relative_uncertainty() for f in fits), MODEL_UNCERTAINTY_FLOOR)
-    return params, uncertainty, tuple(step_peak_gain(t, setpoints, rates, 150))
-
-
-def step_peak_gain(t, setpoints, rates, hold: int) -> np.ndarray:
-    """
-    Return per axis the largest peak gain of the rate loop seen over its setpoint steps.
-
-    The peak gain of a linear loop, the most its output can reach per unit of a bounded
-    input whatever the input's shape, is the L1 norm of its impulse response: the total
-    variation of its unit step response. A step's overshoot alone undercounts it (a
-    response that overshoots by M and comes back has travelled 1 + 2 M), and commands that
-    reverse near the bound meet the whole of it. The tail after the window is taken as a
-    monotone approach to the setpoint.
-    """
-    worst = np.ones(3)
-    for start in range(hold, len(t) - hold + 1, hold):
-        step = setpoints[start] - setpoints[start - 1]
-        with np.errstate(divide='ignore', invalid='ignore'):
-            unit = (rates[start - 1:start + hold] - rates[start - 1]) / step
-        variation = (np.sum(np.abs(np.diff(unit, axis=0)), axis=0)
-                     + np.abs(1.0 - unit[-1]))
-        worst = np.maximum(worst, np.where(np.abs(step) > 0.1, variation, 1.0))
-    return worst
+    return params, uncertainty, tuple(1.0 if g is None else g
+                                      for g in peak_gains(t, setpoints, t, rates, fits))
 
 
 def identified_settings(cell: Cell, settings, ratio: float = 1.0):
@@ -200,9 +180,9 @@ def identified_settings(cell: Cell, settings, ratio: float = 1.0):
                                                                    cell.motor_tau_s)
     scale = 1.0 / ratio
     # the model has no overshoot; the loop's does: the rate bounds backed off by its peak
-    # gain, so that no command within them can drive the rate past the bound
-    rate_max = np.asarray(settings['rate_max'], dtype=float)
-    margin = np.maximum(settings['rate_margin'], rate_max * (1.0 - 1.0 / np.array(peak_gain)))
+    # gain, as flmpc-identify writes them, so that no command within can pass the bound
+    margin = np.maximum(settings['rate_margin'], margin_for_peak_gain(
+        peak_gain, settings['rate_min'], settings['rate_max']))
     return settings.replace(rate_loop_tau_s=[v * scale for v in tau1],
                             rate_loop_tau2_s=[v * scale for v in tau2],
                             rate_loop_delay_s=[min(v * scale, 0.2) for v in delay],

@@ -326,6 +326,79 @@ def fit_rate_loop(t_sp, setpoint, t_rate, rate, weights_tau=None) -> list:
     return [fit_axis(t_sp, setpoint[:, i], t_rate, rate[:, i], weights_tau) for i in range(3)]
 
 
+PEAK_GAIN_DT_S = 0.01               # the impulse response's grid
+PEAK_GAIN_LENGTH_S = 2.0            # its length: past the slowest loop's settling
+PEAK_GAIN_LENGTHS_PER_T63 = 20.0    # from a fit: this many 63 % times (a ringing loop's
+PEAK_GAIN_MIN_LENGTH_S = 0.5        # response is long; taps past it add only noise to G)
+PEAK_GAIN_SMOOTHING = 1.0           # second-difference penalty, relative to the data's scale
+
+
+def axis_peak_gain(t_sp, setpoint, t_rate, rate, dt=PEAK_GAIN_DT_S,
+                   length_s=PEAK_GAIN_LENGTH_S, smoothing=PEAK_GAIN_SMOOTHING):
+    """
+    Return one axis loop's peak gain from (setpoint, rate) samples, or None if unusable.
+
+    The peak gain G is the most the rate can reach per unit of a bounded setpoint,
+    whatever the setpoint's shape: the L1 norm of the loop's impulse response. The two
+    lags have G = 1; a loop that overshoots (PX4's rate PID) has more, and flmpc_rate keeps
+    the rates within their bounds only with them backed off to omega_max / G
+    (``rate_margin``, docs/autopilot_controller.md). The impulse response is fitted to the
+    log as a finite one on the increments (dy_k = sum_j h_j du_(k-j): an offset or a
+    drift of the rate does not enter), by least squares with a second-difference penalty
+    (the response is smooth on the grid's scale, the rate's noise is not). Noise can only
+    add to the sum of |h_j|: G comes out high, on the safe side.
+    """
+    data = axis_data(t_sp, setpoint, t_rate, rate, dt=dt)
+    if data is None:
+        return None
+    _, u, y, _ = data
+    taps = int(round(length_s / dt))
+    du, dy = np.diff(u), np.diff(y)
+    if len(du) < 3 * taps:
+        return None
+    # row k: du_k, du_(k-1), ..., du_(k-taps+1) against dy_k
+    regressors = np.lib.stride_tricks.sliding_window_view(du, taps)[:, ::-1]
+    normal = regressors.T @ regressors
+    scale = float(np.trace(normal)) / taps
+    if not scale > 0.0:
+        return None
+    second = np.diff(np.eye(taps), n=2, axis=0)
+    try:
+        response = np.linalg.solve(normal + smoothing * scale * (second.T @ second),
+                                   regressors.T @ dy[taps - 1:])
+    except np.linalg.LinAlgError:
+        return None
+    gain = float(np.sum(np.abs(response)))
+    return gain if math.isfinite(gain) else None
+
+
+def peak_gains(t_sp, setpoint, t_rate, rate, fits) -> list:
+    """
+    Return each axis's peak gain (``axis_peak_gain``), None where the axis has no fit.
+
+    The impulse response is taken over PEAK_GAIN_LENGTHS_PER_T63 of the fit's 63 % times
+    (within [PEAK_GAIN_MIN_LENGTH_S, PEAK_GAIN_LENGTH_S]): long enough for a loop that
+    rings, and no longer, since every tap past the response adds noise to G.
+    """
+    setpoint, rate = np.asarray(setpoint, dtype=float), np.asarray(rate, dtype=float)
+    gains = []
+    for axis, fit in enumerate(fits):
+        if fit is None:
+            gains.append(None)
+            continue
+        length = min(max(PEAK_GAIN_LENGTHS_PER_T63 * fit.time_to_63_s, PEAK_GAIN_MIN_LENGTH_S),
+                     PEAK_GAIN_LENGTH_S)
+        gains.append(axis_peak_gain(t_sp, setpoint[:, axis], t_rate, rate[:, axis],
+                                    length_s=length))
+    return gains
+
+
+def margin_for_peak_gain(gain, rate_min, rate_max) -> np.ndarray:
+    """Return the back-off (rad/s per axis) that keeps the rates within bounds: w (1 - 1/G)."""
+    room = np.minimum(-np.asarray(rate_min, dtype=float), np.asarray(rate_max, dtype=float))
+    return room * (1.0 - 1.0 / np.maximum(np.asarray(gain, dtype=float), 1.0))
+
+
 class RateLoopIdentifier:
     """
     Online identification of the rate loop from (setpoint, rate) pairs, per axis.

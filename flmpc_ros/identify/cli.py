@@ -15,7 +15,9 @@ Each axis is fitted by ``flmpc_ros.core.rate_loop.fit_axis`` (dead time and two 
 axis whose setpoint never moves keeps the shipped value and is reported as such. The output
 is a parameter file (``--out``, YAML, /** like config/flmpc.yaml) with rate_loop_tau_s,
 rate_loop_tau2_s, rate_loop_delay_s and rate_loop_uncertainty, and the fit quality as
-comments; the same figures are printed.
+comments; the same figures are printed. It also holds ``rate_margin``: the back-off of the
+rate bounds that the loop's peak gain G asks for, omega_max (1 - 1/G) per axis
+(``flmpc_ros.core.rate_loop.axis_peak_gain``; the two lags cannot overshoot, the loop can).
 
 Usage: ``flmpc-identify LOG [--out rate_loop.yaml] [--start S] [--end S]``.
 """
@@ -25,7 +27,8 @@ from pathlib import Path
 import sys
 
 from flmpc_ros.core.config import load_controller_settings
-from flmpc_ros.core.rate_loop import fit_rate_loop, MODEL_UNCERTAINTY_FLOOR
+from flmpc_ros.core.rate_loop import (
+    fit_rate_loop, margin_for_peak_gain, MODEL_UNCERTAINTY_FLOOR, peak_gains)
 import numpy as np
 
 AXES = ('roll', 'pitch', 'yaw')
@@ -86,7 +89,7 @@ def read_log(path):
 
 
 def identify(t_sp, setpoint, t_rate, rate, start=None, end=None):
-    """Return the per-axis fits (AxisFit or None), the log cut to [start, end] s."""
+    """Return the per-axis fits (AxisFit or None) and peak gains, the log cut to [start, end] s."""
     origin = min(t_sp[0], t_rate[0])
     t_sp, t_rate = np.asarray(t_sp) - origin, np.asarray(t_rate) - origin
     keep_sp = np.ones(len(t_sp), bool) if start is None else t_sp >= start
@@ -94,15 +97,20 @@ def identify(t_sp, setpoint, t_rate, rate, start=None, end=None):
     if end is not None:
         keep_sp &= t_sp <= end
         keep_rate &= t_rate <= end
-    return fit_rate_loop(t_sp[keep_sp], np.asarray(setpoint)[keep_sp], t_rate[keep_rate],
-                         np.asarray(rate)[keep_rate])
+    cut = (t_sp[keep_sp], np.asarray(setpoint)[keep_sp], t_rate[keep_rate],
+           np.asarray(rate)[keep_rate])
+    fits = fit_rate_loop(*cut)
+    return fits, peak_gains(*cut, fits)
 
 
-def parameter_text(fits, source: str, settings=None) -> str:
+def parameter_text(fits, gains, source: str, settings=None) -> str:
     """Return the parameter file: the fitted values (the shipped ones where no fit)."""
     settings = settings if settings is not None else load_controller_settings()
     values = {key: [float(v) for v in settings[key]]
-              for key in ('rate_loop_tau_s', 'rate_loop_tau2_s', 'rate_loop_delay_s')}
+              for key in ('rate_loop_tau_s', 'rate_loop_tau2_s', 'rate_loop_delay_s',
+                          'rate_margin')}
+    margins = margin_for_peak_gain([1.0 if g is None else g for g in gains],
+                                   settings['rate_min'], settings['rate_max'])
     lines = [f'# flmpc-identify {source}', '# per axis: 63 % time, normalized RMS error, '
              'relative std of the 63 % time, samples']
     uncertainty = []
@@ -119,6 +127,10 @@ def parameter_text(fits, source: str, settings=None) -> str:
         uncertainty.append(max(fit.relative_uncertainty(), MODEL_UNCERTAINTY_FLOOR))
         lines.append(f'# {AXES[axis]}: t63 {fit.time_to_63_s:.4f} s, nrmse {fit.nrmse:.3f}, '
                      f'std {fit.relative_uncertainty():.3f}, {fit.samples} samples')
+        if gains[axis] is not None:
+            values['rate_margin'][axis] = round(float(margins[axis]), 4)
+            lines.append(f'# {AXES[axis]}: peak gain {gains[axis]:.3f}: rate_margin '
+                         f'{margins[axis]:.4f} rad/s')
     lines += ['/**:', '  ros__parameters:']
     for key, value in values.items():
         lines.append(f'    {key}: [{", ".join(repr(v) for v in value)}]')
@@ -143,8 +155,8 @@ def main(argv=None) -> int:
     except (OSError, ValueError, KeyError) as error:
         print(f'flmpc-identify: {error}', file=sys.stderr)
         return 2
-    fits = identify(*log, start=args.start, end=args.end)
-    text = parameter_text(fits, Path(args.log).name)
+    fits, gains = identify(*log, start=args.start, end=args.end)
+    text = parameter_text(fits, gains, Path(args.log).name)
     Path(args.out).write_text(text)
     print(text, end='')
     return 0 if any(fit is not None and fit.nrmse <= MAX_NRMSE for fit in fits) else 1

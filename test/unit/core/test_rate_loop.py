@@ -3,10 +3,16 @@ The per-axis rate-loop model and its identification (flmpc_ros.core.rate_loop).
 
 References: scipy.signal.lsim of e^(-d s) / ((tau1 s + 1)(tau2 s + 1)) with the angle as
 its integral, the closed-form step response by brentq, and logs made here with known truth.
+The peak gain against the L1 norm of a second-order loop's impulse response in closed form:
+its step response overshoots by M = exp(-pi zeta / sqrt(1 - zeta^2)), then by M^2 below,
+M^3 above, and so on, so it travels 1 + 2 M + 2 M^2 + ... = (1 + M) / (1 - M).
 """
 
+import math
+
 from flmpc_ros.core.rate_loop import (
-    extended_model, lag_input, RateLoopIdentifier, RateLoopModel, step_response, step_time)
+    axis_peak_gain, extended_model, lag_input, margin_for_peak_gain, RateLoopIdentifier,
+    RateLoopModel, step_response, step_time)
 import numpy as np
 import pytest
 from scipy import signal
@@ -111,3 +117,57 @@ def test_identifier_guards_and_confidence():
     report = identifier.report()
     assert report['rate_loop_confident'] == [True] * 3 and report['rate_loop_fits_run'] >= 3
     assert np.all(identifier.uncertainty(1.0) >= 0.25)
+
+
+def _stepped_log(system, seed=1, steps=40, hold_s=1.5, dt=0.004, noise=0.0):
+    """Return (t, setpoint, rate) of ``system`` flown through random held steps."""
+    rng = np.random.default_rng(seed)
+    setpoint = np.repeat(rng.uniform(-0.8, 0.8, steps), int(round(hold_s / dt)))
+    t = np.arange(setpoint.size) * dt
+    rate = signal.lsim(system, setpoint, t, interp=False)[1]
+    return t, setpoint, rate + noise * rng.standard_normal(rate.size)
+
+
+def _second_order(zeta, wn=30.0):
+    return signal.lti([wn ** 2], [1.0, 2.0 * zeta * wn, wn ** 2])
+
+
+def _closed_form_peak_gain(zeta):
+    overshoot = math.exp(-math.pi * zeta / math.sqrt(1.0 - zeta ** 2))
+    return (1.0 + overshoot) / (1.0 - overshoot)
+
+
+@pytest.mark.parametrize('zeta', [0.3, 0.5, 0.7])
+def test_peak_gain_of_a_second_order_loop_is_its_closed_form_or_a_little_more(zeta):
+    """Without noise G within 3 % of the truth, and above it."""
+    t, setpoint, rate = _stepped_log(_second_order(zeta))
+    ratio = axis_peak_gain(t, setpoint, t, rate) / _closed_form_peak_gain(zeta)
+    assert 1.0 <= ratio < 1.03
+
+
+@pytest.mark.parametrize('zeta', [0.3, 0.5, 0.7])
+def test_noise_makes_the_peak_gain_high_never_low(zeta):
+    """0.01 rad/s of noise on the rate: G over the truth (the safe side), by < 12 %."""
+    t, setpoint, rate = _stepped_log(_second_order(zeta), seed=2, noise=0.01)
+    ratio = axis_peak_gain(t, setpoint, t, rate) / _closed_form_peak_gain(zeta)
+    assert 1.0 <= ratio < 1.12
+
+
+def test_a_lag_has_a_peak_gain_of_about_one_and_little_margin():
+    """G = 1 for a lag; the smoothing rounds its response's jump at t = 0: a few % high."""
+    t, setpoint, rate = _stepped_log(signal.lti([1.0], [0.03, 1.0]))
+    gain = axis_peak_gain(t, setpoint, t, rate)
+    assert 1.0 <= gain < 1.06
+    assert np.all(margin_for_peak_gain([gain] * 3, [-1.5] * 3, [1.5] * 3) < 0.09)
+
+
+def test_margin_for_a_peak_gain_is_the_bound_times_one_minus_its_inverse():
+    np.testing.assert_allclose(margin_for_peak_gain([1.25, 2.0, 0.9], [-1.0, -2.0, -1.5],
+                                                    [1.5, 1.0, 1.5]), [0.2, 0.5, 0.0])
+
+
+def test_a_log_too_short_or_still_has_no_peak_gain():
+    t, setpoint, rate = _stepped_log(_second_order(0.5), steps=3)
+    assert axis_peak_gain(t, setpoint, t, rate) is None  # shorter than three responses
+    t = np.arange(0.0, 30.0, 0.01)
+    assert axis_peak_gain(t, np.zeros_like(t), t, np.zeros_like(t)) is None

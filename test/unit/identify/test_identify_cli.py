@@ -8,7 +8,7 @@ simulation), the PX4-like vehicle's measured rate steps, and PX4's SITL log wher
 
 from pathlib import Path
 
-from flmpc_ros.core.config import read_parameter_file
+from flmpc_ros.core.config import load_controller_settings, read_parameter_file
 from flmpc_ros.core.rate_loop import RateLoopModel
 from flmpc_ros.identify import cli
 from flmpc_ros.sim.autopilot import AutopilotVehicle, time_to_level
@@ -62,6 +62,10 @@ def test_synthetic_truth_is_recovered_within_ten_percent(tmp_path):
     np.testing.assert_allclose(mean_delay(fitted), mean_delay(truth), rtol=0.1)
     text = out.read_text()
     assert text.count('nrmse') == 3 and 'rate_loop_uncertainty' in text
+    # the two lags have a peak gain of 1; from 12 s of steps with 0.01 rad/s of noise the
+    # estimate comes out high (the safe side), by under a fifth
+    implied = 1.0 / (1.0 - np.asarray(values['rate_margin']) / 1.5)
+    assert np.all(implied >= 1.0) and np.all(implied < 1.2), implied
 
 
 def test_px4_like_vehicle_log_gives_its_measured_63_percent_times(tmp_path):
@@ -122,3 +126,28 @@ def test_px4_sitl_ulog_is_read_and_judged(tmp_path):
     text = out.read_text()
     assert all(axis in text for axis in ('roll:', 'pitch:', 'yaw:'))
     assert code in (0, 1) and len(values['rate_loop_delay_s']) == 3
+
+
+def test_an_overshooting_loop_gets_the_rate_margin_of_its_peak_gain(tmp_path):
+    """Second-order loops (zeta 0.35 / 0.5 / 0.7): rate_margin from G's closed form."""
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 60.0, 0.005)
+    hold = int(round(1.5 / 0.005))
+    setpoint = np.repeat(rng.uniform(-0.8, 0.8, (len(t) // hold + 1, 3)), hold, axis=0)[:len(t)]
+    rate = np.empty_like(setpoint)
+    zetas = (0.35, 0.5, 0.7)
+    for axis, zeta in enumerate(zetas):
+        loop = signal.lti([900.0], [1.0, 60.0 * zeta, 900.0])
+        rate[:, axis] = signal.lsim(loop, setpoint[:, axis], t, interp=False)[1]
+    log = tmp_path / 'overshoot.npz'
+    np.savez(log, t_setpoint=t, setpoint=setpoint, t_rate=t[::2],
+             rate=rate[::2] + rng.normal(0.0, 0.005, rate[::2].shape))
+    code, out, values = run_tool(tmp_path, log)
+    assert code == 0
+    bound = 1.5  # config/flmpc.yaml's rate bounds
+    implied = 1.0 / (1.0 - np.asarray(values['rate_margin']) / bound)
+    overshoot = np.exp(-np.pi * np.array(zetas) / np.sqrt(1.0 - np.square(zetas)))
+    truth = (1.0 + overshoot) / (1.0 - overshoot)
+    assert np.all(implied >= truth * 0.99) and np.all(implied < truth * 1.1), (implied, truth)
+    assert out.read_text().count('peak gain') == 3
+    load_controller_settings(overrides={'rate_margin': values['rate_margin']})  # accepted
