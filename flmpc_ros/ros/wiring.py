@@ -279,10 +279,22 @@ def sitl(autopilot='px4', connection='', mask_mode='',
         controller_params,
         {'controller_type': controller, 'state_input': 'imu', 'loop_mode': loop_mode,
          'delay_compensation': controller == AUTOPILOT_CONTROLLER,
-         **({'rate_margin': AUTOPILOT_RATE_MARGIN}
-            if controller == AUTOPILOT_CONTROLLER else {})},
+         # the shipped back-off, unless the user's file has its own (flmpc-identify's)
+         **({'rate_margin': AUTOPILOT_RATE_MARGIN} if controller == AUTOPILOT_CONTROLLER
+            and not _user_file_sets(controller_params, 'rate_margin') else {})},
         controller_fifo_priority, namespace, managed, ON_AUTOPILOT_STATE)
     return controller, mavlink_bridge(autopilot, connection, mask_mode, namespace, managed)
+
+
+def _user_file_sets(controller_params: str, name: str) -> bool:
+    """Whether a controller file other than the shipped flmpc.yaml sets ``name``."""
+    if controller_params in ('', 'flmpc.yaml'):
+        return False
+    try:
+        return name in read_parameter_file(parameter_file_path(controller_params),
+                                           'controller')
+    except ValueError:  # unreadable: the node says so when it reads it
+        return False
 
 
 def updated(specs: Sequence[NodeSpec], overrides: Mapping[str, Mapping[str, Any]]):

@@ -235,6 +235,21 @@ def test_every_node_gets_the_files_it_reads_its_defaults_from():
     assert bridge.parameter_files == ('bridge_px4.yaml',)
 
 
+def test_sitl_keeps_the_rate_margin_of_the_users_controller_file(tmp_path):
+    """flmpc-identify's file sets rate_margin: the wiring's default back-off gives way to it."""
+    identified = tmp_path / 'rate_loop.yaml'
+    identified.write_text('/**:\n  ros__parameters:\n    rate_margin: [0.3, 0.28, 0.5]\n')
+    controller, _ = wiring.sitl(controller_params=str(identified))
+    assert 'rate_margin' not in controller.overrides
+    other = tmp_path / 'other.yaml'
+    other.write_text('/**:\n  ros__parameters:\n    ts: 0.01\n')
+    for params in ('flmpc.yaml', str(other), str(tmp_path / 'missing.yaml')):
+        controller, _ = wiring.sitl(controller_params=params)
+        assert controller.overrides['rate_margin'] == wiring.AUTOPILOT_RATE_MARGIN
+    torque_level, _ = wiring.sitl(controller='flmpc', controller_params=str(identified))
+    assert 'rate_margin' not in torque_level.overrides
+
+
 def test_closed_loop_takes_the_scenario_plant_rate_and_the_start_gate(tmp_path):
     scenario = tmp_path / 'fast_plant.yaml'
     text = (config_dir() / 'scenarios' / 'case2.yaml').read_text()
