@@ -237,9 +237,12 @@ class RateFLMPC(IncrementalMPC):
         63 % time, stretched by the uncertainty.
         """
         self.uncertainty = np.asarray(uncertainty, dtype=float)
+        self.nominal_model = model
         # a dead time assumed longer than the loop's makes the prediction count commands
         # that already acted (a Smith predictor's weak side); shorter is the benign error:
-        # the plan takes the short end of the uncertain dead time
+        # the plan takes the short end of the uncertain dead time. The lags stay as given:
+        # their short end would trade ringing behind a loop faster than assumed for ringing
+        # behind a slower one (docs/autopilot_controller.md, the robustness table)
         model = RateLoopModel(model.tau1_s, model.tau2_s,
                               tuple(np.asarray(model.delay_s) / (1.0 + self.uncertainty)))
         self.model = model
@@ -276,7 +279,7 @@ class RateFLMPC(IncrementalMPC):
             self.qp.update(p_dense=self.hessian)
         relaxed = getattr(self, 'relaxed', None)
         if relaxed is not None:
-            relaxed._set_rate_model(model, uncertainty)
+            relaxed._set_rate_model(self.nominal_model, uncertainty)
 
     def _layout_rows(self):
         """Lay out IncrementalMPC's rows, then 3 Nc rows for the rate change (hard)."""
@@ -436,7 +439,8 @@ class RateFLMPC(IncrementalMPC):
     def estimator_report(self) -> dict:
         """Return the rate-loop model in use and the identification's state."""
         report = {'estimator': 'rate_loop', 'rate_margin': self.margin.tolist(),
-                  'rate_loop_model': self.model.as_dict(),
+                  'rate_loop_model': self.nominal_model.as_dict(),
+                  'rate_loop_planned_model': self.model.as_dict(),
                   'rate_loop_time_to_63_s': self.time_to_63.tolist(),
                   'rate_loop_uncertainty': self.uncertainty.tolist(),
                   'reference_time_s': self.reference_time.tolist(),

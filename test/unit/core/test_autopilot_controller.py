@@ -365,3 +365,20 @@ def test_euler_rate_derivative_is_the_time_derivative_of_w():
         ahead = euler_rate_matrix(phi + h * euler[0], theta + h * euler[1])
         behind = euler_rate_matrix(phi - h * euler[0], theta - h * euler[1])
         np.testing.assert_allclose(value, (ahead - behind) @ omega / (2 * h), atol=1e-7)
+
+
+def test_the_soft_bound_twin_plans_with_the_same_rate_loop_model():
+    """The fallback plans on the model the main QP plans on: the dead time shortened once."""
+    settings = SETTINGS.replace(rate_loop_tau_s=[0.04, 0.04, 0.12],
+                                rate_loop_tau2_s=[0.02, 0.02, 0.1],
+                                rate_loop_delay_s=[0.02, 0.02, 0.06], rate_loop_uncertainty=1.0)
+    controller = make_controller('flmpc_rate', settings, QUAD)
+    # the delay taken at its short end, delay / (1 + uncertainty), as the class says
+    np.testing.assert_allclose(controller.model.delay_s, [0.01, 0.01, 0.03])
+    for owner in (controller, controller.relaxed):
+        assert owner.model == controller.model
+        assert owner.nominal_model.delay_s == (0.02, 0.02, 0.06)
+        np.testing.assert_array_equal(owner.delay_steps, controller.delay_steps)
+    report = controller.estimator_report()
+    np.testing.assert_allclose(report['rate_loop_model']['rate_loop_delay_s'], [0.02, 0.02, 0.06])
+    np.testing.assert_allclose(report['rate_loop_planned_model']['rate_loop_delay_s'], [0.01, 0.01, 0.03])
