@@ -3,10 +3,8 @@
 # Extra arguments go to pytest (e.g. `-m "not lint"`, `-x`, a test path).
 # pytest's exit code is returned unchanged; 5 ("no tests collected") fails too.
 #
-# The suite runs on one pytest-xdist worker per core and one more (FLMPC_TEST_WORKERS
-# overrides it; 1 runs it in this process): the integration tests spend much of their time
-# waiting on real time, so with one per core the cores idle about a quarter of the run
-# (docs/history.md). Each whole file goes to one worker, so that a module's shared
+# The suite runs on one pytest-xdist worker per core (FLMPC_TEST_WORKERS overrides it;
+# 1 runs it in this process), each whole file on one worker, so that a module's shared
 # node start-ups stay shared. Each worker runs in its own network and mount namespaces
 # (scripts/isolated_python): the tests' ROS domains, ports and shared memory cannot meet
 # across workers. Where namespaces cannot be made, the suite runs serially. With no
@@ -16,7 +14,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 # shellcheck source=scripts/env.sh
 source scripts/env.sh
-workers="${FLMPC_TEST_WORKERS:-$(( $(nproc) + 1 ))}"
+workers="${FLMPC_TEST_WORKERS:-$(nproc)}"
 isolated="$PWD/scripts/isolated_python"
 export FLMPC_WORKER_PYTHON="$VIRTUAL_ENV/bin/python"
 pytest=(python -m pytest -q -p no:cacheprovider)
