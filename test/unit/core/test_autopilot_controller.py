@@ -381,4 +381,5 @@ def test_the_soft_bound_twin_plans_with_the_same_rate_loop_model():
         np.testing.assert_array_equal(owner.delay_steps, controller.delay_steps)
     report = controller.estimator_report()
     np.testing.assert_allclose(report['rate_loop_model']['rate_loop_delay_s'], [0.02, 0.02, 0.06])
-    np.testing.assert_allclose(report['rate_loop_planned_model']['rate_loop_delay_s'], [0.01, 0.01, 0.03])
+    planned = report['rate_loop_planned_model']
+    np.testing.assert_allclose(planned['rate_loop_delay_s'], [0.01, 0.01, 0.03])
