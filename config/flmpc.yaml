@@ -79,7 +79,7 @@
       pitch_handback_deg: 70.0    # deg, (0, 89.99]: |pitch| below this for a hand-back (< pitch_entry_deg)
       rate_entry_factor: 3.0      # -, [1, 1000]: a body rate beyond this times its bound enters recovery
       rate_handback_factor: 0.5   # -, (0, 1000]: every rate within this times its bound for a hand-back
-      failure_streak: 10          # steps, [1, 1e6]: this many QP fallbacks in a row enter recovery
+      failure_streak: 10          # steps, [1, 1e6]: this many steps in a row with no QP solution (not even soft-bound) enter recovery
       handback_attitude_error_rad: 0.2  # rad, (0, 3.141592653589793]: rotation to the reference below this for a hand-back
       attitude_entry_rad: 2.0     # rad, (0, 3.141592653589793]: a rotation to the reference above this enters recovery
       handback_dwell_s: 0.2       # s, [0, 10]: time inside the hand-back region before the hand-back

@@ -142,7 +142,7 @@ class CasadiNMPC(AttitudeController):
         torque = np.clip(torque, self.torque_min, self.torque_max)
         self.u_prev = torque
         info = StepInfo(status=str(stats['return_status']), iterations=int(stats['iter_count']),
-                        fallback_used=not ok, cost=float(result['f']),
+                        fallback_used=not ok, no_solution=not ok, cost=float(result['f']),
                         predicted_attitude=solution[6:9], predicted_rates=solution[9:12])
         info.step_time_s = info.qp_time_s = time.perf_counter() - start
         return torque, info
@@ -219,7 +219,7 @@ class DoMpcNMPC(AttitudeController):
             torque = np.zeros(3) if not np.all(np.isfinite(torque)) else torque
         torque = np.clip(torque, self.torque_min, self.torque_max)
         info = StepInfo(status=str(stats['return_status']), iterations=int(stats['iter_count']),
-                        fallback_used=not ok)
+                        fallback_used=not ok, no_solution=not ok)
         info.step_time_s = info.qp_time_s = time.perf_counter() - start
         return torque, info
 

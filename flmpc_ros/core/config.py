@@ -230,7 +230,8 @@ CONTROLLER_SCHEMA = (
               'every body rate within this times its bound for a hand-back '
               '(< rate_entry_factor)', 0.0, 1000.0, low_open=True),
     ParamSpec('recovery.failure_streak', 'int', 'steps',
-              'this many steps in a row on a QP fallback enter recovery', 1, 1000000),
+              'this many steps in a row with no QP solution (not even with soft '
+              'rate bounds) enter recovery', 1, 1000000),
     ParamSpec('recovery.handback_attitude_error_rad', 'float', 'rad',
               'rotation to the reference below which control may be handed back',
               0.0, math.pi, low_open=True),

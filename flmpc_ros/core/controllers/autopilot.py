@@ -511,7 +511,7 @@ class RateFLMPC(IncrementalMPC):
         active = int(np.count_nonzero(np.abs(duals) > self.qp.dual_zero))
         info = StepInfo(qp_time_s=result.step_time_s, status=status,
                         iterations=result.iterations, fallback_used=fallback,
-                        active_constraints=active,
+                        no_solution=not ok, active_constraints=active,
                         guard_active=bool(abs(x[1]) > self.theta_guard),
                         predicted_attitude=attitude, predicted_rates=command, cost=cost)
         info.step_time_s = time.perf_counter() - start

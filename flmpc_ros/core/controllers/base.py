@@ -18,6 +18,8 @@ class StepInfo:
     iterations: int = 0                # solver iterations
     active_constraints: int = 0        # constraint rows at a bound
     fallback_used: bool = False        # the QP failed: a fallback (soft-bound QP, shifted plan)
+    # not even the soft-bound QP solved: the shifted previous plan (or a held output) flew
+    no_solution: bool = False
     guard_active: bool = False         # the theta guard changed M/N this step
     # (phi, theta, psi) at k+1
     predicted_attitude: np.ndarray = field(default_factory=lambda: np.zeros(3))

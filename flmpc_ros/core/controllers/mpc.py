@@ -277,7 +277,8 @@ class IncrementalMPC(AttitudeController):
         info = StepInfo(
             qp_time_s=result.step_time_s, status=status, iterations=result.iterations,
             active_constraints=active,
-            fallback_used=not result.ok, guard_active=self._guard_active,
+            fallback_used=not result.ok, no_solution=not result.ok,
+            guard_active=self._guard_active,
             predicted_attitude=attitude, predicted_rates=rates, cost=cost)
         if data_sane and finite:
             self.prev_input = next_input

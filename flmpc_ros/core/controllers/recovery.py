@@ -20,7 +20,8 @@ PX4's attitude controller:
   which stops any spin in about |I omega| / U_max.
 
 Entry (any of): |theta| (canonical) above ``pitch_entry_deg``; a body rate beyond
-``rate_entry_factor`` times its bound; ``failure_streak`` steps in a row on a fallback; a
+``rate_entry_factor`` times its bound; ``failure_streak`` steps in a row with no QP
+solution (not even with soft rate bounds: the shifted plan flown); a
 rotation to the reference above ``attitude_entry_rad`` (the MPC's Euler-angle path and its
 rate bounds make a turn that large slower than the shortest rotation).
 Hand-back (all of, for ``handback_dwell_s``): |theta| below ``pitch_handback_deg``, every
@@ -78,10 +79,16 @@ class RecoveryLaw:
         self.torque_max = settings['torque_max'].tolist()
         self.rate_min, self.rate_max = list(rate_min), list(rate_max)
 
-    def rate_setpoint(self, attitude, reference) -> list:
-        """Return omega_sp (rad/s, body FRD) towards the reference, within the rate bounds."""
+    def rate_setpoint(self, attitude, reference, gain_cap=None) -> list:
+        """
+        Return omega_sp (rad/s, body FRD) towards the reference, within the rate bounds.
+
+        ``gain_cap``: per axis, the attitude gain at most this (1/s; None: no cap).
+        """
         vector = attitude_error(attitude, reference)[:3]
-        setpoint = [2.0 * gain * value for gain, value in zip(self.attitude_p, vector)]
+        gains = self.attitude_p if gain_cap is None else \
+            [min(gain, cap) for gain, cap in zip(self.attitude_p, gain_cap)]
+        setpoint = [2.0 * gain * value for gain, value in zip(gains, vector)]
         scale = 1.0  # keep the direction: the rotation stays about the error's axis
         for value, low, high in zip(setpoint, self.rate_min, self.rate_max):
             if value > high:
@@ -257,7 +264,9 @@ class RecoverySupervisor:
         if blending and self._seedable:  # as if the torque applied had been held till now
             self.inner.seed(state, self.last_output)
         torque, info = self.inner.step(state, reference)
-        if info.fallback_used:
+        # a soft-bound solution is the law coping (rates brought back into their bounds as
+        # fast as the torque allows); only steps with no solution at all count
+        if info.no_solution:
             self.streak += 1
         elif self.streak:
             self.streak = 0
@@ -277,7 +286,7 @@ class RecoverySupervisor:
         attitude = canonical_attitude(*x[0:3].tolist())
         rates = x[3:6].tolist()
         reference = ref.tolist()
-        rate_sp = self.law.rate_setpoint(attitude, reference)
+        rate_sp = self.law.rate_setpoint(attitude, reference, self._gain_cap())
         torque = self.law.torque(rates, rate_sp)
         self.recovery_steps += 1
         # a late state restarts the dwell: the nominal law takes over only on a fresh stream
@@ -301,6 +310,20 @@ class RecoverySupervisor:
             info.predicted_attitude = np.array(attitude)
         info.step_time_s = time.perf_counter() - start
         return np.array(torque), info
+
+    def _gain_cap(self):
+        """
+        Return the attitude gains' cap behind an autopilot's rate loop (None for torque out).
+
+        flmpc_rate keeps its outer loop slower than the rate loop it models: its reference
+        trajectory's time per axis (``reference_time``, from the loop's 63 % time and its
+        uncertainty). The recovery law's attitude gain is held to its inverse too: PX4's
+        yaw loop answers in 0.3 s, and a gain of 5 on it rang a yaw turn of 2.9 rad and
+        diverged with 30-50 ms of link latency (docs/controller.md#recovery).
+        """
+        if not self.rates_out:
+            return None
+        return [1.0 / t if t > 0.0 else math.inf for t in self.inner.reference_time.tolist()]
 
     def _hand_back(self, rate_sp, torque):
         """Leave recovery: the next step is the inner controller's, from this step's output."""

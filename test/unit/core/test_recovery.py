@@ -20,8 +20,9 @@ from flmpc_ros.bench import envelope
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.core.controllers import make_controller, RecoverySupervisor
 from flmpc_ros.core.controllers.base import canonical_attitude
-from flmpc_ros.core.controllers.recovery import attitude_error, rotation_angle
+from flmpc_ros.core.controllers.recovery import attitude_error, RecoveryLaw, rotation_angle
 from flmpc_ros.core.model import euler_to_rotation, QuadrotorPlant
+from flmpc_ros.sim.autopilot import DelayLine, run_autopilot_loop
 from flmpc_ros.sim.scenario import builtin_scenario_path, expand_family, load_scenario
 from flmpc_ros.sim.simulation import run_closed_loop
 import numpy as np
@@ -207,6 +208,84 @@ def test_the_supervisor_never_engages_in_the_harshest_autopilot_cells(monkeypatc
         bench_autopilot.run_cell(cell, 'flmpc_rate', duration_s=3.0)
     assert len(built) == len(bench_autopilot.SCENARIOS)
     assert all(controller.entries == 0 for controller in built)
+
+
+def test_soft_bound_solutions_in_a_row_do_not_enter_recovery(monkeypatch):
+    """
+    Case 2 behind PX4-like loops with 40 ms motors: ten and more soft-bound QPs in a row.
+
+    The rates overshoot the backed-off bounds early in the step, so the hard QP has no
+    solution and its soft-bound twin plans instead, step after step; that is the law
+    coping, not failing. The supervisor stays out, and each run meets the acceptance
+    (final error < 0.02 rad, <= 3 crossings per axis, no rate over its bound by 1 %).
+    """
+    built = []
+
+    def recording(name, settings, quad):
+        built.append(make_controller(name, settings, quad))
+        return built[-1]
+    monkeypatch.setattr(bench_autopilot, 'make_controller', recording)
+    softened, supervised_step = [], RecoverySupervisor.step
+
+    def counting(self, state, reference):
+        torque, info = supervised_step(self, state, reference)
+        softened.append(info.fallback_used and not info.no_solution)
+        return torque, info
+    monkeypatch.setattr(RecoverySupervisor, 'step', counting)
+    for yaw_time, latency in ((0.6, 0.0), (0.3, 0.0), (0.1, 0.05)):
+        cell = bench_autopilot.Cell('px4_like', 0.0, latency, 50.0, 'case2', yaw_time, 0.04)
+        softened.clear()
+        row = bench_autopilot.run_cell(cell, 'flmpc_rate')
+        longest, run = 0, 0
+        for soft in softened:
+            run = run + 1 if soft else 0
+            longest = max(longest, run)
+        assert longest >= SETTINGS['recovery.failure_streak'], (cell, longest)
+        assert built[-1].entries == 0, cell
+        assert row['final_error_rad'] < bench_autopilot.FINAL_BAND_RAD, (cell, row)
+        assert max(row['crossings'].values()) <= bench_autopilot.MAX_CROSSINGS, (cell, row)
+        assert row['max_rate_ratio'] <= 1.01, (cell, row)
+
+
+@pytest.mark.parametrize('latency_s', (0.03, 0.05))
+def test_a_yaw_turn_the_recovery_law_flies_behind_a_slow_yaw_loop_does_not_ring(latency_s):
+    """
+    Yaw 0.5 -> 3.4 rad (wrapped: -2.88), behind a PX4-like loop with a 0.3 s yaw loop.
+
+    The 2.9 rad turn is beyond ``attitude_entry_rad``: the recovery law flies it. Its yaw
+    gain held to flmpc_rate's outer-loop speed (1 / reference_time), the turn ends within
+    0.02 rad in 8 s with at most 3 crossings (with the gain of 5: 7-8 crossings, 0.3 rad
+    off at 30-50 ms of link latency).
+    """
+    cell = bench_autopilot.Cell('px4_like', 0.0, latency_s, 50.0, 'yaw_wrap', 0.3, 0.03)
+    settings = bench_autopilot.identified_settings(cell, bench_autopilot.autopilot_settings())
+    x0 = np.array([0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
+    setpoint = np.array([0.0, 0.0, math.pi - (math.pi - 3.4) % (2.0 * math.pi)])
+    vehicle = bench_autopilot.make_vehicle(cell, QUAD, x0, settings)
+    controller = make_controller('flmpc_rate', settings, QUAD)
+    caps = controller._gain_cap()
+    np.testing.assert_allclose(caps, 1.0 / controller.reference_time)
+    assert caps[2] < settings['recovery.attitude_p'][2]  # the cap binds on yaw
+    result = run_autopilot_loop(controller, vehicle, setpoint, 8.0, ts=settings['ts'],
+                                telemetry_hz=50.0, downlink=DelayLine(latency_s, 0.01, seed=3),
+                                uplink=DelayLine(latency_s, 0.01, seed=4),
+                                link_delay_s=latency_s)
+    row = bench_autopilot.measure(result, x0, setpoint, settings['rate_max'])
+    assert controller.entries >= 1
+    assert row['final_error_rad'] < bench_autopilot.FINAL_BAND_RAD, row
+    assert max(row['crossings'].values()) <= bench_autopilot.MAX_CROSSINGS, row
+    assert row['max_rate_ratio'] <= 1.01, row
+
+
+def test_the_recovery_law_caps_its_attitude_gains_where_asked():
+    law = RecoveryLaw(SETTINGS, QUAD, [-1.5] * 3, [1.5] * 3)
+    small = (0.0, 0.0, 0.1)  # a small yaw error: no rate bound binds
+    free = law.rate_setpoint((0.0, 0.0, 0.0), small)
+    capped = law.rate_setpoint((0.0, 0.0, 0.0), small, [10.0, 10.0, 1.0])
+    gain = SETTINGS['recovery.attitude_p'][2]
+    assert free[2] == pytest.approx(2.0 * gain * math.sin(0.05))
+    assert capped[2] == pytest.approx(2.0 * 1.0 * math.sin(0.05))
+    assert capped[:2] == pytest.approx(free[:2])
 
 
 def test_a_streak_of_qp_failures_enters_recovery_and_the_vehicle_is_brought_back():
