@@ -317,9 +317,9 @@ class RecoverySupervisor:
 
         flmpc_rate keeps its outer loop slower than the rate loop it models: its reference
         trajectory's time per axis (``reference_time``, from the loop's 63 % time and its
-        uncertainty). The recovery law's attitude gain is held to its inverse too: PX4's
-        yaw loop answers in 0.3 s, and a gain of 5 on it rang a yaw turn of 2.9 rad and
-        diverged with 30-50 ms of link latency (docs/controller.md#recovery).
+        uncertainty). The recovery law's attitude gain is held to its inverse too, for an
+        attitude gain faster than a slow rate loop (PX4's yaw) rings on it
+        (docs/controller.md#recovery).
         """
         if not self.rates_out:
             return None

@@ -254,8 +254,7 @@ def test_a_yaw_turn_the_recovery_law_flies_behind_a_slow_yaw_loop_does_not_ring(
 
     The 2.9 rad turn is beyond ``attitude_entry_rad``: the recovery law flies it. Its yaw
     gain held to flmpc_rate's outer-loop speed (1 / reference_time), the turn ends within
-    0.02 rad in 8 s with at most 3 crossings (with the gain of 5: 7-8 crossings, 0.3 rad
-    off at 30-50 ms of link latency).
+    0.02 rad in 8 s with at most 3 crossings.
     """
     cell = bench_autopilot.Cell('px4_like', 0.0, latency_s, 50.0, 'yaw_wrap', 0.3, 0.03)
     settings = bench_autopilot.identified_settings(cell, bench_autopilot.autopilot_settings())
