@@ -190,12 +190,16 @@ def identified_settings(cell: Cell, settings, ratio: float = 1.0):
                             rate_margin=margin.tolist())
 
 
-def cell_duration(cell: Cell, duration_s: float = DURATION_S) -> float:
-    """Return a cell's run time: px4_like runs stretched with the yaw loop's 63 % time."""
-    if cell.rate_loop != 'px4_like':
+def run_seconds(rate_loop: str, yaw_time_s: float, duration_s: float = DURATION_S) -> float:
+    """Return a run's time behind ``rate_loop``: px4_like stretched with its yaw 63 % time."""
+    if rate_loop != 'px4_like':
         return duration_s
-    return max(duration_s, PX4_LIKE_DURATION_S * max(1.0, cell.yaw_time_s
-                                                     / PX4_LIKE_DURATION_YAW_S))
+    return max(duration_s, PX4_LIKE_DURATION_S * max(1.0, yaw_time_s / PX4_LIKE_DURATION_YAW_S))
+
+
+def cell_duration(cell: Cell, duration_s: float = DURATION_S) -> float:
+    """Return a cell's run time (``run_seconds`` of its rate loop)."""
+    return run_seconds(cell.rate_loop, cell.yaw_time_s, duration_s)
 
 
 def run_cell(cell: Cell, controller: str = 'flmpc_rate', settings=None, quad=None,

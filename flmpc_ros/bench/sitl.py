@@ -10,9 +10,13 @@ the setpoint on ``setpoint/euler`` (REP 103, converted by ``flmpc_ros.ros.frames
 1. level, yaw 0 (NED) until the peer reports on its output that it is in the offboard
    mode (PX4: OFFBOARD once the stream has run for a second; ArduPilot: GUIDED_NOGPS) and
    flies the bridge's setpoints;
-2. case 2's setpoint: roll -0.25, pitch -0.2, yaw 0.5 rad (NED) for ``--step-s``;
+2. case 2's setpoint: roll -0.25, pitch -0.2, yaw 0.5 rad (NED), for 4 s;
 3. a yaw step through +-pi: yaw 0.5 -> 0.5 + 2.9 rad (wrapped: -2.88), the short way
-   round across pi, roll and pitch held, for ``--yaw-step-s``.
+   round across pi, roll and pitch held, for 5 s.
+
+Behind a px4_like loop each phase lasts as long as the in-process bench's run behind
+that loop (``phase_seconds``: 8 s behind the 0.3 s yaw loop, 16 s behind the 0.6 s one);
+``--quick`` flies 2.5 s and 3.5 s.
 
 The peer records its vehicle state at 1 kHz; each phase is measured on it with
 ``flmpc_ros.bench.autopilot.measure`` (settling per axis by flmpc_ros.sim.metrics,
@@ -343,10 +347,25 @@ def measure_phase(flight: dict, index: int, rate_max) -> dict:
     return measure(result, np.asarray(previous), np.asarray(setpoint), np.asarray(rate_max))
 
 
+def phase_seconds(cell: Cell, quick: bool = False) -> tuple:
+    """
+    Return the case-2 and yaw-step phases' lengths (s) for ``cell``.
+
+    Behind a px4_like loop each phase is as long as the in-process bench's run behind the
+    same loop (``run_seconds``): its yaw loop is ten times slower than the others', and the
+    yaw turn through pi is most of a run's time there.
+    """
+    if quick:
+        return QUICK_STEP_S, QUICK_YAW_STEP_S
+    from flmpc_ros.bench.autopilot import run_seconds
+    loop, yaw_time_s = RATE_LOOPS[cell.rate_loop]
+    return run_seconds(loop, yaw_time_s, STEP_S), run_seconds(loop, yaw_time_s, YAW_STEP_S)
+
+
 def run_cell(cell: Cell, controller: str, domain_id: int, peer: Path, quick: bool = False,
              rate_max=1.5, mask_mode: str = 'rates', loss: float = 0.0) -> dict:
     """Run one (cell, controller): both phases on one flight; return their figures."""
-    step_s, yaw_s = (QUICK_STEP_S, QUICK_YAW_STEP_S) if quick else (STEP_S, YAW_STEP_S)
+    step_s, yaw_s = phase_seconds(cell, quick)
     session = SitlSession(controller, cell, domain_id, peer, mask_mode=mask_mode)
     try:
         flight = session.fly([(CASE2_SETPOINT, step_s),

@@ -55,6 +55,18 @@ def test_px4_like_cell_flies_the_identified_model_against_a_px4_like_peer():
     assert options['--motor-ms'] == '30.0'
 
 
+def test_phases_behind_a_px4_like_loop_last_as_long_as_the_in_process_runs():
+    """The socket bench gives a loop the time the in-process bench gives it (one rule)."""
+    from flmpc_ros.bench import autopilot
+    assert sitl.phase_seconds(sitl.Cell('tau30', 0.0, 50.0, 'udp')) == (4.0, 5.0)
+    for loop, yaw_time_s in (('px4y0.1', 0.1), ('px4y0.3', 0.3), ('px4y0.6', 0.6)):
+        in_process = autopilot.cell_duration(autopilot.Cell(
+            'px4_like', 0.0, 0.0, 50.0, 'case2', yaw_time_s, 0.03))
+        assert sitl.phase_seconds(sitl.Cell(loop, 0.0, 50.0, 'udp')) == (in_process,) * 2
+    assert sitl.phase_seconds(sitl.Cell('px4y0.6', 0.0, 50.0, 'udp')) == (16.0, 16.0)
+    assert sitl.phase_seconds(sitl.Cell('px4y0.3', 0.0, 50.0, 'udp'), quick=True) == (2.5, 3.5)
+
+
 def test_peer_command_carries_the_cell():
     command = sitl.peer_command(sitl.find_peer(), sitl.Cell('tau60', 20.0, 250.0, 'tcp'), 4242,
                                 '/tmp/x.npz', seed=3)
