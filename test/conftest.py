@@ -15,6 +15,12 @@ if _INTEGRATION not in sys.path:
     sys.path.insert(0, _INTEGRATION)
 
 
+from support import preloaded  # noqa: E402 - needs the path above
+
+# The integration tests' node processes fork from a preloaded Python (support/preloaded.py)
+preloaded.install()
+
+
 def pytest_collection_modifyitems(config, items):
     # Everything under test/integration starts real processes: mark it whatever its
     # module says, so that `-m "not integration"` is the unit tier and nothing more.

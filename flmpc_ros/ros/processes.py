@@ -84,8 +84,8 @@ def node_command(executable: Path, params_file=None, params: Optional[Mapping] =
     return command + list(ros_args)
 
 
-def _die_with_parent():
-    # Runs in the child before exec: SIGTERM it if the parent dies without cleaning up.
+def die_with_parent():
+    """Run in a child before exec: SIGTERM it if the parent dies without cleaning up."""
     try:
         import ctypes
         ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -106,12 +106,24 @@ def start_process(command: Sequence[str], domain_id: int,
         log_path = Path(name)
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(log_path, 'wb') as log:
-        proc = subprocess.Popen(list(command), env=ros_environment(domain_id), stdout=log,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True, preexec_fn=_die_with_parent)
+    with open(log_path, 'wb'):
+        pass
+    proc = spawn(list(command), ros_environment(domain_id), log_path)
     proc.log_path = str(log_path)
     return proc
+
+
+def exec_spawn(command: Sequence[str], env: Mapping[str, str], log_path: Path):
+    """Run ``command`` in its own session, output to ``log_path``; return its Popen."""
+    with open(log_path, 'wb') as log:
+        return subprocess.Popen(list(command), env=dict(env), stdout=log,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, preexec_fn=die_with_parent)
+
+
+# How start_process starts a process: an exec. The test suite, which starts a node over a
+# hundred times, puts its preloaded fork server here (test/integration/support/preloaded.py).
+spawn = exec_spawn
 
 
 def stop_processes(processes: Iterable[subprocess.Popen],
