@@ -33,12 +33,14 @@ def test_every_row_is_timed_alone_and_in_the_round_robin(timing):
 
 
 def test_the_guard_prints_every_row_and_names_the_flagged_ones(timing):
-    flagged = dict(timing, cascaded=dict(timing['cascaded'], spread=SPREAD_LIMIT * 1.5,
-                                         flagged=True))
+    # the input is set here, not left to the measured spreads (under load a real row can
+    # come out flagged too): cascaded alone flagged
+    calm = {name: dict(stats, flagged=False) for name, stats in timing.items()}
+    flagged = dict(calm, cascaded=dict(timing['cascaded'], spread=SPREAD_LIMIT * 1.5,
+                                       flagged=True))
     lines = format_guard(flagged)
     for name in timing:
         assert sum(line.split()[0] == name for line in lines[1:-1]) == 1
     assert [line for line in lines if line.split()[0] == 'cascaded'][0].endswith('FLAGGED')
     assert lines[-1].endswith('flagged: cascaded')
-    calm = {name: dict(stats, flagged=False) for name, stats in timing.items()}
     assert format_guard(calm)[-1].endswith('0 row(s) flagged')
