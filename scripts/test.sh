@@ -3,10 +3,9 @@
 # Extra arguments go to pytest (e.g. `-m "not lint"`, `-x`, a test path).
 # pytest's exit code is returned unchanged; 5 ("no tests collected") fails too.
 #
-# The suite runs on one pytest-xdist worker more than the cores (FLMPC_TEST_WORKERS
-# overrides it; 1 runs it in this process): the integration tests wait on real time, and
-# with one per core the cores idled a quarter of the time (docs/history.md). Each whole
-# file goes to one worker, so that a module's shared node start-ups stay shared. Each worker runs in its own network and mount namespaces
+# The suite runs on one pytest-xdist worker per core (FLMPC_TEST_WORKERS overrides it;
+# 1 runs it in this process), each whole file on one worker, so that a module's shared
+# node start-ups stay shared. Each worker runs in its own network and mount namespaces
 # (scripts/isolated_python): the tests' ROS domains, ports and shared memory cannot meet
 # across workers. Where namespaces cannot be made, the suite runs serially. With no
 # arguments, the tests marked `serial` (real-time behaviour judged against wall-clock
@@ -15,7 +14,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 # shellcheck source=scripts/env.sh
 source scripts/env.sh
-workers="${FLMPC_TEST_WORKERS:-$(( $(nproc) + 1 ))}"
+workers="${FLMPC_TEST_WORKERS:-$(nproc)}"
 isolated="$PWD/scripts/isolated_python"
 export FLMPC_WORKER_PYTHON="$VIRTUAL_ENV/bin/python"
 pytest=(python -m pytest -q -p no:cacheprovider)
