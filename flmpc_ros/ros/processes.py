@@ -106,8 +106,6 @@ def start_process(command: Sequence[str], domain_id: int,
         log_path = Path(name)
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(log_path, 'wb'):
-        pass
     proc = spawn(list(command), ros_environment(domain_id), log_path)
     proc.log_path = str(log_path)
     return proc

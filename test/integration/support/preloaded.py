@@ -125,7 +125,7 @@ def _exit_code(error: SystemExit) -> int:
     return 1
 
 
-def _child(request: dict, set_by_imports: dict, ready_fd: int, keep_fds) -> int:
+def _child(request: dict, set_by_imports: dict, ready_fd: int, server_fds) -> int:
     """Become the node: the process state an exec would give, then its script."""
     os.setsid()
     null = os.open(os.devnull, os.O_RDONLY)
@@ -141,7 +141,7 @@ def _child(request: dict, set_by_imports: dict, ready_fd: int, keep_fds) -> int:
     for sig in (signal.SIGCHLD, signal.SIGTERM):
         signal.signal(sig, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    for fd in keep_fds:
+    for fd in server_fds:         # the server's sockets and pipes are not the node's
         try:
             os.close(fd)
         except OSError:
@@ -228,10 +228,14 @@ def serve(socket_path: str):
         ready_r, ready_w = os.pipe()
         pid = os.fork()
         if pid == 0:
-            os.close(ready_r)
-            keep = [server.fileno(), connection.fileno(), wake_r, wake_w] + \
-                [c.fileno() for c in waiting.values()]
-            os._exit(_child(request, set_by_imports, ready_w, keep))
+            code = 1
+            try:    # whatever happens, the child never returns into this loop
+                os.close(ready_r)
+                server_fds = [server.fileno(), connection.fileno(), wake_r, wake_w] + \
+                    [c.fileno() for c in waiting.values()]
+                code = _child(request, set_by_imports, ready_w, server_fds)
+            finally:
+                os._exit(code)
         os.close(ready_w)
         os.read(ready_r, 1)         # killpg(pid) reaches the child from here on
         os.close(ready_r)
