@@ -264,9 +264,16 @@ def test_latency_statistics_are_bounded_by_the_round_trip(ros_processes, ros_cli
         assert s.ros.spin_until(lambda: any(
             stamp_ns(c.header.stamp) == pub_stamp for c in s.commands), 2.0), s.log()
         round_trips.append(1e3 * (time.monotonic() - sent))
-    status = wait_for_status(s.ros, s.reports,
-                             lambda st: int(status_values(st)['statistics_samples']) == 5)
-    values = status_values(status)
+    # a report stamped after the round trips: the last one before the window's restart can
+    # also say 5 samples (the warm-up's states, sent again until one is answered)
+    done_ns = s.ros.node.get_clock().now().nanoseconds
+
+    def reported_after_the_round_trips():
+        status = latest_status(r for r in s.reports if stamp_ns(r.header.stamp) >= done_ns)
+        return status is not None and int(status_values(status)['statistics_samples']) == 5
+
+    assert s.ros.spin_until(reported_after_the_round_trips, 5.0), latest_status(s.reports)
+    values = status_values(latest_status(s.reports))
     assert 0.0 < float(values['latency_ms_max']) <= max(round_trips)
     assert float(values['latency_ms_p50']) <= float(np.median(round_trips))
     assert float(values['latency_ms_p50']) <= float(values['latency_ms_p99']) \
