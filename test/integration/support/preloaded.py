@@ -46,6 +46,8 @@ import threading
 import time
 import traceback
 
+from flmpc_ros.ros import processes  # stdlib and yaml only: nothing the children differ in
+
 # Read by the child's code after the fork (rcl at init, Fast DDS at participant creation,
 # the node's own start-up), never by the preloaded imports: these may differ per node.
 LATE_VARIABLES = frozenset({
@@ -146,11 +148,7 @@ def _child(request: dict, set_by_imports: dict, ready_fd: int, server_fds) -> in
             os.close(fd)
         except OSError:
             pass
-    try:  # die with the server, as processes.start_process's children die with their parent
-        import ctypes
-        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)
-    except (OSError, AttributeError):
-        pass
+    processes.die_with_parent()   # with the server, as an exec'd node dies with its parent
     os.chdir(request['cwd'])
     os.environ.clear()
     os.environ.update(request['env'])
@@ -339,7 +337,6 @@ class Server:
 
     def start(self, env) -> bool:
         """Start the server with ``env``; return whether it answers."""
-        from flmpc_ros.ros import processes
         self.env = dict(env)
         with open(self.log_path, 'wb') as log:
             self.proc = subprocess.Popen(
@@ -399,7 +396,6 @@ _server = None
 
 def spawn(command, env, log_path):
     """``processes.spawn`` through this worker's server where that is what an exec would do."""
-    from flmpc_ros.ros import processes
     global _server
     argv = script_of(command)
     if argv:
@@ -417,7 +413,6 @@ def install():
     """Make ``flmpc_ros.ros.processes`` start nodes here (unless FLMPC_TEST_PRELOAD=0)."""
     if os.environ.get('FLMPC_TEST_PRELOAD', '1') == '0':
         return
-    from flmpc_ros.ros import processes
     processes.spawn = spawn
 
 
