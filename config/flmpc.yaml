@@ -45,6 +45,7 @@
       control_horizon: 6                       # steps, [0, 400]: Nc of flmpc_rate (0: control_horizon)
       reference_factor: 2.0                    # -, [0, 50]: reference time / (rate loop 63 % time x (1 + uncertainty))
       reference_min_s: 0.05                    # s, [0, 10]: the reference time at least this
+      short_lags: false                        # -, plan on lag / (1 + uncertainty): robust to a loop that much faster or slower, and slow (docs/autopilot_controller.md, robustness)
     # the autopilot's rate loop per axis (roll, pitch, yaw): dead time, then two lags in series
     # (docs/autopilot_controller.md; flmpc-identify fits them from a log)
     rate_loop_tau_s: [0.025, 0.025, 0.025]   # s, [0, 2]: first lag (0 with tau2 0: ideal)

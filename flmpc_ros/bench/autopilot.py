@@ -25,7 +25,10 @@ rate-loop-limited bound: the autopilot's own attitude loop flying the same step
 
 ``--robustness``: the px4_like vehicle (yaw 0.3 s, 30 ms motors) flown with the identified
 model's times divided by true/assumed ratios 0.25 .. 4 (identification off): per axis,
-converged or not (docs/autopilot_controller.md, the robustness table).
+converged or not, and the settling. Two tables: the identified model with its fit's
+uncertainty (8 s runs), and the same model in ``ROBUST_OVERRIDES``, the setting for a model
+known to within 4x each way (60 s runs: it is slow by design; docs/autopilot_controller.md,
+the robustness table).
 
 Usage: ``flmpc-bench autopilot [--quick] [--telemetry 50 ...] [--rate-margin 0.15]
 [--controllers flmpc_rate flmpc] [--robustness] [--out DIR]``.
@@ -39,6 +42,7 @@ import json
 import math
 from pathlib import Path
 import sys
+from types import MappingProxyType
 
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.core.controllers import make_controller
@@ -61,6 +65,12 @@ PX4_LIKE_CELLS = tuple((yaw, motor) for yaw in (0.1, 0.3, 0.6) for motor in (0.0
 PX4_LIKE_DURATION_S = 8.0
 PX4_LIKE_DURATION_YAW_S = 0.3
 ROBUSTNESS_RATIOS = (0.25, 0.5, 1.0, 2.0, 4.0)
+# a rate-loop model known only to within 4x each way: planned on the short end of its lags,
+# its reference time 3 times the long end's 63 % time (the short lags compensate little of
+# the loop, so the default 2 rings behind a loop at the long end: docs/autopilot_controller.md)
+ROBUST_OVERRIDES = MappingProxyType({'rate_loop_uncertainty': 3.0, 'flmpc_rate.short_lags': True,
+                                     'flmpc_rate.reference_factor': 3.0})
+ROBUST_DURATION_S = 60.0  # the yaw step behind a loop 4x faster than assumed settles in ~40 s
 CONTROLLERS = ('flmpc_rate', 'flmpc')
 LATENCIES_S = (0.0, 0.02, 0.05, 0.1)
 JITTER_S = 0.01
@@ -203,19 +213,22 @@ def cell_duration(cell: Cell, duration_s: float = DURATION_S) -> float:
 
 
 def run_cell(cell: Cell, controller: str = 'flmpc_rate', settings=None, quad=None,
-             duration_s: float = DURATION_S, ratio: float = 1.0) -> dict:
+             duration_s: float = DURATION_S, ratio: float = 1.0, overrides=None) -> dict:
     """
     Run one cell with one controller ('flmpc_rate' or 'flmpc') and measure it.
 
     ``settings``: the controller's (default: config/flmpc.yaml for flmpc, with
     ``autopilot_settings`` for flmpc_rate, and its identified model on px4_like cells,
     the times divided by ``ratio``); the vehicle's PID and bounds come from them too.
+    ``overrides``: settings that win over those (e.g. ``ROBUST_OVERRIDES``).
     """
     if settings is None:
         settings = autopilot_settings() if controller == 'flmpc_rate' \
             else load_controller_settings()
     if controller == 'flmpc_rate':
         settings = identified_settings(cell, settings, ratio)
+    if overrides:
+        settings = settings.replace(**overrides)
     quad = quad if quad is not None else load_quadrotor_params()
     x0, setpoint = scenario_setpoint(cell.scenario)
     vehicle = make_vehicle(cell, quad, x0, settings)
@@ -337,13 +350,14 @@ HEADER = ('scenario rate loop   latency tel | flmpc_rate: settling r/p/y s, over
 
 
 def robustness(quad, settings, scenarios=('issue', 'case2'), ratios=ROBUSTNESS_RATIOS,
-               duration_s=PX4_LIKE_DURATION_S) -> list:
+               duration_s=PX4_LIKE_DURATION_S, overrides=None, label='identified') -> list:
     """Return the robustness rows: per ratio true/assumed and scenario, per-axis verdicts."""
     rows = []
     for scenario, ratio in itertools.product(scenarios, ratios):
         cell = Cell('px4_like', 0.0, 0.02, 50.0, scenario, 0.3, 0.03)
-        row = run_cell(cell, 'flmpc_rate', settings, quad, duration_s, ratio=ratio)
-        rows.append({'scenario': scenario, 'ratio': ratio, **row})
+        row = run_cell(cell, 'flmpc_rate', settings, quad, duration_s, ratio=ratio,
+                       overrides=overrides)
+        rows.append({'setting': label, 'scenario': scenario, 'ratio': ratio, **row})
     return rows
 
 
@@ -354,7 +368,8 @@ def format_robustness(row) -> str:
         ok = final[axis] < FINAL_BAND_RAD and row['crossings'][axis] <= MAX_CROSSINGS
         return f"{axis} {'ok' if ok else 'NO'} ({final[axis]:.3f} rad, {row['crossings'][axis]} x)"
     verdicts = '  '.join(verdict(axis) for axis in AXES)
-    return f"{row['scenario']:6s} true/assumed {row['ratio']:4.2f} | {verdicts}"
+    return (f"{row['setting']:10s} {row['scenario']:6s} true/assumed {row['ratio']:4.2f} | "
+            f"{verdicts} | settling {_format_settling(row['settling_s'])} s")
 
 
 def build_parser():
@@ -387,7 +402,9 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.robustness:
-        rows = robustness(quad, rate_settings)
+        rows = robustness(quad, rate_settings) + robustness(
+            quad, rate_settings, duration_s=ROBUST_DURATION_S, overrides=ROBUST_OVERRIDES,
+            label='robust')
         for row in rows:
             print(format_robustness(row), flush=True)
         (out / 'autopilot_robustness.json').write_text(json.dumps(rows, indent=1, default=str))

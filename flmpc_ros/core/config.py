@@ -170,6 +170,9 @@ CONTROLLER_SCHEMA = (
               'uncertainty) (0: a step)', 0.0, 50.0),
     ParamSpec('flmpc_rate.reference_min_s', 'float', 's',
               'the reference trajectory time at least this', 0.0, 10.0),
+    ParamSpec('flmpc_rate.short_lags', 'bool', '-',
+              'plan on the short end of the uncertain lags, lag / (1 + uncertainty): robust '
+              'to a loop up to that much faster than assumed, and slow'),
     ParamSpec('link_delay_s', 'float', 's',
               'one-way link delay to the autopilot, used until the bridge measures one',
               0.0, 1.0),

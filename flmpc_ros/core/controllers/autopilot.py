@@ -204,6 +204,7 @@ class RateFLMPC(IncrementalMPC):
         self.prior_uncertainty = settings['rate_loop_uncertainty']
         self.reference_factor = settings['flmpc_rate.reference_factor']
         self.reference_min = settings['flmpc_rate.reference_min_s']
+        self.short_lags = settings['flmpc_rate.short_lags']
         self.default_link_delay = settings['link_delay_s']
         self.lookahead = settings['target_lookahead_s']
         self.theta_guard = math.radians(settings['theta_guard_deg'])
@@ -240,17 +241,26 @@ class RateFLMPC(IncrementalMPC):
         self.nominal_model = model
         # a dead time assumed longer than the loop's makes the prediction count commands
         # that already acted (a Smith predictor's weak side); shorter is the benign error:
-        # the plan takes the short end of the uncertain dead time. The lags stay as given:
-        # their short end would trade ringing behind a loop faster than assumed for ringing
-        # behind a slower one (docs/autopilot_controller.md, the robustness table)
-        model = RateLoopModel(model.tau1_s, model.tau2_s,
-                              tuple(np.asarray(model.delay_s) / (1.0 + self.uncertainty)))
+        # the plan takes the short end of the uncertain dead time.
+        shortened = 1.0 / (1.0 + self.uncertainty)
+        delay = tuple(np.asarray(model.delay_s) * shortened)
+        # A lag assumed longer than the loop's makes the law invert a slow loop that is not
+        # there (rate commands past the rates wanted, which a fast loop flies: a ring), so
+        # short_lags plans on their short end too, and the reference time, which then alone
+        # keeps the outer loop slower than the rate loop, covers the long end: the 63 % time
+        # of the model as given, stretched by (1 + uncertainty) below. The lags as given are
+        # the faster choice when the model is known to within about 2x; their reference
+        # time counts the dead time as planned (docs/autopilot_controller.md, robustness)
+        self.time_to_63 = model.time_to_63() if self.short_lags else \
+            RateLoopModel(model.tau1_s, model.tau2_s, delay).time_to_63()
+        lag_scale = shortened if self.short_lags else np.ones(3)
+        model = RateLoopModel(tuple(np.asarray(model.tau1_s) * lag_scale),
+                              tuple(np.asarray(model.tau2_s) * lag_scale), delay)
         self.model = model
         self.tau = np.array(model.tau1_s)                      # the lag the FL law inverts
         self.tau_total = self.tau + np.array(model.tau2_s)     # the torque rows' lag
         self._a = np.exp(-self.ts / np.where(self.tau_total > 0, self.tau_total, np.inf))
         self._a[self.tau_total == 0.0] = 0.0
-        self.time_to_63 = model.time_to_63()
         stretched = self.reference_factor * self.time_to_63 * (1.0 + self.uncertainty)
         self.reference_time = np.maximum(self.reference_min, stretched) \
             if self.reference_factor > 0.0 else np.zeros(3)

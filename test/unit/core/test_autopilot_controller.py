@@ -10,15 +10,18 @@ body-rate box, and the in-process matrix of issue 14 (flmpc_ros.bench.autopilot)
 import math
 
 from flmpc_ros.bench.autopilot import (
-    acceptance_failures, autopilot_settings, Cell, cells, format_row, run_cell)
+    acceptance_failures, autopilot_settings, Cell, cells, format_robustness, format_row,
+    identified_settings, make_vehicle, measure, ROBUST_OVERRIDES, run_cell, scenario_setpoint)
 from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
 from flmpc_ros.core.controllers import make_controller
 from flmpc_ros.core.controllers.autopilot import (
     lag_discretization, lag_model, predict_through_lag, rate_change_bounds, rate_polytope)
 from flmpc_ros.core.model import attitude_dynamics, euler_rate_matrix
 from flmpc_ros.sim.autopilot import AutopilotVehicle, DelayLine, run_autopilot_loop
+from flmpc_ros.sim.metrics import CONVERGED_BAND_RAD, MAX_CROSSINGS, wrap_angle
 import numpy as np
 import pytest
+from scipy import signal
 from scipy.integrate import solve_ivp
 from scipy.optimize import linprog
 
@@ -383,3 +386,74 @@ def test_the_soft_bound_twin_plans_with_the_same_rate_loop_model():
     np.testing.assert_allclose(report['rate_loop_model']['rate_loop_delay_s'], [0.02, 0.02, 0.06])
     planned = report['rate_loop_planned_model']
     np.testing.assert_allclose(planned['rate_loop_delay_s'], [0.01, 0.01, 0.03])
+
+
+# ----- the short lags: a model known to within 4x each way ----------------------------------
+
+def step_time_63(tau1, tau2, delay, duration=1.0):
+    """Return when d + two lags in series reach 63 % of a unit step (scipy's step response)."""
+    t, response = signal.step(signal.lti([1.0], np.polymul([tau1, 1.0], [tau2, 1.0])),
+                              T=np.linspace(0.0, duration, 20001))
+    return delay + np.interp(1.0 - math.exp(-1.0), response, t)   # rising: monotone
+
+
+def test_short_lags_plan_on_the_short_end_and_the_reference_on_the_long_end():
+    """short_lags: the plan's lags and dead time / (1 + u), T_ref (1 + u) times the model's."""
+    given = {'rate_loop_tau_s': [0.04, 0.05, 0.12], 'rate_loop_tau2_s': [0.02, 0.01, 0.1],
+             'rate_loop_delay_s': [0.02, 0.02, 0.04], 'rate_loop_uncertainty': 3.0}
+    nominal = make_controller('flmpc_rate', SETTINGS.replace(**given), QUAD)
+    short = make_controller('flmpc_rate', SETTINGS.replace(
+        **given, **{'flmpc_rate.short_lags': True}), QUAD)
+    np.testing.assert_allclose(nominal.model.tau1_s, given['rate_loop_tau_s'])
+    for owner in (short, short.relaxed):
+        np.testing.assert_allclose(owner.model.tau1_s, np.divide(given['rate_loop_tau_s'], 4))
+        np.testing.assert_allclose(owner.model.tau2_s, np.divide(given['rate_loop_tau2_s'], 4))
+        np.testing.assert_allclose(owner.model.delay_s, np.divide(given['rate_loop_delay_s'], 4))
+    factor = SETTINGS['flmpc_rate.reference_factor']
+    axes = list(zip(given['rate_loop_tau_s'], given['rate_loop_tau2_s'],
+                    given['rate_loop_delay_s']))
+    # short lags: the long end's 63 % time (the whole dead time); as given: the planned one
+    np.testing.assert_allclose(short.reference_time,
+                               [factor * 4.0 * step_time_63(*axis) for axis in axes], atol=2e-4)
+    np.testing.assert_allclose(nominal.reference_time,
+                               [factor * 4.0 * step_time_63(t1, t2, d / 4.0)
+                                for t1, t2, d in axes], atol=2e-4)
+
+
+ROBUSTNESS_CELL = Cell('px4_like', 0.0, 0.02, 50.0, 'issue', 0.3, 0.03)
+
+
+def test_robust_setting_converges_behind_a_loop_four_times_slower_than_assumed():
+    """ROBUST_OVERRIDES with the model 4x too fast: converged, <= 3 crossings per axis."""
+    row = run_cell(ROBUSTNESS_CELL, 'flmpc_rate', MATRIX_SETTINGS, QUAD, ratio=4.0,
+                   overrides=ROBUST_OVERRIDES)
+    assert row['converged'] and row['rate_violations'] == 0, format_robustness(
+        {'setting': 'robust', 'scenario': 'issue', 'ratio': 4.0, **row})
+
+
+def test_robust_setting_does_not_ring_behind_a_loop_four_times_faster_than_assumed():
+    """
+    The model 4x too slow: the identified setting rings, the robust one approaches.
+
+    Roll and pitch settle within the run's 20 s (about 12 s), yaw is still approaching
+    (it settles in about 40 s: flmpc-bench autopilot --robustness); no axis crosses zero
+    more than 3 times, and the yaw error shrinks over the last 10 s.
+    """
+    ringing = run_cell(ROBUSTNESS_CELL, 'flmpc_rate', MATRIX_SETTINGS, QUAD, ratio=0.25)
+    assert max(ringing['crossings'][axis] for axis in ('roll', 'pitch')) > MAX_CROSSINGS
+    settings = identified_settings(ROBUSTNESS_CELL, MATRIX_SETTINGS, 0.25).replace(
+        **ROBUST_OVERRIDES)
+    x0, setpoint = scenario_setpoint('issue')
+    vehicle = make_vehicle(ROBUSTNESS_CELL, QUAD, x0, settings)
+    result = run_autopilot_loop(make_controller('flmpc_rate', settings, QUAD), vehicle,
+                                setpoint, 20.0, ts=settings['ts'], telemetry_hz=50.0,
+                                downlink=DelayLine(0.02, 0.01, seed=3),
+                                uplink=DelayLine(0.02, 0.01, seed=4), link_delay_s=0.02)
+    row = measure(result, x0, setpoint, settings['rate_max'])
+    assert max(row['crossings'].values()) <= MAX_CROSSINGS, row['crossings']
+    final = row['final_error_per_axis_rad']
+    assert final['roll'] < CONVERGED_BAND_RAD and final['pitch'] < CONVERGED_BAND_RAD, final
+    yaw_error = np.abs(wrap_angle(result.state[:, 2] - setpoint[2]))
+    halfway = np.searchsorted(result.t, 10.0)
+    assert np.all(np.diff(yaw_error[halfway:]) <= 1e-4), 'the yaw error grew'
+    assert yaw_error[-1] < 0.5 * yaw_error[halfway]
