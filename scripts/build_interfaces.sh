@@ -108,39 +108,26 @@ fix_exports "$venv"
 
 work=$(mktemp -d "${TMPDIR:-/tmp}/flmpc-interfaces.XXXXXX")
 trap 'rm -rf "$work"' EXIT
+log="$work/build.log"
 jobs=$(nproc 2>/dev/null || echo 2)
 
 # What colcon's ament_cmake task runs, minus colcon: configure, build and install each
 # package straight into the venv (colcon would force its own install base).  rosidl
-# finds its generators and typesupports through the ament index of the venv.  The
-# packages do not depend on each other, so they build at the same time: each one's
-# configure step and code generation leave a core idle that the other fills.  -O1, not
-# Release's -O3: the generated typesupport of a few small messages is on no hot path, and
-# it compiles in about two thirds of the time (docs/history.md, "The interface build").
+# finds its generators and typesupports through the ament index of the venv.
 echo "build_interfaces.sh: building ${to_build[*]} into $venv" >&2
-pids=()
 for package in "${to_build[@]}"; do
-    (PATH="$venv/bin:$PATH" AMENT_PREFIX_PATH="$venv" CMAKE_PREFIX_PATH="$venv" \
-        bash -c 'cmake -S "$1" -B "$2" -DCMAKE_INSTALL_PREFIX="$3" \
-                     -DPython3_EXECUTABLE="$4" -DBUILD_TESTING=OFF \
-                     -DCMAKE_BUILD_TYPE=Release -DCMAKE_C_FLAGS_RELEASE="-O1 -DNDEBUG" \
-                     -DCMAKE_CXX_FLAGS_RELEASE="-O1 -DNDEBUG" \
-                 && cmake --build "$2" -j "$5" && cmake --install "$2"' \
-        build "$root/interfaces/$package" "$work/$package" "$venv" "$python" "$jobs") \
-        >"$work/$package.log" 2>&1 &
-    pids+=("$!")
+    if ! (PATH="$venv/bin:$PATH" AMENT_PREFIX_PATH="$venv" CMAKE_PREFIX_PATH="$venv" \
+            bash -c 'cmake -S "$1" -B "$2" -DCMAKE_INSTALL_PREFIX="$3" \
+                         -DPython3_EXECUTABLE="$4" -DBUILD_TESTING=OFF \
+                         -DCMAKE_BUILD_TYPE=Release \
+                     && cmake --build "$2" -j "$5" && cmake --install "$2"' \
+            build "$root/interfaces/$package" "$work/$package" "$venv" "$python" "$jobs") \
+            >"$log" 2>&1; then
+        echo "build_interfaces.sh: building $package failed; the last lines of its log:" >&2
+        tail -n 60 "$log" >&2
+        exit 1
+    fi
 done
-failed=()
-for i in "${!pids[@]}"; do
-    wait "${pids[$i]}" || failed+=("${to_build[$i]}")
-done
-for package in ${failed[@]+"${failed[@]}"}; do
-    echo "build_interfaces.sh: building $package failed; the last lines of its log:" >&2
-    tail -n 60 "$work/$package.log" >&2
-done
-if [ ${#failed[@]} -gt 0 ]; then
-    exit 1
-fi
 
 # The messages import from the venv's site-packages; their libraries sit in VENV/lib.
 for package in "${to_build[@]}"; do

@@ -25,8 +25,8 @@ rate-loop-limited bound: the autopilot's own attitude loop flying the same step
 
 ``--robustness``: the px4_like vehicle (yaw 0.3 s, 30 ms motors) flown with the identified
 model's times divided by true/assumed ratios 0.25 .. 4 (identification off): per axis,
-converged or not, and the settling. Two tables: the identified model with its fit's
-uncertainty (8 s runs), and the same model in ``ROBUST_OVERRIDES``, the setting for a model
+converged or not, and the settling. Two tables: the identified model with the uncertainty
+flmpc-identify writes (8 s runs), and the same model in ``ROBUST_OVERRIDES``, the setting for a model
 known to within 4x each way (60 s runs: it is slow by design; docs/autopilot_controller.md,
 the robustness table).
 
