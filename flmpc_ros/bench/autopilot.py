@@ -26,9 +26,9 @@ rate-loop-limited bound: the autopilot's own attitude loop flying the same step
 ``--robustness``: the px4_like vehicle (yaw 0.3 s, 30 ms motors) flown with the identified
 model's times divided by true/assumed ratios 0.25 .. 4 (identification off): per axis,
 converged or not, and the settling. Two tables: the identified model with the uncertainty
-flmpc-identify writes (8 s runs), and the same model in ``ROBUST_OVERRIDES``, the setting for a model
-known to within 4x each way (60 s runs: it is slow by design; docs/autopilot_controller.md,
-the robustness table).
+flmpc-identify writes (8 s runs), and the same model in the robust setting of
+config/rate_loop_px4_default.yaml, for a model known to within 4x each way (60 s runs: it is
+slow by design; docs/autopilot_controller.md, the robustness table).
 
 Usage: ``flmpc-bench autopilot [--quick] [--telemetry 50 ...] [--rate-margin 0.15]
 [--controllers flmpc_rate flmpc] [--robustness] [--out DIR]``.
@@ -44,7 +44,8 @@ from pathlib import Path
 import sys
 from types import MappingProxyType
 
-from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
+from flmpc_ros.core.config import (
+    config_dir, load_controller_settings, load_quadrotor_params, read_parameter_file)
 from flmpc_ros.core.controllers import make_controller
 from flmpc_ros.core.rate_loop import (
     fit_rate_loop, margin_for_peak_gain, MODEL_UNCERTAINTY_FLOOR, peak_gains)
@@ -65,11 +66,11 @@ PX4_LIKE_CELLS = tuple((yaw, motor) for yaw in (0.1, 0.3, 0.6) for motor in (0.0
 PX4_LIKE_DURATION_S = 8.0
 PX4_LIKE_DURATION_YAW_S = 0.3
 ROBUSTNESS_RATIOS = (0.25, 0.5, 1.0, 2.0, 4.0)
-# a rate-loop model known only to within 4x each way: planned on the short end of its lags,
-# its reference time 3 times the long end's 63 % time (the short lags compensate little of
-# the loop, so the default 2 rings behind a loop at the long end: docs/autopilot_controller.md)
-ROBUST_OVERRIDES = MappingProxyType({'rate_loop_uncertainty': 3.0, 'flmpc_rate.short_lags': True,
-                                     'flmpc_rate.reference_factor': 3.0})
+# the robust setting, a rate-loop model known only to within 4x each way: these keys of the
+# shipped file for an unfitted PX4 (planned on the short end of its lags, the reference time
+# 3 times the long end's 63 % time: docs/autopilot_controller.md, the robustness table)
+ROBUST_FILE = 'rate_loop_px4_default.yaml'
+ROBUST_KEYS = ('rate_loop_uncertainty', 'flmpc_rate.short_lags', 'flmpc_rate.reference_factor')
 ROBUST_DURATION_S = 60.0  # the yaw step behind a loop 4x faster than assumed settles in ~40 s
 CONTROLLERS = ('flmpc_rate', 'flmpc')
 LATENCIES_S = (0.0, 0.02, 0.05, 0.1)
@@ -86,6 +87,13 @@ LOCKSTEP_SETTLING_S = (0.67, 0.88, 2.42)
 # room for a rate loop that overshoots its own setpoint (px4_pid's integrator)
 # the back-off the SITL wiring gives flmpc_rate (rad/s, one per axis; they are equal)
 AUTOPILOT_RATE_MARGIN = wiring.AUTOPILOT_RATE_MARGIN[0]
+
+
+@functools.lru_cache(maxsize=1)
+def robust_overrides() -> MappingProxyType:
+    """Return the robust setting: the ``ROBUST_KEYS`` of config/``ROBUST_FILE``."""
+    values = read_parameter_file(config_dir() / ROBUST_FILE)
+    return MappingProxyType({key: values[key] for key in ROBUST_KEYS})
 
 
 def autopilot_settings(rate_margin: float = AUTOPILOT_RATE_MARGIN, settings=None):
@@ -220,7 +228,7 @@ def run_cell(cell: Cell, controller: str = 'flmpc_rate', settings=None, quad=Non
     ``settings``: the controller's (default: config/flmpc.yaml for flmpc, with
     ``autopilot_settings`` for flmpc_rate, and its identified model on px4_like cells,
     the times divided by ``ratio``); the vehicle's PID and bounds come from them too.
-    ``overrides``: settings that win over those (e.g. ``ROBUST_OVERRIDES``).
+    ``overrides``: settings that win over those (e.g. ``robust_overrides()``).
     """
     if settings is None:
         settings = autopilot_settings() if controller == 'flmpc_rate' \
@@ -403,7 +411,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if args.robustness:
         rows = robustness(quad, rate_settings) + robustness(
-            quad, rate_settings, duration_s=ROBUST_DURATION_S, overrides=ROBUST_OVERRIDES,
+            quad, rate_settings, duration_s=ROBUST_DURATION_S, overrides=robust_overrides(),
             label='robust')
         for row in rows:
             print(format_robustness(row), flush=True)

@@ -11,12 +11,14 @@ import math
 
 from flmpc_ros.bench.autopilot import (
     acceptance_failures, autopilot_settings, Cell, cells, format_robustness, format_row,
-    identified_settings, make_vehicle, measure, ROBUST_OVERRIDES, run_cell, scenario_setpoint)
-from flmpc_ros.core.config import load_controller_settings, load_quadrotor_params
+    identified_model, identified_settings, make_vehicle, measure, ROBUST_FILE, robust_overrides,
+    run_cell, scenario_setpoint)
+from flmpc_ros.core.config import config_dir, load_controller_settings, load_quadrotor_params
 from flmpc_ros.core.controllers import make_controller
 from flmpc_ros.core.controllers.autopilot import (
     lag_discretization, lag_model, predict_through_lag, rate_change_bounds, rate_polytope)
 from flmpc_ros.core.model import attitude_dynamics, euler_rate_matrix
+from flmpc_ros.core.rate_loop import margin_for_peak_gain
 from flmpc_ros.sim.autopilot import AutopilotVehicle, DelayLine, run_autopilot_loop
 from flmpc_ros.sim.metrics import CONVERGED_BAND_RAD, MAX_CROSSINGS, wrap_angle
 import numpy as np
@@ -424,9 +426,9 @@ ROBUSTNESS_CELL = Cell('px4_like', 0.0, 0.02, 50.0, 'issue', 0.3, 0.03)
 
 
 def test_robust_setting_converges_behind_a_loop_four_times_slower_than_assumed():
-    """ROBUST_OVERRIDES with the model 4x too fast: converged, <= 3 crossings per axis."""
+    """The robust setting with the model 4x too fast: converged, <= 3 crossings per axis."""
     row = run_cell(ROBUSTNESS_CELL, 'flmpc_rate', MATRIX_SETTINGS, QUAD, ratio=4.0,
-                   overrides=ROBUST_OVERRIDES)
+                   overrides=robust_overrides())
     assert row['converged'] and row['rate_violations'] == 0, format_robustness(
         {'setting': 'robust', 'scenario': 'issue', 'ratio': 4.0, **row})
 
@@ -442,7 +444,7 @@ def test_robust_setting_does_not_ring_behind_a_loop_four_times_faster_than_assum
     ringing = run_cell(ROBUSTNESS_CELL, 'flmpc_rate', MATRIX_SETTINGS, QUAD, ratio=0.25)
     assert max(ringing['crossings'][axis] for axis in ('roll', 'pitch')) > MAX_CROSSINGS
     settings = identified_settings(ROBUSTNESS_CELL, MATRIX_SETTINGS, 0.25).replace(
-        **ROBUST_OVERRIDES)
+        **robust_overrides())
     x0, setpoint = scenario_setpoint('issue')
     vehicle = make_vehicle(ROBUSTNESS_CELL, QUAD, x0, settings)
     result = run_autopilot_loop(make_controller('flmpc_rate', settings, QUAD), vehicle,
@@ -457,3 +459,31 @@ def test_robust_setting_does_not_ring_behind_a_loop_four_times_faster_than_assum
     halfway = np.searchsorted(result.t, 10.0)
     assert np.all(np.diff(yaw_error[halfway:]) <= 1e-4), 'the yaw error grew'
     assert yaw_error[-1] < 0.5 * yaw_error[halfway]
+
+
+UNFITTED_PX4 = load_controller_settings(config_dir() / ROBUST_FILE,
+                                        {'controller_type': 'flmpc_rate'})
+
+
+def test_the_unfitted_px4_file_is_the_fit_of_px4_s_default_loop():
+    """config/rate_loop_px4_default.yaml: flmpc-identify's fit of the y0.3 / 30 ms vehicle."""
+    (tau1, tau2, delay), _, peak_gain = identified_model(0.3, 0.03)
+    np.testing.assert_allclose(UNFITTED_PX4['rate_loop_tau_s'], tau1, atol=1e-3)
+    np.testing.assert_allclose(UNFITTED_PX4['rate_loop_tau2_s'], tau2, atol=1e-3)
+    np.testing.assert_allclose(UNFITTED_PX4['rate_loop_delay_s'], delay, atol=1e-3)
+    margin = margin_for_peak_gain(peak_gain, UNFITTED_PX4['rate_min'], UNFITTED_PX4['rate_max'])
+    np.testing.assert_allclose(UNFITTED_PX4['rate_margin'], margin, atol=5e-3)
+
+
+def test_the_unfitted_px4_file_converges_behind_a_slower_px4_loop():
+    """The file as shipped behind the y0.6 / 40 ms loop at 50 ms: converged, within bounds."""
+    cell = Cell('px4_like', 0.0, 0.05, 50.0, 'case2', 0.6, 0.04)
+    x0, setpoint = scenario_setpoint('case2')
+    result = run_autopilot_loop(
+        make_controller('flmpc_rate', UNFITTED_PX4, QUAD),
+        make_vehicle(cell, QUAD, x0, UNFITTED_PX4), setpoint, 20.0, ts=UNFITTED_PX4['ts'],
+        telemetry_hz=50.0, downlink=DelayLine(0.05, 0.01, seed=5),
+        uplink=DelayLine(0.05, 0.01, seed=6), link_delay_s=0.05)
+    row = measure(result, x0, setpoint, UNFITTED_PX4['rate_max'])
+    assert row['converged'] and row['rate_violations'] == 0, (row['crossings'],
+                                                              row['final_error_rad'])
