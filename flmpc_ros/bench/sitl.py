@@ -128,14 +128,20 @@ def controller_ts() -> float:
 
 
 def node_specs(controller: str, cell: Cell, connection: str, mask_mode: str,
-               loop_mode: str = 'timer'):
-    """Return the sitl wiring of one run, with the cell's per-node overrides."""
+               loop_mode: str = 'timer', controller_params: str = ''):
+    """
+    Return the sitl wiring of one run, with the cell's per-node overrides.
+
+    ``controller_params``: the controller's file as sitl.launch.py takes it; given, its
+    rate-loop model is flown as it is (no model from the cell).
+    """
     autopilot = TRANSPORTS[cell.transport]
     ts = controller_ts()
     specs = wiring.sitl(autopilot=autopilot, connection=connection, mask_mode=mask_mode,
-                        loop_mode=loop_mode, controller=controller)
+                        loop_mode=loop_mode, controller=controller,
+                        controller_params=controller_params or 'flmpc.yaml')
     controller_overrides = {'state_timeout_s': 0.5}
-    if controller == 'flmpc_rate':
+    if controller == 'flmpc_rate' and not controller_params:
         loop, tau = RATE_LOOPS[cell.rate_loop]
         defaults = read_parameter_file(config_dir() / 'flmpc.yaml')
         # the rate loop's tau as identified for the autopilot (docs/autopilot_controller.md);
@@ -248,7 +254,7 @@ class SitlSession:
 
     def __init__(self, controller: str, cell: Cell, domain_id: int, peer: Path,
                  workdir: Optional[Path] = None, mask_mode: str = 'rates',
-                 loop_mode: str = 'timer'):
+                 loop_mode: str = 'timer', controller_params: str = ''):
         self.cell, self.controller, self.peer_path = cell, controller, peer
         self.domain_id = domain_id
         self.workdir = Path(workdir or tempfile.mkdtemp(prefix='flmpc-bench-sitl-'))
@@ -256,7 +262,7 @@ class SitlSession:
         self.port = free_port(kind)
         prefix = 'udpin' if cell.transport == 'udp' else 'tcp'
         specs = node_specs(controller, cell, f'{prefix}:{LOCALHOST}:{self.port}',
-                           mask_mode, loop_mode)
+                           mask_mode, loop_mode, controller_params)
         commands = wiring.command_lines(specs, processes.installed_executable('controller').parent,
                                         self.workdir / 'params')
         self.nodes = {name: processes.start_process(command, domain_id,
@@ -363,10 +369,16 @@ def phase_seconds(cell: Cell, quick: bool = False) -> tuple:
 
 
 def run_cell(cell: Cell, controller: str, domain_id: int, peer: Path, quick: bool = False,
-             rate_max=1.5, mask_mode: str = 'rates', loss: float = 0.0) -> dict:
-    """Run one (cell, controller): both phases on one flight; return their figures."""
-    step_s, yaw_s = phase_seconds(cell, quick)
-    session = SitlSession(controller, cell, domain_id, peer, mask_mode=mask_mode)
+             rate_max=1.5, mask_mode: str = 'rates', loss: float = 0.0,
+             controller_params: str = '', phases_s=None) -> dict:
+    """
+    Run one (cell, controller): both phases on one flight; return their figures.
+
+    ``phases_s``: (case 2, yaw step) lengths in s instead of ``phase_seconds``.
+    """
+    step_s, yaw_s = phases_s or phase_seconds(cell, quick)
+    session = SitlSession(controller, cell, domain_id, peer, mask_mode=mask_mode,
+                          controller_params=controller_params)
     try:
         flight = session.fly([(CASE2_SETPOINT, step_s),
                               (wrapped_yaw_step(CASE2_SETPOINT), yaw_s)], loss=loss)
@@ -437,6 +449,14 @@ def build_parser():
                         help="the bridge's SET_ATTITUDE_TARGET fields (default: rates)")
     parser.add_argument('--loss', type=float, default=0.0,
                         help="the peer's packet loss, both directions (e.g. 0.05)")
+    parser.add_argument('--controller-params', default='',
+                        help="the controller's parameter file (a config/ name or a path), "
+                             'its rate-loop model flown as it is; default: flmpc.yaml and, '
+                             "behind a PX4-like loop, flmpc-identify's fit of it")
+    parser.add_argument('--phases-s', type=float, nargs=2, default=None,
+                        metavar=('CASE2', 'YAW_STEP'),
+                        help="the phases' lengths, s (default: as long as the in-process "
+                             "bench's runs behind the same loop)")
     parser.add_argument('--domain-id', type=int, default=89)
     parser.add_argument('--peer', default=None, help='path of autopilot_peer.py')
     parser.add_argument('--out', default='out/bench', help='where bench_sitl.json goes')
@@ -456,12 +476,15 @@ def main(argv=None) -> int:
         for controller in args.controllers:
             try:
                 figures = run_cell(cell, controller, args.domain_id, peer, args.quick, rate_max,
-                                   args.mask_mode, args.loss)
+                                   args.mask_mode, args.loss, args.controller_params,
+                                   args.phases_s)
             except (RuntimeError, OSError, ValueError) as error:
                 figures = {'error': str(error).splitlines()[0]}
             print(format_row(cell, controller, figures), flush=True)
             rows.append({'cell': cell.__dict__, 'controller': controller,
-                         'mask_mode': args.mask_mode, 'loss': args.loss, **figures})
+                         'mask_mode': args.mask_mode, 'loss': args.loss,
+                         'controller_params': args.controller_params or 'flmpc.yaml',
+                         **figures})
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / 'bench_sitl.json').write_text(json.dumps(rows, indent=1, default=str))

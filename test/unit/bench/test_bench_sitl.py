@@ -55,6 +55,19 @@ def test_px4_like_cell_flies_the_identified_model_against_a_px4_like_peer():
     assert options['--motor-ms'] == '30.0'
 
 
+def test_a_controller_file_is_flown_as_it_is():
+    """--controller-params: the file goes to the controller as launch would give it, no fit."""
+    cell = sitl.Cell('px4y0.3', 30.0, 50.0, 'udp')
+    controller, _ = sitl.node_specs('flmpc_rate', cell, 'udpin:127.0.0.1:5555', 'rates',
+                                    controller_params='rate_loop_px4_default.yaml')
+    assert controller.parameter_files[0] == 'rate_loop_px4_default.yaml'
+    for key in ('rate_loop_tau_s', 'rate_loop_tau2_s', 'rate_loop_delay_s', 'rate_margin',
+                'rate_loop_uncertainty'):
+        assert key not in controller.overrides, key
+    plain, _ = sitl.node_specs('flmpc_rate', cell, 'udpin:127.0.0.1:5555', 'rates')
+    assert plain.parameter_files[0] == 'flmpc.yaml' and 'rate_loop_tau_s' in plain.overrides
+
+
 def test_phases_behind_a_px4_like_loop_last_as_long_as_the_in_process_runs():
     """The socket bench gives a loop the time the in-process bench gives it (one rule)."""
     from flmpc_ros.bench import autopilot
