@@ -71,7 +71,7 @@ ROBUSTNESS_RATIOS = (0.25, 0.5, 1.0, 2.0, 4.0)
 # 3 times the long end's 63 % time: docs/autopilot_controller.md, the robustness table)
 ROBUST_FILE = 'rate_loop_px4_default.yaml'
 ROBUST_KEYS = ('rate_loop_uncertainty', 'flmpc_rate.short_lags', 'flmpc_rate.reference_factor')
-ROBUST_DURATION_S = 60.0  # the yaw step behind a loop 4x faster than assumed settles in ~40 s
+ROBUST_DURATION_S = 60.0  # the yaw step behind a loop 4x faster than assumed settles in ~48 s
 CONTROLLERS = ('flmpc_rate', 'flmpc')
 LATENCIES_S = (0.0, 0.02, 0.05, 0.1)
 JITTER_S = 0.01

@@ -437,8 +437,8 @@ def test_robust_setting_does_not_ring_behind_a_loop_four_times_faster_than_assum
     """
     The model 4x too slow: the identified setting rings, the robust one approaches.
 
-    Roll and pitch settle within the run's 20 s (about 12 s), yaw is still approaching
-    (it settles in about 40 s: flmpc-bench autopilot --robustness); no axis crosses zero
+    Roll and pitch settle within the run's 20 s (about 14 s), yaw is still approaching
+    (it settles in about 48 s: flmpc-bench autopilot --robustness); no axis crosses zero
     more than 3 times, and the yaw error shrinks over the last 10 s.
     """
     ringing = run_cell(ROBUSTNESS_CELL, 'flmpc_rate', MATRIX_SETTINGS, QUAD, ratio=0.25)
