@@ -420,6 +420,9 @@ def test_sim_node_killed_and_restarted_five_times(ros_processes, ros_client_fact
         resumed, answer = next((t, m) for t, m in c.commands if t >= returned and not is_safe(m))
         delays.append(resumed - (stamp_ns(answer.header.stamp) * 1e-9 - wall_minus_monotonic))
         c.ros.spin_for(0.3)
+        # the watchdog can trip while kill() still reaps the process (0.1 s after the signal:
+        # under load the reaping takes longer), so its trip is looked for from the signal on
+        signalled = time.time()
         kill(sim)
         killed = time.time()
         limit = killed + STATE_TIMEOUT + TS + 0.03
@@ -432,7 +435,7 @@ def test_sim_node_killed_and_restarted_five_times(ros_processes, ros_client_fact
         # overwrites what was published meanwhile, so the first safe torque seen here can
         # be seconds late while the controller was on time.
         log = c.log()
-        trips = watchdog_trips(log, since=killed)
+        trips = watchdog_trips(log, since=signalled)
         assert trips, f'cycle {cycle}: the watchdog did not trip after the kill\n{log}'
         first_seen = next((t for t, m in c.published if t >= killed and is_safe(m)), None)
         assert first_seen is not None, f'cycle {cycle}: no safe output after the kill'
