@@ -18,22 +18,6 @@ workers="${FLMPC_TEST_WORKERS:-$(nproc)}"
 isolated="$PWD/scripts/isolated_python"
 export FLMPC_WORKER_PYTHON="$VIRTUAL_ENV/bin/python"
 pytest=(python -m pytest -q -p no:cacheprovider)
-
-# numba compiles each kernel at its first call and caches it on disk, per copy of the
-# package: with a cold cache (a fresh clone) every worker and node process compiles the
-# same kernels at the same time, about a minute of the parallel phase here. Compile them
-# once first, the tree's copy (the unit tests import it) beside the venv's (the nodes').
-# A failure here is the tests' to report.
-if [ "${FLMPC_NO_JIT:-0}" = "0" ]; then
-    compile='from flmpc_ros.core.controllers import compile_kernels; compile_kernels()'
-    python -c "$compile" & tree_copy=$!
-    (cd / && python -c "$compile") & installed_copy=$!
-    compiled=0
-    wait "$tree_copy" || compiled=$?
-    wait "$installed_copy" || compiled=$?
-    (( compiled == 0 )) \
-        || echo "test.sh: compiling the kernels first failed; the tests will say why" >&2
-fi
 if (( workers > 1 )) && "$isolated" -c '' 2>/dev/null; then
     parallel=(-n "$workers" --dist loadfile --tx "${workers}*popen//python=$isolated")
     if (( $# > 0 )); then

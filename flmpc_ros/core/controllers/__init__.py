@@ -1,7 +1,5 @@
 """Attitude controllers behind one interface: FLMPC, LMPC, AMPC and a cascaded baseline."""
 
-import itertools
-
 from flmpc_ros.core.compiled import COMPILED
 from flmpc_ros.core.config import load_controller_settings, Settings
 from flmpc_ros.core.controllers.autopilot import RateFLMPC
@@ -57,26 +55,4 @@ def _warm_up(controller: AttitudeController):
         _warm_up(relaxed)
 
 
-# the settings that choose other kernels or other argument types, each value beside the default
-_KERNEL_VARIANTS = ({}, {'solver': 'osqp'}, {'estimator': 'rls'}, {'constraint_mode': 'paper'},
-                    {'mn_along_horizon': True}, {'rate_constraint': 'hard'})
-
-
-def compile_kernels() -> None:
-    """
-    Compile the kernels of every controller in each of ``_KERNEL_VARIANTS``.
-
-    numba compiles a kernel at its first call and caches it on disk; processes started
-    together with a cold cache each compile the same kernels at the same time (the test
-    suite's workers and nodes on a fresh clone). Called first, once, this fills the cache
-    they then load from (scripts/test.sh does).
-    """
-    from flmpc_ros.core.config import load_quadrotor_params
-    quad = load_quadrotor_params()
-    for name, variant in itertools.product(sorted(_REGISTRY), _KERNEL_VARIANTS):
-        settings = load_controller_settings(overrides={'controller_type': name, **variant})
-        _warm_up(_REGISTRY[name](settings, quad))
-
-
-__all__ = ['AttitudeController', 'RecoverySupervisor', 'StepInfo', 'compile_kernels',
-           'make_controller']
+__all__ = ['AttitudeController', 'RecoverySupervisor', 'StepInfo', 'make_controller']

@@ -53,30 +53,6 @@ def test_kernels_are_compiled_in_the_pinned_environment():
         assert hasattr(kernel, 'py_func'), kernel
 
 
-def test_compile_kernels_steps_every_controller_in_every_variant(monkeypatch):
-    """compile_kernels (scripts/test.sh runs it first) steps each controller in each variant."""
-    from flmpc_ros.core import controllers
-    stepped = []
-    monkeypatch.setattr(controllers, '_warm_up', lambda controller: stepped.append(
-        (type(controller).__name__, controller.settings['solver'],
-         controller.settings['estimator'], controller.settings['constraint_mode'],
-         controller.settings['mn_along_horizon'], controller.settings['rate_constraint'])))
-    controllers.compile_kernels()
-    defaults = (SETTINGS['solver'], SETTINGS['estimator'], SETTINGS['constraint_mode'],
-                SETTINGS['mn_along_horizon'], SETTINGS['rate_constraint'])
-    keys = ('solver', 'estimator', 'constraint_mode', 'mn_along_horizon', 'rate_constraint')
-    expected = []
-    for cls in sorted(controllers._REGISTRY.values(), key=lambda cls: cls.__name__):
-        expected.append((cls.__name__, *defaults))
-        for key, value in (('solver', 'osqp'), ('estimator', 'rls'),
-                           ('constraint_mode', 'paper'), ('mn_along_horizon', True),
-                           ('rate_constraint', 'hard')):
-            changed = list(defaults)
-            changed[keys.index(key)] = value
-            expected.append((cls.__name__, *changed))
-    assert sorted(stepped) == sorted(expected)
-
-
 @pytest.mark.skipif(not COMPILED, reason='numba is not in use')
 def test_compiled_arithmetic_never_raises():
     """error_model='numpy': 0/0 inside a kernel is NaN (caught by the finiteness checks)."""
