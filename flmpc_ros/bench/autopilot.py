@@ -238,18 +238,23 @@ def run_cell(cell: Cell, controller: str = 'flmpc_rate', settings=None, quad=Non
     if overrides:
         settings = settings.replace(**overrides)
     quad = quad if quad is not None else load_quadrotor_params()
+    result = fly_cell(cell, controller, settings, quad, cell_duration(cell, duration_s))
+    x0, setpoint = scenario_setpoint(cell.scenario)
+    return measure(result, x0, setpoint, settings['rate_max']) | {
+        'cpu_ms_per_step': 1e3 * result.cpu_per_step_s, 'fallbacks': result.fallbacks}
+
+
+def fly_cell(cell: Cell, controller: str, settings, quad, duration_s: float):
+    """Fly the cell's scenario with ``settings`` as they are; return the LoopResult."""
     x0, setpoint = scenario_setpoint(cell.scenario)
     vehicle = make_vehicle(cell, quad, x0, settings)
     jitter = JITTER_S if cell.latency_s > 0.0 else 0.0
     seed = cell_seed(cell)
     downlink = DelayLine(cell.latency_s, jitter, seed=seed)
     uplink = DelayLine(cell.latency_s, jitter, seed=seed + 1)
-    result = run_autopilot_loop(make_controller(controller, settings, quad), vehicle, setpoint,
-                                cell_duration(cell, duration_s), ts=settings['ts'],
-                                telemetry_hz=cell.telemetry_hz, downlink=downlink,
-                                uplink=uplink, link_delay_s=cell.latency_s)
-    return measure(result, x0, setpoint, settings['rate_max']) | {
-        'cpu_ms_per_step': 1e3 * result.cpu_per_step_s, 'fallbacks': result.fallbacks}
+    return run_autopilot_loop(make_controller(controller, settings, quad), vehicle, setpoint,
+                              duration_s, ts=settings['ts'], telemetry_hz=cell.telemetry_hz,
+                              downlink=downlink, uplink=uplink, link_delay_s=cell.latency_s)
 
 
 @functools.lru_cache(maxsize=64)

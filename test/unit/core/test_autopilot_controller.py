@@ -10,8 +10,8 @@ body-rate box, and the in-process matrix of issue 14 (flmpc_ros.bench.autopilot)
 import math
 
 from flmpc_ros.bench.autopilot import (
-    acceptance_failures, autopilot_settings, Cell, cells, format_robustness, format_row,
-    identified_model, identified_settings, make_vehicle, measure, ROBUST_FILE, robust_overrides,
+    acceptance_failures, autopilot_settings, Cell, cells, fly_cell, format_robustness,
+    format_row, identified_model, identified_settings, measure, ROBUST_FILE, robust_overrides,
     run_cell, scenario_setpoint)
 from flmpc_ros.core.config import config_dir, load_controller_settings, load_quadrotor_params
 from flmpc_ros.core.controllers import make_controller
@@ -446,11 +446,7 @@ def test_robust_setting_does_not_ring_behind_a_loop_four_times_faster_than_assum
     settings = identified_settings(ROBUSTNESS_CELL, MATRIX_SETTINGS, 0.25).replace(
         **robust_overrides())
     x0, setpoint = scenario_setpoint('issue')
-    vehicle = make_vehicle(ROBUSTNESS_CELL, QUAD, x0, settings)
-    result = run_autopilot_loop(make_controller('flmpc_rate', settings, QUAD), vehicle,
-                                setpoint, 20.0, ts=settings['ts'], telemetry_hz=50.0,
-                                downlink=DelayLine(0.02, 0.01, seed=3),
-                                uplink=DelayLine(0.02, 0.01, seed=4), link_delay_s=0.02)
+    result = fly_cell(ROBUSTNESS_CELL, 'flmpc_rate', settings, QUAD, 20.0)
     row = measure(result, x0, setpoint, settings['rate_max'])
     assert max(row['crossings'].values()) <= MAX_CROSSINGS, row['crossings']
     final = row['final_error_per_axis_rad']
@@ -479,11 +475,7 @@ def test_the_unfitted_px4_file_converges_behind_a_slower_px4_loop():
     """The file as shipped behind the y0.6 / 40 ms loop at 50 ms: converged, within bounds."""
     cell = Cell('px4_like', 0.0, 0.05, 50.0, 'case2', 0.6, 0.04)
     x0, setpoint = scenario_setpoint('case2')
-    result = run_autopilot_loop(
-        make_controller('flmpc_rate', UNFITTED_PX4, QUAD),
-        make_vehicle(cell, QUAD, x0, UNFITTED_PX4), setpoint, 20.0, ts=UNFITTED_PX4['ts'],
-        telemetry_hz=50.0, downlink=DelayLine(0.05, 0.01, seed=5),
-        uplink=DelayLine(0.05, 0.01, seed=6), link_delay_s=0.05)
+    result = fly_cell(cell, 'flmpc_rate', UNFITTED_PX4, QUAD, 20.0)
     row = measure(result, x0, setpoint, UNFITTED_PX4['rate_max'])
     assert row['converged'] and row['rate_violations'] == 0, (row['crossings'],
                                                               row['final_error_rad'])
