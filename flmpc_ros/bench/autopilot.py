@@ -30,8 +30,13 @@ flmpc-identify writes (8 s runs), and the same model in the robust setting of
 config/rate_loop_px4_default.yaml, for a model known to within 4x each way (60 s runs: it is
 slow by design; docs/autopilot_controller.md, the robustness table).
 
+``--identification``: case 2 on each px4_like loop at 0/50/100 ms, flmpc_rate from the
+shipped prior with ``rate_loop_identify`` on: each axis's 63 % time at the end of an 8 s run
+against the vehicle's own from an open-loop rate step (``identify_cell``; the issue asks
+for 15 %).
+
 Usage: ``flmpc-bench autopilot [--quick] [--telemetry 50 ...] [--rate-margin 0.15]
-[--controllers flmpc_rate flmpc] [--robustness] [--out DIR]``.
+[--controllers flmpc_rate flmpc] [--robustness] [--identification] [--out DIR]``.
 """
 
 import argparse
@@ -50,7 +55,8 @@ from flmpc_ros.core.controllers import make_controller
 from flmpc_ros.core.rate_loop import (
     fit_rate_loop, margin_for_peak_gain, MODEL_UNCERTAINTY_FLOOR, peak_gains)
 from flmpc_ros.ros import wiring
-from flmpc_ros.sim.autopilot import AutopilotVehicle, DelayLine, run_autopilot_loop
+from flmpc_ros.sim.autopilot import (
+    AutopilotVehicle, DelayLine, px4_like_time_to_63, run_autopilot_loop)
 from flmpc_ros.sim.metrics import (
     AXES, CONVERGED_BAND_RAD, limit_cycle_metrics, MAX_CROSSINGS, step_response, wrap_angle)
 from flmpc_ros.sim.scenario import builtin_scenario_path, load_scenario
@@ -72,6 +78,10 @@ ROBUSTNESS_RATIOS = (0.25, 0.5, 1.0, 2.0, 4.0)
 ROBUST_FILE = 'rate_loop_px4_default.yaml'
 ROBUST_KEYS = ('rate_loop_uncertainty', 'flmpc_rate.short_lags', 'flmpc_rate.reference_factor')
 ROBUST_DURATION_S = 60.0  # the yaw step behind a loop 4x faster than assumed settles in ~48 s
+# --identification: case 2 from the shipped prior, the estimate at the end of the run
+IDENTIFICATION_DURATION_S = 8.0
+IDENTIFICATION_LATENCIES_S = (0.0, 0.05, 0.1)
+IDENTIFICATION_TOLERANCE = 0.15     # acceptance: each axis's 63 % time within 15 %
 CONTROLLERS = ('flmpc_rate', 'flmpc')
 LATENCIES_S = (0.0, 0.02, 0.05, 0.1)
 JITTER_S = 0.01
@@ -246,15 +256,54 @@ def run_cell(cell: Cell, controller: str = 'flmpc_rate', settings=None, quad=Non
 
 def fly_cell(cell: Cell, controller: str, settings, quad, duration_s: float):
     """Fly the cell's scenario with ``settings`` as they are; return the LoopResult."""
+    return fly_controller(cell, make_controller(controller, settings, quad), settings, quad,
+                          duration_s)
+
+
+def fly_controller(cell: Cell, controller, settings, quad, duration_s: float):
+    """Fly the cell's scenario with a controller instance; return the LoopResult."""
     x0, setpoint = scenario_setpoint(cell.scenario)
     vehicle = make_vehicle(cell, quad, x0, settings)
     jitter = JITTER_S if cell.latency_s > 0.0 else 0.0
     seed = cell_seed(cell)
     downlink = DelayLine(cell.latency_s, jitter, seed=seed)
     uplink = DelayLine(cell.latency_s, jitter, seed=seed + 1)
-    return run_autopilot_loop(make_controller(controller, settings, quad), vehicle, setpoint,
-                              duration_s, ts=settings['ts'], telemetry_hz=cell.telemetry_hz,
-                              downlink=downlink, uplink=uplink, link_delay_s=cell.latency_s)
+    return run_autopilot_loop(controller, vehicle, setpoint, duration_s, ts=settings['ts'],
+                              telemetry_hz=cell.telemetry_hz, downlink=downlink,
+                              uplink=uplink, link_delay_s=cell.latency_s)
+
+
+def identify_cell(cell: Cell, settings, quad, duration_s: float = IDENTIFICATION_DURATION_S):
+    """
+    Fly a px4_like cell with the online identification on; return its row.
+
+    ``settings`` as they are, ``rate_loop_identify`` set: the identified 63 % time per axis
+    at the end of the run against the vehicle's own (``px4_like_time_to_63``), the error,
+    whether each axis was confident, and the run's convergence.
+    """
+    settings = settings.replace(rate_loop_identify=True)
+    controller = make_controller('flmpc_rate', settings, quad)
+    result = fly_controller(cell, controller, settings, quad, duration_s)
+    report = controller.estimator_report()
+    truth = px4_like_time_to_63(quad, settings, cell.motor_tau_s, cell.yaw_time_s)
+    identified = np.array(report['rate_loop_time_to_63_s'])
+    x0, setpoint = scenario_setpoint(cell.scenario)
+    return {'cell': cell.__dict__, 'truth_s': truth.tolist(), 'identified_s': identified.tolist(),
+            'error': (identified / truth - 1.0).tolist(),
+            'confident': report['rate_loop_confident'], 'fits_run': report['rate_loop_fits_run'],
+            'peak_gains': report['rate_loop_peak_gains'], 'rate_margin': report['rate_margin'],
+            **measure(result, x0, setpoint, settings['rate_max'])}
+
+
+def format_identification(row) -> str:
+    cell = Cell(**row['cell'])
+    axes = '  '.join(f'{axis} {truth:.3f} -> {found:.3f} s ({100 * error:+4.0f} %'
+                     f"{'' if confident else ', not confident'})"
+                     for axis, truth, found, error, confident in zip(
+                         AXES, row['truth_s'], row['identified_s'], row['error'],
+                         row['confident']))
+    within = all(row['confident']) and max(map(abs, row['error'])) <= IDENTIFICATION_TOLERANCE
+    return f"{cell.label} | {axes} | {'within' if within else 'NOT within'} 15 %"
 
 
 @functools.lru_cache(maxsize=64)
@@ -403,6 +452,9 @@ def build_parser():
                         help='rate_margin of flmpc_rate, rad/s (default: %(default)s)')
     parser.add_argument('--robustness', action='store_true',
                         help='the true/assumed rate-loop time table instead of the matrix')
+    parser.add_argument('--identification', action='store_true',
+                        help='the online identification after a case-2 step on the px4_like '
+                             'loops instead of the matrix')
     parser.add_argument('--out', default='out/bench', help='where autopilot.json goes')
     return parser
 
@@ -421,6 +473,16 @@ def main(argv=None) -> int:
         for row in rows:
             print(format_robustness(row), flush=True)
         (out / 'autopilot_robustness.json').write_text(json.dumps(rows, indent=1, default=str))
+        return 0
+    if args.identification:
+        rows = [identify_cell(Cell('px4_like', 0.0, latency, telemetry, 'case2', yaw, motor),
+                              rate_settings, quad)
+                for (yaw, motor), latency, telemetry in itertools.product(
+                    PX4_LIKE_CELLS, IDENTIFICATION_LATENCIES_S, args.telemetry)]
+        for row in rows:
+            print(format_identification(row), flush=True)
+        (out / 'autopilot_identification.json').write_text(
+            json.dumps(rows, indent=1, default=str))
         return 0
     if args.quick:
         selected = [Cell('ideal', 0.0, 0.02, 50.0, 'issue'),

@@ -32,8 +32,18 @@ STEP_LEVEL = 1.0 - math.exp(-1.0)
 TAU_BOUNDS_S = (0.002, 2.0)        # a rate loop faster than 2 ms or slower than 2 s: no fit
 DELAY_BOUNDS_S = (0.0, 0.2)
 FIT_DT_S = 0.005                   # the fit resamples setpoint and rate on this grid
-ONLINE_FIT_DT_S = 0.01             # online: a coarser grid and fewer evaluations, a bounded cost
-ONLINE_MAX_NFEV = 40
+# online: the offline grid (a 10 ms one shortens a 80 ms loop's fit by about 5 %)
+ONLINE_FIT_DT_S = FIT_DT_S
+ONLINE_MAX_ITERATIONS = 60         # per start, one per control step (``StepwiseFit``)
+# Online the model is (1 + zero s) e^(-d s) / (1 + tau s)^2, fitted as (tau, d, zero):
+# PX4's rate PID overshoots (9 % on roll and pitch, up to 40 % on yaw with slow motors),
+# which the two lags cannot show; fitted in closed loop they come out up to 26 % early or
+# late by the excitation, this one within 16 % (docs/autopilot_controller.md). Equal lags
+# with a zero span first order (zero = tau), critical damping (zero = 0) and overshoot
+# (zero > tau) with three parameters the data determine; two free lags and a zero trade
+# off, and the 63 % time's std then says nothing.
+ZERO_BOUNDS_S = (0.0, 0.5)
+ONLINE_GUESSES = ((0.03, 0.005, 0.0), (0.05, 0.01, 0.03), (0.15, 0.01, 0.2))
 BURN_IN_S = 0.3                    # the start of a window that is not fitted (unknown lag state)
 MODEL_UNCERTAINTY_FLOOR = 1.0      # a fit's 63 % time is never trusted closer than this
 
@@ -68,26 +78,42 @@ class RateLoopModel:
                 'rate_loop_delay_s': list(self.delay_s)}
 
 
-def step_response(t, tau1, tau2, delay=0.0):
-    """Return the unit step response of d + two lags at times t (closed form)."""
-    s = np.maximum(np.asarray(t, dtype=float) - delay, 0.0)
+def step_response(t, tau1, tau2, delay=0.0, zero=0.0):
+    """
+    Return the unit step response of d + two lags at times t (closed form).
+
+    ``zero`` (s): the numerator 1 + zero s of the identification's model (below), the
+    two lags' response plus ``zero`` times its derivative.
+    """
+    t = np.asarray(t, dtype=float)
+    s = np.maximum(t - delay, 0.0)
     tau1, tau2 = max(tau1, tau2), min(tau1, tau2)
     if tau1 == 0.0:
-        return np.where(np.asarray(t) >= delay, 1.0, 0.0)
+        return np.where(t >= delay, 1.0, 0.0)
     if tau2 == 0.0:
-        return 1.0 - np.exp(-s / tau1)
-    if abs(tau1 - tau2) < 1e-9 * tau1:
-        return 1.0 - (1.0 + s / tau1) * np.exp(-s / tau1)
-    return 1.0 - (tau1 * np.exp(-s / tau1) - tau2 * np.exp(-s / tau2)) / (tau1 - tau2)
+        response, slope = 1.0 - np.exp(-s / tau1), np.exp(-s / tau1) / tau1
+    elif abs(tau1 - tau2) < 1e-9 * tau1:
+        response = 1.0 - (1.0 + s / tau1) * np.exp(-s / tau1)
+        slope = s / tau1 ** 2 * np.exp(-s / tau1)
+    else:
+        response = 1.0 - (tau1 * np.exp(-s / tau1) - tau2 * np.exp(-s / tau2)) / (tau1 - tau2)
+        slope = (np.exp(-s / tau1) - np.exp(-s / tau2)) / (tau1 - tau2)
+    if zero:
+        response = response + zero * np.where(t >= delay, slope, 0.0)
+    return response
 
 
-def step_time(tau1, tau2, delay, level=STEP_LEVEL) -> float:
+def step_time(tau1, tau2, delay, level=STEP_LEVEL, zero=0.0) -> float:
     """Return the time at which the step response first reaches ``level``."""
     if tau1 == 0.0 and tau2 == 0.0:
         return float(delay)
+
+    def short(s):
+        return float(step_response(s, tau1, tau2, 0.0, zero)) - level
+    if short(0.0) >= 0.0:
+        return float(delay)    # a zero over one lag: the response jumps past the level
     span = 20.0 * (tau1 + tau2)
-    return float(delay + brentq(lambda s: float(step_response(s, tau1, tau2)) - level,
-                                0.0, span, xtol=1e-9))
+    return float(delay + brentq(short, 0.0, span, xtol=1e-9))
 
 
 def axis_blocks(tau1, tau2, ts):
@@ -174,17 +200,25 @@ def lag_input(effect_times, commands, times, tau2, base):
 
 # ----- identification ----------------------------------------------------------------------
 
-def simulate_axis(t, setpoint, tau1, tau2, delay):
+def simulate_axis(t, setpoint, tau1, tau2, delay, zero=0.0):
     """Return the model's rate at t (uniform grid) from rest at 0, the setpoint held."""
     # imported here: scipy.signal takes about 0.6 s to import, and only the fits use it,
     # so a node that never identifies (the default) does not pay it at every start
     from scipy.signal import lfilter
     dt = t[1] - t[0]
-    out = np.interp(t - delay, t, setpoint, left=setpoint[0])
-    for tau in (tau2, tau1):
-        if tau > 0.0:
-            a = math.exp(-dt / tau)
-            out = lfilter([0.0, 1.0 - a], [1.0, -a], out)
+    delayed = np.interp(t - delay, t, setpoint, left=setpoint[0])
+
+    def lag(signal, tau):
+        if tau <= 0.0:
+            return signal
+        a = math.exp(-dt / tau)
+        return lfilter([0.0, 1.0 - a], [1.0, -a], signal)
+    inner = lag(delayed, tau2)
+    out = lag(inner, tau1)
+    if zero and tau1 > 0.0:      # + zero x the rate's derivative, from the chain itself
+        out = out + zero * (inner - out) / tau1
+    elif zero and tau2 > 0.0:
+        out = out + zero * (delayed - inner) / tau2
     return out
 
 
@@ -196,19 +230,54 @@ class AxisFit:
     tau2_s: float
     delay_s: float
     time_to_63_s: float
-    std: tuple            # std of (tau1, tau2, delay) from the Jacobian, s
+    std: tuple            # std of the fitted parameters from the Jacobian, s
     time_to_63_std_s: float
     nrmse: float          # RMS(measured - model) / RMS(measured - its mean)
     samples: int
+    zero_s: float = 0.0   # the numerator's 1 + zero s (the online fit's; offline 0)
 
     def relative_uncertainty(self) -> float:
         """Return the 63 % time's relative std."""
         return float(self.time_to_63_std_s / max(self.time_to_63_s, 1e-6))
 
+    @property
+    def params(self) -> tuple:
+        """Return the fitted parameters, a start for the next fit."""
+        return (self.tau1_s, self.tau2_s, self.delay_s) + ((self.zero_s,) if self.zero_s
+                                                           else ())
+
+    def planned(self) -> tuple:
+        """
+        Return (tau1, tau2, delay) for flmpc_rate, whose model has no zero.
+
+        The zero's fit: its lags stretched in time (the dead time kept) until the two
+        lags reach 63 % when the fitted loop does; without a zero the fit as it is.
+        """
+        if not self.zero_s:
+            return self.tau1_s, self.tau2_s, self.delay_s
+        lags_alone = step_time(self.tau1_s, self.tau2_s, 0.0)
+        stretch = max(self.time_to_63_s - self.delay_s, 0.0) / max(lags_alone, 1e-9)
+        return self.tau1_s * stretch, self.tau2_s * stretch, self.delay_s
+
+    def peak_gain(self) -> float:
+        """
+        Return the fitted loop's peak gain: its step response's total variation.
+
+        The L1 norm of the impulse response (``axis_peak_gain`` has the why): 1 for the
+        lags alone, 1 + twice the overshoot for a zero that makes one.
+        """
+        if not self.zero_s:
+            return 1.0
+        span = 20.0 * (self.tau1_s + self.tau2_s)
+        times = np.linspace(0.0, span, 4001)
+        response = step_response(times, self.tau1_s, self.tau2_s, 0.0, self.zero_s)
+        return float(np.sum(np.abs(np.diff(np.concatenate(([0.0], response))))))
+
     def as_dict(self) -> dict:
         return {'tau1_s': self.tau1_s, 'tau2_s': self.tau2_s, 'delay_s': self.delay_s,
-                'time_to_63_s': self.time_to_63_s, 'std_s': list(self.std),
-                'nrmse': self.nrmse, 'samples': self.samples,
+                'zero_s': self.zero_s, 'peak_gain': self.peak_gain(),
+                'time_to_63_s': self.time_to_63_s,
+                'std_s': list(self.std), 'nrmse': self.nrmse, 'samples': self.samples,
                 'relative_uncertainty': self.relative_uncertainty()}
 
 
@@ -253,9 +322,10 @@ def axis_data(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S):
 def axis_response(data, params):
     """Return the model's rate on the data's grid: from the measured start, the lags' way."""
     grid, u, y, _ = data
-    tau1, tau2, delay = params
-    response = simulate_axis(grid, u - u[0], tau1, tau2, delay)
-    start = simulate_axis(grid, np.full_like(grid, y[0] - u[0]), tau1, tau2, 0.0)
+    tau1, tau2, delay, *rest = params
+    zero = rest[0] if rest else 0.0
+    response = simulate_axis(grid, u - u[0], tau1, tau2, delay, zero)
+    start = simulate_axis(grid, np.full_like(grid, y[0] - u[0]), tau1, tau2, 0.0, zero)
     return u[0] + response + (y[0] - u[0]) - start
 
 
@@ -269,8 +339,30 @@ def axis_nrmse(data, params) -> float:
 GUESSES = ((0.03, 0.005, 0.005), (0.1, 0.05, 0.01), (0.3, 0.1, 0.02))
 
 
-def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S, guesses=GUESSES,
-             max_nfev=None):
+FIT_LOWER = np.array([TAU_BOUNDS_S[0], 0.0, DELAY_BOUNDS_S[0]])
+FIT_UPPER = np.array([TAU_BOUNDS_S[1], TAU_BOUNDS_S[1], DELAY_BOUNDS_S[1]])
+
+
+def axis_residual(data, expand=None):
+    """
+    Return the weighted residual function of one axis's fitted parameters.
+
+    The parameters are (tau1, tau2, delay[, zero]), or what ``expand`` turns into those
+    (``equal_lags``: the online model's).
+    """
+    _, _, y, weights = data
+    if expand is None:
+        return lambda params: weights * (axis_response(data, params) - y)
+    return lambda params: weights * (axis_response(data, expand(params)) - y)
+
+
+def equal_lags(params) -> tuple:
+    """Return the online model's (tau, delay, zero) as (tau1, tau2, delay, zero)."""
+    tau, delay, zero = params
+    return tau, tau, delay, zero
+
+
+def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S, guesses=GUESSES):
     """
     Fit one axis's loop to (setpoint, rate) samples; return an AxisFit or None.
 
@@ -280,44 +372,145 @@ def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S, guesse
     data = axis_data(t_sp, setpoint, t_rate, rate, weights_tau, dt)
     if data is None:
         return None
-    grid, u, y, weights = data
-
-    def model(p):
-        return axis_response(data, p)
-
-    def residual(p):
-        return weights * (model(p) - y)
-
-    lower = [TAU_BOUNDS_S[0], 0.0, DELAY_BOUNDS_S[0]]
-    upper = [TAU_BOUNDS_S[1], TAU_BOUNDS_S[1], DELAY_BOUNDS_S[1]]
+    residual = axis_residual(data)
     best = None
     for guess in guesses:
-        guess = np.clip(guess, lower, np.array(upper) - 1e-9)
+        guess = np.clip(guess, FIT_LOWER, FIT_UPPER - 1e-9)
         try:
-            result = least_squares(residual, guess, bounds=(lower, upper), x_scale=0.05,
-                                   max_nfev=max_nfev)
+            result = least_squares(residual, guess, bounds=(FIT_LOWER, FIT_UPPER),
+                                   x_scale=0.05)
         except (ValueError, FloatingPointError):
             continue
         if np.all(np.isfinite(result.x)) and (best is None or result.cost < best.cost):
             best = result
     if best is None:
         return None
-    tau1, tau2 = max(best.x[0], best.x[1]), min(best.x[0], best.x[1])
-    nrmse = axis_nrmse(data, best.x)
-    dof = max(len(grid) - 3, 1)
-    sigma2 = 2.0 * best.cost / dof
-    t63 = step_time(tau1, tau2, float(best.x[2]))
+    return axis_fit(data, best.x, best.cost, best.jac)
+
+
+def fitted_step_time(params) -> float:
+    """Return the 63 % time of fitted parameters (tau1, tau2, delay[, zero])."""
+    tau1, tau2, delay, *rest = params
+    return step_time(tau1, tau2, delay, zero=rest[0] if rest else 0.0)
+
+
+def axis_fit(data, params, cost, jacobian, expand=None) -> AxisFit:
+    """
+    Return the AxisFit of a least-squares solution: its 63 % time, stds and quality.
+
+    ``params`` as fitted (``expand`` as for ``axis_residual``); ``std`` is theirs.
+    """
+    params = np.asarray(params, dtype=float)
+
+    def model(p):
+        return np.asarray(p if expand is None else expand(p), dtype=float)
+    full = model(params)
+    tau1, tau2 = max(full[0], full[1]), min(full[0], full[1])
+    nrmse = axis_nrmse(data, full)
+    dof = max(len(data[0]) - len(params), 1)
+    sigma2 = 2.0 * cost / dof
+    t63 = fitted_step_time(full)
     try:
-        covariance = np.linalg.pinv(best.jac.T @ best.jac) * sigma2
+        covariance = np.linalg.pinv(jacobian.T @ jacobian) * sigma2
         std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
-        # the 63 % time's std by the delta method: its gradient in (tau1, tau2, delay)
-        gradient = np.array([(step_time(*(best.x + step)) - t63) / 1e-5
-                             for step in 1e-5 * np.eye(3)])
+        # the 63 % time's std by the delta method: its gradient in the parameters
+        gradient = np.array([(fitted_step_time(model(params + step)) - t63) / 1e-5
+                             for step in 1e-5 * np.eye(len(params))])
         t63_std = float(np.sqrt(max(gradient @ covariance @ gradient, 0.0)))
     except (np.linalg.LinAlgError, ValueError):
-        std, t63_std = np.full(3, np.inf), math.inf
-    return AxisFit(float(tau1), float(tau2), float(best.x[2]), t63,
-                   tuple(float(v) for v in std), t63_std, nrmse, int(len(grid)))
+        std, t63_std = np.full(len(params), np.inf), math.inf
+    zero = float(full[3]) if len(full) > 3 else 0.0
+    return AxisFit(float(tau1), float(tau2), float(full[2]), t63,
+                   tuple(float(v) for v in std), t63_std, nrmse, int(len(data[0])), zero)
+
+
+TRIALS_PER_STEP = 2
+
+
+ONLINE_LOWER = np.array([TAU_BOUNDS_S[0], DELAY_BOUNDS_S[0], ZERO_BOUNDS_S[0]])
+ONLINE_UPPER = np.array([TAU_BOUNDS_S[1], DELAY_BOUNDS_S[1], ZERO_BOUNDS_S[1]])
+
+
+class StepwiseFit:
+    """
+    Bounded least squares one Levenberg-Marquardt iteration at a time (``step``).
+
+    What ``fit_axis`` does with scipy, cut into pieces of bounded cost: scipy's solver
+    runs to the end in one call, about 80 model evaluations, 7-30 ms for an 8 s window,
+    too long for a control step of 10 ms; a call capped at a few evaluations restarts its
+    trust region each time and does not converge. Here each ``step`` costs one forward-
+    difference Jacobian (three evaluations, reused after a rejected trial) and one trial.
+    The bounds are kept by projection (a box: each parameter clipped). ``done`` once the
+    cost stops falling (relative ``ftol``), the step vanishes or ``max_iterations`` pass;
+    then ``params``, ``cost`` and ``jacobian`` (at ``params``) are the solution's.
+    """
+
+    def __init__(self, residual, guess, lower=FIT_LOWER, upper=FIT_UPPER, max_iterations=60,
+                 ftol=1e-8, xtol=1e-8):
+        self.residual, self.lower, self.upper = residual, lower, upper
+        self.max_iterations, self.ftol, self.xtol = max_iterations, ftol, xtol
+        self.params = np.clip(np.asarray(guess, dtype=float), lower, upper - 1e-9)
+        self._r = residual(self.params)
+        self.cost = 0.5 * float(self._r @ self._r)
+        self.jacobian = None
+        self.damping, self._growth, self.iterations = 1.0, 2.0, 0
+        self.done = not math.isfinite(self.cost)
+
+    def _jacobian(self):
+        jacobian = np.empty((len(self._r), len(self.params)))
+        for i in range(len(self.params)):
+            h = 1.5e-8 * max(1.0, abs(self.params[i]))
+            if self.params[i] + h > self.upper[i]:
+                h = -h                    # at the upper bound: the backward difference
+            shifted = self.params.copy()
+            shifted[i] += h
+            jacobian[:, i] = (self.residual(shifted) - self._r) / h
+        return jacobian
+
+    def step(self) -> bool:
+        """Run one iteration (at most ``TRIALS_PER_STEP`` trials); return ``done``."""
+        if self.done:
+            return True
+        if self.jacobian is None:
+            self.jacobian = self._jacobian()
+        normal = self.jacobian.T @ self.jacobian
+        gradient = self.jacobian.T @ self._r
+        scale = np.diag(np.maximum(np.diag(normal), 1e-12))
+        self.iterations += 1
+        for _ in range(TRIALS_PER_STEP):
+            try:
+                move = -np.linalg.solve(normal + self.damping * scale, gradient)
+            except np.linalg.LinAlgError:
+                self.done = True
+                break
+            trial = np.clip(self.params + move, self.lower, self.upper)
+            move = trial - self.params
+            r_trial = self.residual(trial)
+            cost = 0.5 * float(r_trial @ r_trial)
+            # the fall the linear model promised for the (projected) move
+            predicted = -(gradient @ move) - 0.5 * move @ normal @ move
+            if math.isfinite(cost) and cost < self.cost and predicted > 0.0:
+                # Nielsen's damping update: by how well the fall matched the promise
+                quality = (self.cost - cost) / predicted
+                falling = self.cost - cost
+                self.params, self._r, self.cost = trial, r_trial, cost
+                self.jacobian = None
+                self.damping *= max(1.0 / 3.0, 1.0 - (2.0 * quality - 1.0) ** 3)
+                self._growth = 2.0
+                small = float(np.max(np.abs(move))) <= self.xtol * (
+                    self.xtol + float(np.max(np.abs(self.params))))
+                self.done = falling <= self.ftol * self.cost or small
+                break
+            self.damping *= self._growth
+            self._growth *= 2.0
+            if self.damping > 1e12:
+                self.done = True
+                break
+        if self.iterations >= self.max_iterations:
+            self.done = True
+        if self.done and self.jacobian is None:
+            self.jacobian = self._jacobian()
+        return self.done
 
 
 def fit_rate_loop(t_sp, setpoint, t_rate, rate, weights_tau=None) -> list:
@@ -399,6 +592,33 @@ def margin_for_peak_gain(gain, rate_min, rate_max) -> np.ndarray:
     return room * (1.0 - 1.0 / np.maximum(np.asarray(gain, dtype=float), 1.0))
 
 
+def prior_guess(prior: RateLoopModel, axis: int) -> tuple:
+    """
+    Return the prior's axis as a start of the online model (tau, delay, zero).
+
+    One lag tau is the online model with zero = tau, exactly; two are started from equal
+    lags of their mean.
+    """
+    tau1, tau2, delay = prior.tau1_s[axis], prior.tau2_s[axis], prior.delay_s[axis]
+    tau = max(tau1, tau2, TAU_BOUNDS_S[0])
+    if min(tau1, tau2) == 0.0:
+        return tau, delay, min(tau, ZERO_BOUNDS_S[1])
+    return max(0.5 * (tau1 + tau2), TAU_BOUNDS_S[0]), delay, 0.0
+
+
+@dataclass
+class _FitJob:
+    """A fit of one axis under way: its data, the starts left, the best solution so far."""
+
+    axis: int
+    data: tuple
+    guesses: list
+    explained: bool               # the fit in use explained the window when it began
+    current: AxisFit = None       # that fit (None: the axis was not confident)
+    solver: StepwiseFit = None
+    best: StepwiseFit = None
+
+
 class RateLoopIdentifier:
     """
     Online identification of the rate loop from (setpoint, rate) pairs, per axis.
@@ -409,15 +629,24 @@ class RateLoopIdentifier:
     moved by at least ``excitation`` rad/s on that axis; an axis is confident once its
     fit's normalized error is below ``max_nrmse`` and its 63 % time's relative std below
     ``max_uncertainty``; ``model`` then carries it (clipped to the bounds).
+
+    A confident axis keeps the most informative fit: a refit replaces it when its 63 %
+    time's relative std is no larger, or whatever it is when the fit in use no longer
+    explains the window (the loop changed). The window is long enough to hold a step's
+    whole response behind a slow yaw loop: the first fit that passes the gate comes from
+    the step's first 2 s, and the later ones, with more of it, are the better ones.
     """
 
-    def __init__(self, prior: RateLoopModel, window_s=3.0, period_s=0.2, forgetting_s=3.0,
+    def __init__(self, prior: RateLoopModel, window_s=8.0, period_s=0.2, forgetting_s=8.0,
                  excitation=0.2, max_nrmse=0.25, max_uncertainty=0.15, min_span_s=2.0):
         self.prior = prior
         self.min_span_s = min_span_s
         self.window_s, self.period_s, self.forgetting_s = window_s, period_s, forgetting_s
         self.excitation, self.max_nrmse, self.max_uncertainty = \
             excitation, max_nrmse, max_uncertainty
+        # the fits' filter now, at start-up: imported in a control step it stalls that step
+        # for about 0.6 s (simulate_axis imports it lazily for the nodes that never fit)
+        import scipy.signal  # noqa: F401
         self.reset()
 
     def reset(self):
@@ -427,6 +656,7 @@ class RateLoopIdentifier:
         self.rejected_samples = 0
         self.fits_run = 0
         self._next_fit = None
+        self._job = None
         self._axis = 2
 
     def _add(self, store, t, values):
@@ -448,7 +678,9 @@ class RateLoopIdentifier:
         self._add(self.rates, t, rates)
 
     def update(self, t) -> bool:
-        """Refit if due; return whether the model changed."""
+        """Run one step of the fit under way, or start one if due; say if the model changed."""
+        if self._job is not None:
+            return self._advance()
         if self._next_fit is None:
             self._next_fit = t + self.period_s
         if t < self._next_fit or len(self.setpoints) < 2 or len(self.rates) < 20:
@@ -463,34 +695,52 @@ class RateLoopIdentifier:
         keep_sp, keep_r = t_sp >= t - self.window_s, t_r >= t - self.window_s
         if keep_sp.sum() < 2:
             return False
-        for _ in range(3):    # one axis per update (round robin): a bounded cost per step
+        for _ in range(3):    # one axis per fit (round robin)
             axis = self._axis = (self._axis + 1) % 3
             if np.ptp(sp[keep_sp, axis]) >= self.excitation:   # the excitation gate
                 break
         else:
             return False
-        fit = self.fits[axis]
-        if fit is not None and self.confident[axis]:
-            data = axis_data(t_sp[keep_sp], sp[keep_sp, axis], t_r[keep_r], r[keep_r, axis],
-                             None, ONLINE_FIT_DT_S)
-            params = (fit.tau1_s, fit.tau2_s, fit.delay_s)
-            if data is None or axis_nrmse(data, params) <= self.max_nrmse:
-                return False    # the model still explains the window: nothing to refit
-            guesses = (params,)
-        else:
-            guesses = GUESSES[:1] + ((self.prior.tau1_s[axis], self.prior.tau2_s[axis],
-                                      self.prior.delay_s[axis]),)
-        fit = fit_axis(t_sp[keep_sp], sp[keep_sp, axis], t_r[keep_r], r[keep_r, axis],
-                       self.forgetting_s, ONLINE_FIT_DT_S, guesses, ONLINE_MAX_NFEV)
-        self.fits_run += 1
-        if fit is None:
+        data = axis_data(t_sp[keep_sp], sp[keep_sp, axis], t_r[keep_r], r[keep_r, axis],
+                         self.forgetting_s, ONLINE_FIT_DT_S)
+        if data is None:
             return False
+        current = self.fits[axis] if self.confident[axis] else None
+        if current is not None:
+            guesses = [(current.tau1_s, current.delay_s, current.zero_s)]
+            explained = axis_nrmse(data, current.params) <= self.max_nrmse
+        else:
+            guesses = list(ONLINE_GUESSES) + [prior_guess(self.prior, axis)]
+            explained = False
+        self._job = _FitJob(axis, data, guesses, explained, current)
+        return self._advance()
+
+    def _advance(self) -> bool:
+        """Run one step of the fit under way (one start after another); apply it at the end."""
+        job = self._job
+        if job.solver is None:
+            job.solver = StepwiseFit(axis_residual(job.data, equal_lags), job.guesses.pop(0),
+                                     ONLINE_LOWER, ONLINE_UPPER, ONLINE_MAX_ITERATIONS)
+        if not job.solver.step():
+            return False
+        solver, job.solver = job.solver, None
+        if np.all(np.isfinite(solver.params)) and math.isfinite(solver.cost) and \
+                (job.best is None or solver.cost < job.best.cost):
+            job.best = solver
+        if job.guesses:
+            return False
+        self._job = None
+        self.fits_run += 1
+        if job.best is None:
+            return False
+        fit = axis_fit(job.data, job.best.params, job.best.cost, job.best.jacobian, equal_lags)
         good = fit.nrmse <= self.max_nrmse and \
             fit.relative_uncertainty() <= self.max_uncertainty
-        if not good:
+        if not good or (job.explained and
+                        fit.relative_uncertainty() > job.current.relative_uncertainty()):
             return False
-        self.fits[axis] = fit
-        self.confident[axis] = True
+        self.fits[job.axis] = fit
+        self.confident[job.axis] = True
         return True
 
     @property
@@ -500,8 +750,13 @@ class RateLoopIdentifier:
                                                self.prior.delay_s))
         for axis, fit in enumerate(self.fits):
             if fit is not None and self.confident[axis]:
-                tau1[axis], tau2[axis], delay[axis] = fit.tau1_s, fit.tau2_s, fit.delay_s
+                tau1[axis], tau2[axis], delay[axis] = fit.planned()
         return RateLoopModel(tuple(tau1), tuple(tau2), tuple(delay))
+
+    def peak_gains(self) -> np.ndarray:
+        """Per axis: the confident fit's peak gain (1 where unfitted: the prior's lags)."""
+        return np.array([fit.peak_gain() if fit is not None and self.confident[i] else 1.0
+                         for i, fit in enumerate(self.fits)])
 
     def uncertainty(self, prior_uncertainty: float) -> np.ndarray:
         """Per axis: the relative uncertainty of the 63 % time (the prior's where unfitted)."""
@@ -513,5 +768,6 @@ class RateLoopIdentifier:
         return {'rate_loop_confident': list(self.confident),
                 'rate_loop_time_to_63_s': self.model.time_to_63().tolist(),
                 'rate_loop_fits': [None if f is None else f.as_dict() for f in self.fits],
+                'rate_loop_peak_gains': self.peak_gains().tolist(),
                 'rate_loop_rejected_samples': self.rejected_samples,
                 'rate_loop_fits_run': self.fits_run}

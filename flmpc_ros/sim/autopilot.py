@@ -186,6 +186,22 @@ def time_to_level(t, response, level=STEP_RESPONSE_LEVEL):
                  / (response[i] - response[i - 1]))
 
 
+def px4_like_time_to_63(quad, settings, motor_tau_s=MOTOR_TAU_S, yaw_time_s=None,
+                        step=0.5) -> np.ndarray:
+    """
+    Return per axis the 63 % time of the px4_like vehicle's rate loop (s).
+
+    The open-loop truth an identification is held to: a ``step`` rad/s rate step on each
+    axis of a fresh vehicle's loop, the other axes at rest.
+    """
+    vehicle = AutopilotVehicle('px4_like', quad=quad, settings=settings,
+                               motor_tau_s=motor_tau_s, yaw_time_s=yaw_time_s)
+    duration = 4.0 * max(yaw_time_s or 0.3, 0.1) + 0.5
+    return np.array([time_to_level(*rate_step_response(vehicle._pid, quad.inertia, axis,
+                                                       duration, step))
+                     for axis in range(3)])
+
+
 @functools.lru_cache(maxsize=64)
 def yaw_scale_for_time(yaw_time_s: float, inertia_z: float, torque_max_z: float,
                        motor_tau_s: float = MOTOR_TAU_S, yaw_authority: float = YAW_AUTHORITY):

@@ -48,7 +48,7 @@ from flmpc_ros.core.model import (
     euler_rates_from_trig, gyroscopic_coupling, matvec)
 from flmpc_ros.core.prediction import incremental_prediction
 from flmpc_ros.core.rate_loop import (
-    extended_model, lag_input, RateLoopIdentifier, RateLoopModel)
+    extended_model, lag_input, margin_for_peak_gain, RateLoopIdentifier, RateLoopModel)
 import numpy as np
 
 # RK4 substeps of at most 5 ms on Phi_dot = W omega, omega exact: the prediction's error
@@ -218,8 +218,7 @@ class RateFLMPC(IncrementalMPC):
         self._jacobian = np.zeros((6, 10))  # affine_model_kernel's output, reused
         # the rate bounds the plan keeps: backed off by rate_margin (for a rate loop that
         # overshoots its setpoint), the same rows for the predicted rates and the commands
-        self._rate_lo, self._rate_hi = rate_bounds_with_margin(
-            self.rate_min, self.rate_max, self.manual_margin)
+        self._set_rate_margin(self.manual_margin)
         self.z_desired = np.empty(self.np_ * 6)
         self._set_rate_model(self.prior_model, np.full(3, self.prior_uncertainty))
         self.tril = np.tril(np.ones((self.nc, self.nc)))
@@ -228,6 +227,14 @@ class RateFLMPC(IncrementalMPC):
         input_mask = np.kron(self.tril, W_INV_PATTERN) != 0
         rate_mask = np.ones((3 * self.np_, self.n_dv), dtype=bool)
         self._setup_solver(input_mask, rate_mask, matrices_change=True)
+
+    def _set_rate_margin(self, margin):
+        """Back the rate bounds the plan keeps off by ``margin`` (rad/s per axis)."""
+        self._rate_lo, self._rate_hi = rate_bounds_with_margin(self.rate_min, self.rate_max,
+                                                               margin)
+        relaxed = getattr(self, 'relaxed', None)
+        if relaxed is not None:
+            relaxed._set_rate_margin(margin)
 
     def _set_rate_model(self, model, uncertainty):
         """
@@ -465,6 +472,7 @@ class RateFLMPC(IncrementalMPC):
         if self.identifier is not None:
             self.identifier.reset()
         self._set_rate_model(self.prior_model, np.full(3, self.prior_uncertainty))
+        self._set_rate_margin(self.manual_margin)
 
     def _identify(self, measured, now):
         """Feed the identification (the measured rates, at their stamp) and use a new fit."""
@@ -474,6 +482,10 @@ class RateFLMPC(IncrementalMPC):
         if self.identifier.update(now):
             self._set_rate_model(self.identifier.model,
                                  self.identifier.uncertainty(self.prior_uncertainty))
+            # the fitted loop overshoots where the plan's lags do not: its rates kept within
+            # the bounds by backing them off by its peak gain, as flmpc-identify does
+            self._set_rate_margin(np.maximum(self.manual_margin, margin_for_peak_gain(
+                self.identifier.peak_gains(), self.rate_min, self.rate_max)))
 
     def step(self, state, reference):
         start = time.perf_counter()

@@ -2,7 +2,8 @@
 The per-axis rate-loop model and its identification (flmpc_ros.core.rate_loop).
 
 References: scipy.signal.lsim of e^(-d s) / ((tau1 s + 1)(tau2 s + 1)) with the angle as
-its integral, the closed-form step response by brentq, and logs made here with known truth.
+its integral (with the online model's numerator 1 + zero s too), scipy's least_squares for
+the step-by-step fit, the closed-form step response by brentq, and logs made here with known truth.
 The peak gain against the L1 norm of a second-order loop's impulse response in closed form:
 its step response overshoots by M = exp(-pi zeta / sqrt(1 - zeta^2)), then by M^2 below,
 M^3 above, and so on, so it travels 1 + 2 M + 2 M^2 + ... = (1 + M) / (1 - M).
@@ -11,11 +12,13 @@ M^3 above, and so on, so it travels 1 + 2 M + 2 M^2 + ... = (1 + M) / (1 - M).
 import math
 
 from flmpc_ros.core.rate_loop import (
-    axis_peak_gain, extended_model, lag_input, margin_for_peak_gain, RateLoopIdentifier,
-    RateLoopModel, step_response, step_time)
+    axis_data, axis_fit, axis_peak_gain, axis_residual, equal_lags, extended_model, lag_input,
+    margin_for_peak_gain, prior_guess, RateLoopIdentifier, RateLoopModel, simulate_axis,
+    step_response, step_time, StepwiseFit)
 import numpy as np
 import pytest
 from scipy import signal
+from scipy.optimize import least_squares
 
 TS = 0.01
 
@@ -171,3 +174,127 @@ def test_a_log_too_short_or_still_has_no_peak_gain():
     assert axis_peak_gain(t, setpoint, t, rate) is None  # shorter than three responses
     t = np.arange(0.0, 30.0, 0.01)
     assert axis_peak_gain(t, np.zeros_like(t), t, np.zeros_like(t)) is None
+
+
+ZERO_CASES = [(0.03, 0.0, 0.0, 0.01), (0.15, 0.15, 0.005, 0.3), (0.1, 0.1, 0.03, 0.0),
+              (0.08, 0.02, 0.01, 0.05)]
+
+
+def _lti(tau1, tau2, zero):
+    return signal.lti([zero, 1.0] if zero else [1.0], np.polymul([tau1, 1.0], [tau2, 1.0]))
+
+
+@pytest.mark.parametrize('tau1, tau2, delay, zero', ZERO_CASES)
+def test_step_response_and_time_with_a_zero_against_scipy(tau1, tau2, delay, zero):
+    """(1 + zero s) e^(-d s) / lags: the closed form against scipy's step; t63 on it."""
+    t = np.linspace(0.0, 1.5, 3001)
+    _, exact = signal.step(_lti(tau1, tau2, zero), T=t)
+    shifted = np.interp(t - delay, t, exact, left=0.0)
+    np.testing.assert_allclose(step_response(t, tau1, tau2, delay, zero)[t > delay + 1e-3],
+                               shifted[t > delay + 1e-3], atol=2e-3)
+    t63 = step_time(tau1, tau2, delay, zero=zero)
+    assert float(step_response(t63, tau1, tau2, delay, zero)) == pytest.approx(1 - np.exp(-1))
+
+
+@pytest.mark.parametrize('tau1, tau2, delay, zero', ZERO_CASES)
+def test_simulate_axis_with_a_zero_is_lsim_of_the_held_setpoint(tau1, tau2, delay, zero):
+    """The fit's model on a held random setpoint against lsim (zero-order hold)."""
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 3.0, 1e-3)
+    setpoint = np.repeat(rng.uniform(-1.0, 1.0, 30), 100)
+    setpoint[:100] = 0.0
+    delayed = np.interp(t - delay, t, setpoint, left=0.0)
+    exact = signal.lsim(_lti(tau1, tau2, zero), delayed, t, interp=False)[1]
+    np.testing.assert_allclose(simulate_axis(t, setpoint, tau1, tau2, delay, zero), exact,
+                               atol=0.02)
+
+
+def _overshooting_log(truth, seconds=8.0, rate_hz=50.0, noise=0.005, seed=3):
+    """(t, setpoint, rate) of (1 + zero s) e^(-d s) / (1 + tau s)^2 flown through steps."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, seconds, 1e-3)
+    setpoint = np.repeat(rng.uniform(-0.8, 0.8, int(seconds / 0.4) + 1), 400)[:len(t)]
+    tau, delay, zero = truth
+    delayed = np.interp(t - delay, t, setpoint, left=setpoint[0])
+    rate = signal.lsim(_lti(tau, tau, zero), delayed, t, interp=False)[1]
+    rate += rng.normal(0.0, noise, rate.shape)
+    every = int(round(1.0 / (rate_hz * 1e-3)))
+    return t[::10], setpoint[::10], t[::every], rate[::every]
+
+
+def test_stepwise_fit_reaches_least_squares_one_bounded_step_at_a_time():
+    """The step-by-step fit ends where least_squares does; a step costs 5 residuals at most."""
+    t_sp, setpoint, t_rate, rate = _overshooting_log((0.12, 0.01, 0.2))
+    data = axis_data(t_sp, setpoint, t_rate, rate)
+    residual = axis_residual(data, equal_lags)
+    calls = []
+
+    def counted(params):
+        calls.append(1)
+        return residual(params)
+    lower, upper = np.array([0.002, 0.0, 0.0]), np.array([2.0, 0.2, 0.5])
+    guess = (0.05, 0.01, 0.03)
+    fit = StepwiseFit(counted, guess, lower, upper, max_iterations=200)
+    steps = 0
+    while True:
+        before = len(calls)
+        done = fit.step()
+        steps += 1
+        # a Jacobian (3), two trials, and the Jacobian at the solution on the last step
+        assert len(calls) - before <= 3 + 2 + (3 if done else 0)
+        if done:
+            break
+    reference = least_squares(residual, guess, bounds=(lower, upper), x_scale=0.05)
+    assert fit.cost == pytest.approx(reference.cost, rel=1e-6)
+    np.testing.assert_allclose(fit.params, reference.x, rtol=0.02, atol=1e-3)
+    assert steps < 200
+
+
+def test_online_identifier_times_an_overshooting_loop_and_its_peak_gain():
+    """A loop with 28 % overshoot at 50 Hz: its time, its peak gain, the plan's lags on it."""
+    truth = (0.1, 0.01, 0.25)
+    t_sp, setpoint, t_rate, rate = _overshooting_log(truth)
+    identifier = RateLoopIdentifier(RateLoopModel((0.025,) * 3))
+    index = 0
+    for time, value in zip(t_rate, rate):
+        while index < len(t_sp) and t_sp[index] <= time:
+            identifier.add_setpoint(t_sp[index], [setpoint[index]] * 3)
+            index += 1
+        identifier.add_rate(time, [value] * 3)
+        identifier.update(time)
+    assert all(identifier.confident)
+    true_t63 = step_time(truth[0], truth[0], truth[1], zero=truth[2])
+    np.testing.assert_allclose(identifier.model.time_to_63(), true_t63, rtol=0.05)
+    times = np.linspace(0.0, 3.0, 30001)
+    _, response = signal.step(_lti(truth[0], truth[0], truth[2]), T=times)
+    overshoot = response.max() - 1.0
+    assert overshoot > 0.25
+    variation = float(np.sum(np.abs(np.diff(response))))
+    np.testing.assert_allclose(identifier.peak_gains(), variation, rtol=0.05)
+    for fit in identifier.fits:
+        assert fit.zero_s > fit.tau1_s          # an overshoot: the zero past the lags
+        assert step_time(*fit.planned()) == pytest.approx(fit.time_to_63_s, rel=1e-6)
+
+
+def test_prior_guess_of_one_lag_is_that_lag_exactly():
+    """One lag tau as (tau, d, zero = tau): the same step response; two as their mean."""
+    prior = RateLoopModel((0.03, 0.05, 0.02), (0.0, 0.0, 0.02), (0.0, 0.01, 0.0))
+    t = np.linspace(0.0, 0.5, 501)
+    for axis in (0, 1):
+        tau1, tau2, delay, zero = equal_lags(prior_guess(prior, axis))
+        np.testing.assert_allclose(step_response(t, tau1, tau2, delay, zero),
+                                   step_response(t, prior.tau1_s[axis], 0.0,
+                                                 prior.delay_s[axis]), atol=1e-12)
+    assert prior_guess(prior, 2) == (0.02, 0.0, 0.0)
+
+
+def test_axis_fit_of_the_online_model_reports_its_parameters_and_time():
+    """axis_fit with equal_lags: tau1 = tau2, the zero kept, t63 of the whole model."""
+    t_sp, setpoint, t_rate, rate = _overshooting_log((0.12, 0.01, 0.2), noise=0.0)
+    data = axis_data(t_sp, setpoint, t_rate, rate)
+    residual = axis_residual(data, equal_lags)
+    solution = least_squares(residual, (0.1, 0.01, 0.1), bounds=([0.002, 0, 0], [2, 0.2, 0.5]))
+    fit = axis_fit(data, solution.x, solution.cost, solution.jac, equal_lags)
+    assert fit.tau1_s == fit.tau2_s and fit.zero_s == pytest.approx(0.2, rel=0.02)
+    assert fit.time_to_63_s == pytest.approx(step_time(0.12, 0.12, 0.01, zero=0.2), rel=0.01)
+    assert len(fit.std) == 3 and fit.relative_uncertainty() < 0.01
