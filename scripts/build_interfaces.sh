@@ -118,7 +118,7 @@ echo "build_interfaces.sh: building ${to_build[*]} into $venv" >&2
 for package in "${to_build[@]}"; do
     if ! (PATH="$venv/bin:$PATH" AMENT_PREFIX_PATH="$venv" CMAKE_PREFIX_PATH="$venv" \
             bash -c 'cmake -S "$1" -B "$2" -DCMAKE_INSTALL_PREFIX="$3" \
-                         -DPython3_EXECUTABLE="$4" -DBUILD_TESTING=OFF \
+                         -DPython3_EXECUTABLE="$4" -DBUILD_TESTING=OFF -DFLMPC_PYTHON_ONLY=ON \
                          -DCMAKE_BUILD_TYPE=Release \
                      && cmake --build "$2" -j "$5" && cmake --install "$2"' \
             build "$root/interfaces/$package" "$work/$package" "$venv" "$python" "$jobs") \

@@ -4,7 +4,7 @@ project(mavros_msgs)
 # A stand-in for MAVROS's mavros_msgs: AttitudeTarget only.
 # Built by scripts/build_interfaces.sh; see interfaces/README.md.
 find_package(ament_cmake REQUIRED)
-find_package(rosidl_default_generators REQUIRED)
+include(${CMAKE_CURRENT_LIST_DIR}/../cmake/flmpc_generators.cmake)
 find_package(geometry_msgs REQUIRED)
 find_package(std_msgs REQUIRED)
 

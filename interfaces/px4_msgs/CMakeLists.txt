@@ -5,7 +5,7 @@ project(px4_msgs)
 # px4_dds_bridge uses; see interfaces/README.md for how the versions are carried.
 # Built by scripts/build_interfaces.sh; see interfaces/README.md.
 find_package(ament_cmake REQUIRED)
-find_package(rosidl_default_generators REQUIRED)
+include(${CMAKE_CURRENT_LIST_DIR}/../cmake/flmpc_generators.cmake)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   msg/OffboardControlMode.msg
