@@ -16,10 +16,12 @@ Identification (``fit_rate_loop``): the model's response to the recorded setpoin
 held between samples, against the measured rate, by bounded least squares over
 (tau1, tau2, d) per axis, from several starts; the fit quality is the normalized RMS
 error and the parameters' standard deviations from the Jacobian. ``RateLoopIdentifier``
-runs that fit online on a window of (setpoint, rate) pairs with the same guards as the
-inertia estimator (flmpc_ros.core.estimator): an excitation gate (the setpoint must move),
-bounds, forgetting (the window, weighted towards the newest samples), non-finite samples
-dropped, and an estimate used only once it is confident.
+fits online, on a window of (setpoint, rate) pairs, the model with a zero
+(1 + a s) e^(-d s) / (1 + tau s)^2, one solver iteration per control step
+(``StepwiseFit``), with the same guards as the inertia estimator
+(flmpc_ros.core.estimator): an excitation gate (the setpoint must move), bounds,
+forgetting (the window, weighted towards the newest samples), non-finite samples dropped,
+and an estimate used only once it is confident.
 """
 
 from dataclasses import dataclass
@@ -38,7 +40,7 @@ ONLINE_MAX_ITERATIONS = 60         # per start, one per control step (``Stepwise
 # Online the model is (1 + zero s) e^(-d s) / (1 + tau s)^2, fitted as (tau, d, zero):
 # PX4's rate PID overshoots (9 % on roll and pitch, up to 40 % on yaw with slow motors),
 # which the two lags cannot show; fitted in closed loop they come out up to 26 % early or
-# late by the excitation, this one within 16 % (docs/autopilot_controller.md). Equal lags
+# late by the excitation, this one up to 19 % (docs/autopilot_controller.md). Equal lags
 # with a zero span first order (zero = tau), critical damping (zero = 0) and overshoot
 # (zero > tau) with three parameters the data determine; two free lags and a zero trade
 # off, and the 63 % time's std then says nothing.
@@ -624,11 +626,13 @@ class RateLoopIdentifier:
     Online identification of the rate loop from (setpoint, rate) pairs, per axis.
 
     ``add_setpoint(t, rates)`` / ``add_rate(t, rates)`` take samples (non-finite ones are
-    dropped and counted); ``update(t)`` refits every ``period_s`` on the last
-    ``window_s`` (forgetting: weights decaying with ``forgetting_s``) when the setpoint
-    moved by at least ``excitation`` rad/s on that axis; an axis is confident once its
-    fit's normalized error is below ``max_nrmse`` and its 63 % time's relative std below
-    ``max_uncertainty``; ``model`` then carries it (clipped to the bounds).
+    dropped and counted); ``update(t)``, called once per control step, starts a fit of
+    one axis every ``period_s`` on the last ``window_s`` (forgetting: weights decaying
+    with ``forgetting_s``) when the setpoint moved by at least ``excitation`` rad/s on
+    that axis, and runs the fit under way one iteration further on every other call; an
+    axis is confident once its fit's normalized error is below ``max_nrmse`` and its 63 %
+    time's relative std below ``max_uncertainty``; ``model`` then carries it (its
+    ``planned`` lags, clipped to the bounds) and ``peak_gains`` its overshoot.
 
     A confident axis keeps the most informative fit: a refit replaces it when its 63 %
     time's relative std is no larger, or whatever it is when the fit in use no longer
