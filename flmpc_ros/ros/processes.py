@@ -93,6 +93,21 @@ def die_with_parent():
         pass
 
 
+def exec_child_setup():
+    """Run in a child before exec: SIGINT at its default, and ``die_with_parent``."""
+    # stop_processes stops a node with SIGINT first. An ignored signal stays ignored
+    # through exec, so a parent that ignores SIGINT (a background job of a non-interactive
+    # shell, nohup, a pytest-xdist worker) would give its nodes an interpreter that never
+    # sees it, and each stop would wait for the SIGTERM after it. libc's signal(), not
+    # Python's: this may run in a child forked from any thread.
+    try:
+        import ctypes
+        ctypes.CDLL('libc.so.6', use_errno=True).signal(signal.SIGINT, 0)  # SIG_DFL
+    except (OSError, AttributeError):
+        pass
+    die_with_parent()
+
+
 def start_process(command: Sequence[str], domain_id: int,
                   log_path: Optional[Path] = None) -> subprocess.Popen:
     """
@@ -116,7 +131,7 @@ def exec_spawn(command: Sequence[str], env: Mapping[str, str], log_path: Path):
     with open(log_path, 'wb') as log:
         return subprocess.Popen(list(command), env=dict(env), stdout=log,
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True, preexec_fn=die_with_parent)
+                                start_new_session=True, preexec_fn=exec_child_setup)
 
 
 # How start_process starts a process: an exec. The test suite, which starts a node over a

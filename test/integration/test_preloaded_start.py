@@ -115,6 +115,24 @@ def test_a_signal_to_the_process_group_ends_it_the_same_way(script, tmp_path, si
     assert exec_code == fork_code == -sig, results
 
 
+def test_a_parent_that_ignores_sigint_does_not_pass_the_ignore_on(script, tmp_path):
+    """
+    SIGINT ignored here, as in a background job of a shell: still the end either way.
+
+    An ignored signal stays ignored through exec; stop_processes stops a node with SIGINT
+    first, so exec_spawn puts it back to its default in the child.
+    """
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        results = run_both(script, 'wait', tmp_path, signal_after=signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    (_, _, exec_code, exec_log), (_, kind, fork_code, fork_log) = results
+    assert kind == 'PreloadedProcess'
+    assert exec_code == fork_code == -signal.SIGINT, results
+    assert 'KeyboardInterrupt' in exec_log and 'KeyboardInterrupt' in fork_log, results
+
+
 def test_what_an_exec_would_give_differently_is_started_by_exec(script, tmp_path):
     # PYTHONPATH is read when the interpreter starts: a server started without it cannot
     # give it, so that command is exec'd (and still runs)
