@@ -97,7 +97,7 @@ def exec_child_setup():
     """Run in a child before exec: SIGINT at its default, and ``die_with_parent``."""
     # stop_processes stops a node with SIGINT first. An ignored signal stays ignored
     # through exec, so a parent that ignores SIGINT (a background job of a non-interactive
-    # shell, nohup, a pytest-xdist worker) would give its nodes an interpreter that never
+    # shell, and so everything under it) would give its nodes an interpreter that never
     # sees it, and each stop would wait for the SIGTERM after it. libc's signal(), not
     # Python's: this may run in a child forked from any thread.
     try:
