@@ -303,7 +303,8 @@ def format_identification(row) -> str:
                          AXES, row['truth_s'], row['identified_s'], row['error'],
                          row['confident']))
     within = all(row['confident']) and max(map(abs, row['error'])) <= IDENTIFICATION_TOLERANCE
-    return f"{cell.label} | {axes} | {'within' if within else 'NOT within'} 15 %"
+    verdict = 'within' if within else 'NOT within'
+    return f'{cell.label} | {axes} | {verdict} {100 * IDENTIFICATION_TOLERANCE:.0f} %'
 
 
 @functools.lru_cache(maxsize=64)
