@@ -426,9 +426,7 @@ def axis_fit(data, params, cost, jacobian, expand=None) -> AxisFit:
                    tuple(float(v) for v in std), t63_std, nrmse, int(len(data[0])), zero)
 
 
-TRIALS_PER_STEP = 2
-
-
+TRIALS_PER_STEP = 2                # StepwiseFit: trial moves per step at most
 ONLINE_LOWER = np.array([TAU_BOUNDS_S[0], DELAY_BOUNDS_S[0], ZERO_BOUNDS_S[0]])
 ONLINE_UPPER = np.array([TAU_BOUNDS_S[1], DELAY_BOUNDS_S[1], ZERO_BOUNDS_S[1]])
 
@@ -441,7 +439,8 @@ class StepwiseFit:
     runs to the end in one call, about 80 model evaluations, 7-30 ms for an 8 s window,
     too long for a control step of 10 ms; a call capped at a few evaluations restarts its
     trust region each time and does not converge. Here each ``step`` costs one forward-
-    difference Jacobian (three evaluations, reused after a rejected trial) and one trial.
+    difference Jacobian (three evaluations, reused after a rejected step) and at most
+    ``TRIALS_PER_STEP`` trials, the damping raised after each rejected one.
     The bounds are kept by projection (a box: each parameter clipped). ``done`` once the
     cost stops falling (relative ``ftol``), the step vanishes or ``max_iterations`` pass;
     then ``params``, ``cost`` and ``jacobian`` (at ``params``) are the solution's.
@@ -632,7 +631,7 @@ class RateLoopIdentifier:
     that axis, and runs the fit under way one iteration further on every other call; an
     axis is confident once its fit's normalized error is below ``max_nrmse`` and its 63 %
     time's relative std below ``max_uncertainty``; ``model`` then carries it (its
-    ``planned`` lags, clipped to the bounds) and ``peak_gains`` its overshoot.
+    ``planned`` lags) and ``peak_gains`` its overshoot.
 
     A confident axis keeps the most informative fit: a refit replaces it when its 63 %
     time's relative std is no larger, or whatever it is when the fit in use no longer
