@@ -125,6 +125,10 @@ def test_case2_over_dds_converges_like_in_process(case2_run, tmp_path):
 REALTIME_ATTEMPTS = 3
 
 
+# serial: its settling is judged against the in-process run's in wall-clock time; beside
+# the other worker a run that dropped no plant step still settled roll in 1.12 s (0.67 s
+# in process), the controller starved rather than the plant
+@pytest.mark.serial
 def test_realtime_run_records_the_whole_scenario_and_converges(tmp_path):
     """
     Against wall time, sim_node starts t = 0 only once controller and recorder are matched.
