@@ -16,9 +16,10 @@ Identification (``fit_rate_loop``): the model's response to the recorded setpoin
 held between samples, against the measured rate, by bounded least squares over
 (tau1, tau2, d) per axis, from several starts; the fit quality is the normalized RMS
 error and the parameters' standard deviations from the Jacobian. ``RateLoopIdentifier``
-fits online, on a window of (setpoint, rate) pairs, the model with a zero
-(1 + a s) e^(-d s) / (1 + tau s)^2, one solver iteration per control step
-(``StepwiseFit``), with the same guards as the inertia estimator
+fits online, on a window of (setpoint, rate) pairs, a damped pair with a dipole and a
+dead time (``OnlineModel``), the rigid body's gyroscopic coupling taken out of the pairs
+(``without_coupling``), one solver iteration per control step (``StepwiseFit``), with the
+same guards as the inertia estimator
 (flmpc_ros.core.estimator): an excitation gate (the setpoint must move), bounds,
 forgetting (the window, weighted towards the newest samples), non-finite samples dropped,
 and an estimate used only once it is confident.
@@ -36,16 +37,11 @@ DELAY_BOUNDS_S = (0.0, 0.2)
 FIT_DT_S = 0.005                   # the fit resamples setpoint and rate on this grid
 # online: the offline grid (a 10 ms one shortens a 80 ms loop's fit by about 5 %)
 ONLINE_FIT_DT_S = FIT_DT_S
-ONLINE_MAX_ITERATIONS = 60         # per start, one per control step (``StepwiseFit``)
-# Online the model is (1 + zero s) e^(-d s) / (1 + tau s)^2, fitted as (tau, d, zero):
-# PX4's rate PID overshoots (9 % on roll and pitch, up to 40 % on yaw with slow motors),
-# which the two lags cannot show; fitted in closed loop they come out up to 26 % early or
-# late by the excitation, this one up to 19 % (docs/autopilot_controller.md). Equal lags
-# with a zero span first order (zero = tau), critical damping (zero = 0) and overshoot
-# (zero > tau) with three parameters the data determine; two free lags and a zero trade
-# off, and the 63 % time's std then says nothing.
-ZERO_BOUNDS_S = (0.0, 0.5)
-ONLINE_GUESSES = ((0.03, 0.005, 0.0), (0.05, 0.01, 0.03), (0.15, 0.01, 0.2))
+# per start, one iteration per control step (``StepwiseFit``): an axis's fit (four starts)
+# within 1.2 s at 100 Hz, so all three axes within 8 s of a step behind a 0.6 s yaw loop;
+# the 63 % time settles long before the cost stops falling in a valley (docs/history.md)
+ONLINE_MAX_ITERATIONS = 30
+ONLINE_FTOL = 1e-4
 BURN_IN_S = 0.3                    # the start of a window that is not fitted (unknown lag state)
 MODEL_UNCERTAINTY_FLOOR = 1.0      # a fit's 63 % time is never trusted closer than this
 
@@ -80,40 +76,27 @@ class RateLoopModel:
                 'rate_loop_delay_s': list(self.delay_s)}
 
 
-def step_response(t, tau1, tau2, delay=0.0, zero=0.0):
-    """
-    Return the unit step response of d + two lags at times t (closed form).
-
-    ``zero`` (s): the numerator 1 + zero s of the identification's model (below), the
-    two lags' response plus ``zero`` times its derivative.
-    """
+def step_response(t, tau1, tau2, delay=0.0):
+    """Return the unit step response of d + two lags at times t (closed form)."""
     t = np.asarray(t, dtype=float)
     s = np.maximum(t - delay, 0.0)
     tau1, tau2 = max(tau1, tau2), min(tau1, tau2)
     if tau1 == 0.0:
         return np.where(t >= delay, 1.0, 0.0)
     if tau2 == 0.0:
-        response, slope = 1.0 - np.exp(-s / tau1), np.exp(-s / tau1) / tau1
-    elif abs(tau1 - tau2) < 1e-9 * tau1:
-        response = 1.0 - (1.0 + s / tau1) * np.exp(-s / tau1)
-        slope = s / tau1 ** 2 * np.exp(-s / tau1)
-    else:
-        response = 1.0 - (tau1 * np.exp(-s / tau1) - tau2 * np.exp(-s / tau2)) / (tau1 - tau2)
-        slope = (np.exp(-s / tau1) - np.exp(-s / tau2)) / (tau1 - tau2)
-    if zero:
-        response = response + zero * np.where(t >= delay, slope, 0.0)
-    return response
+        return 1.0 - np.exp(-s / tau1)
+    if abs(tau1 - tau2) < 1e-9 * tau1:
+        return 1.0 - (1.0 + s / tau1) * np.exp(-s / tau1)
+    return 1.0 - (tau1 * np.exp(-s / tau1) - tau2 * np.exp(-s / tau2)) / (tau1 - tau2)
 
 
-def step_time(tau1, tau2, delay, level=STEP_LEVEL, zero=0.0) -> float:
+def step_time(tau1, tau2, delay, level=STEP_LEVEL) -> float:
     """Return the time at which the step response first reaches ``level``."""
     if tau1 == 0.0 and tau2 == 0.0:
         return float(delay)
 
     def short(s):
-        return float(step_response(s, tau1, tau2, 0.0, zero)) - level
-    if short(0.0) >= 0.0:
-        return float(delay)    # a zero over one lag: the response jumps past the level
+        return float(step_response(s, tau1, tau2, 0.0)) - level
     span = 20.0 * (tau1 + tau2)
     return float(delay + brentq(short, 0.0, span, xtol=1e-9))
 
@@ -202,7 +185,7 @@ def lag_input(effect_times, commands, times, tau2, base):
 
 # ----- identification ----------------------------------------------------------------------
 
-def simulate_axis(t, setpoint, tau1, tau2, delay, zero=0.0):
+def simulate_axis(t, setpoint, tau1, tau2, delay):
     """Return the model's rate at t (uniform grid) from rest at 0, the setpoint held."""
     # imported here: scipy.signal takes about 0.6 s to import, and only the fits use it,
     # so a node that never identifies (the default) does not pay it at every start
@@ -215,13 +198,7 @@ def simulate_axis(t, setpoint, tau1, tau2, delay, zero=0.0):
             return signal
         a = math.exp(-dt / tau)
         return lfilter([0.0, 1.0 - a], [1.0, -a], signal)
-    inner = lag(delayed, tau2)
-    out = lag(inner, tau1)
-    if zero and tau1 > 0.0:      # + zero x the rate's derivative, from the chain itself
-        out = out + zero * (inner - out) / tau1
-    elif zero and tau2 > 0.0:
-        out = out + zero * (delayed - inner) / tau2
-    return out
+    return lag(lag(delayed, tau2), tau1)
 
 
 @dataclass
@@ -236,7 +213,7 @@ class AxisFit:
     time_to_63_std_s: float
     nrmse: float          # RMS(measured - model) / RMS(measured - its mean)
     samples: int
-    zero_s: float = 0.0   # the numerator's 1 + zero s (the online fit's; offline 0)
+    online: tuple = ()    # the online fit's OnlineModel parameters (offline: none)
 
     def relative_uncertainty(self) -> float:
         """Return the 63 % time's relative std."""
@@ -245,17 +222,17 @@ class AxisFit:
     @property
     def params(self) -> tuple:
         """Return the fitted parameters, a start for the next fit."""
-        return (self.tau1_s, self.tau2_s, self.delay_s) + ((self.zero_s,) if self.zero_s
-                                                           else ())
+        return self.online or (self.tau1_s, self.tau2_s, self.delay_s)
 
     def planned(self) -> tuple:
         """
-        Return (tau1, tau2, delay) for flmpc_rate, whose model has no zero.
+        Return (tau1, tau2, delay) for flmpc_rate, whose model is two lags and a delay.
 
-        The zero's fit: its lags stretched in time (the dead time kept) until the two
-        lags reach 63 % when the fitted loop does; without a zero the fit as it is.
+        The online fit: its pair's lags (``OnlineModel.lags``) stretched in time (the dead
+        time kept) until they reach 63 % when the whole fitted loop does; the offline fit
+        as it is.
         """
-        if not self.zero_s:
+        if not self.online:
             return self.tau1_s, self.tau2_s, self.delay_s
         lags_alone = step_time(self.tau1_s, self.tau2_s, 0.0)
         stretch = max(self.time_to_63_s - self.delay_s, 0.0) / max(lags_alone, 1e-9)
@@ -266,18 +243,14 @@ class AxisFit:
         Return the fitted loop's peak gain: its step response's total variation.
 
         The L1 norm of the impulse response (``axis_peak_gain`` has the why): 1 for the
-        lags alone, 1 + twice the overshoot for a zero that makes one.
+        lags alone (the offline fit), more for an online fit that overshoots.
         """
-        if not self.zero_s:
-            return 1.0
-        span = 20.0 * (self.tau1_s + self.tau2_s)
-        times = np.linspace(0.0, span, 4001)
-        response = step_response(times, self.tau1_s, self.tau2_s, 0.0, self.zero_s)
-        return float(np.sum(np.abs(np.diff(np.concatenate(([0.0], response))))))
+        return OnlineModel.peak_gain(self.online) if self.online else 1.0
 
     def as_dict(self) -> dict:
+        online = dict(zip(OnlineModel.NAMES, self.online))
         return {'tau1_s': self.tau1_s, 'tau2_s': self.tau2_s, 'delay_s': self.delay_s,
-                'zero_s': self.zero_s, 'peak_gain': self.peak_gain(),
+                **online, 'peak_gain': self.peak_gain(),
                 'time_to_63_s': self.time_to_63_s,
                 'std_s': list(self.std), 'nrmse': self.nrmse, 'samples': self.samples,
                 'relative_uncertainty': self.relative_uncertainty()}
@@ -321,20 +294,37 @@ def axis_data(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S):
     return grid, u, y, weights
 
 
-def axis_response(data, params):
-    """Return the model's rate on the data's grid: from the measured start, the lags' way."""
+def from_measured_start(data, simulate):
+    """
+    Return a model's rate on the data's grid, from the measured rate at its start.
+
+    ``simulate(grid, input, delayed)``: the model's response from rest. The model is taken
+    at rest at the first measured rate (its lags' state there is unknown; the window's
+    first part only sets it up, ``BURN_IN_S``): the response to the setpoint's change, and
+    the start's difference from the setpoint dying away as the model's own step does.
+    """
     grid, u, y, _ = data
-    tau1, tau2, delay, *rest = params
-    zero = rest[0] if rest else 0.0
-    response = simulate_axis(grid, u - u[0], tau1, tau2, delay, zero)
-    start = simulate_axis(grid, np.full_like(grid, y[0] - u[0]), tau1, tau2, 0.0, zero)
+    response = simulate(grid, u - u[0], True)
+    start = simulate(grid, np.full_like(grid, y[0] - u[0]), False)
     return u[0] + response + (y[0] - u[0]) - start
 
 
-def axis_nrmse(data, params) -> float:
-    """Return RMS(measured - model) / RMS(measured - its mean) on the data's fitted part."""
+def axis_response(data, params):
+    """Return the two lags' rate on the data's grid (``from_measured_start``)."""
+    tau1, tau2, delay = params
+    return from_measured_start(data, lambda grid, signal, delayed: simulate_axis(
+        grid, signal, tau1, tau2, delay if delayed else 0.0))
+
+
+def axis_nrmse(data, params, model=None) -> float:
+    """
+    Return RMS(measured - model) / RMS(measured - its mean) on the data's fitted part.
+
+    ``model``: None for the two lags (tau1, tau2, delay), ``OnlineModel`` for its own.
+    """
     fitted = data[3] > 0.0
-    error = (axis_response(data, params) - data[2])[fitted]
+    response = axis_response if model is None else model.response
+    error = (response(data, params) - data[2])[fitted]
     return float(np.sqrt(np.mean(error ** 2)) / max(float(np.std(data[2][fitted])), 1e-12))
 
 
@@ -345,23 +335,11 @@ FIT_LOWER = np.array([TAU_BOUNDS_S[0], 0.0, DELAY_BOUNDS_S[0]])
 FIT_UPPER = np.array([TAU_BOUNDS_S[1], TAU_BOUNDS_S[1], DELAY_BOUNDS_S[1]])
 
 
-def axis_residual(data, expand=None):
-    """
-    Return the weighted residual function of one axis's fitted parameters.
-
-    The parameters are (tau1, tau2, delay[, zero]), or what ``expand`` turns into those
-    (``equal_lags``: the online model's).
-    """
+def axis_residual(data, model=None):
+    """Return the weighted residual function of one axis's parameters (``model`` as above)."""
     _, _, y, weights = data
-    if expand is None:
-        return lambda params: weights * (axis_response(data, params) - y)
-    return lambda params: weights * (axis_response(data, expand(params)) - y)
-
-
-def equal_lags(params) -> tuple:
-    """Return the online model's (tau, delay, zero) as (tau1, tau2, delay, zero)."""
-    tau, delay, zero = params
-    return tau, tau, delay, zero
+    response = axis_response if model is None else model.response
+    return lambda params: weights * (response(data, params) - y)
 
 
 def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S, guesses=GUESSES):
@@ -390,45 +368,184 @@ def fit_axis(t_sp, setpoint, t_rate, rate, weights_tau=None, dt=FIT_DT_S, guesse
     return axis_fit(data, best.x, best.cost, best.jac)
 
 
-def fitted_step_time(params) -> float:
-    """Return the 63 % time of fitted parameters (tau1, tau2, delay[, zero])."""
-    tau1, tau2, delay, *rest = params
-    return step_time(tau1, tau2, delay, zero=rest[0] if rest else 0.0)
-
-
-def axis_fit(data, params, cost, jacobian, expand=None) -> AxisFit:
+def axis_fit(data, params, cost, jacobian, model=None) -> AxisFit:
     """
     Return the AxisFit of a least-squares solution: its 63 % time, stds and quality.
 
-    ``params`` as fitted (``expand`` as for ``axis_residual``); ``std`` is theirs.
+    ``params`` as fitted (``model`` as for ``axis_nrmse``); ``std`` is theirs.
     """
     params = np.asarray(params, dtype=float)
 
-    def model(p):
-        return np.asarray(p if expand is None else expand(p), dtype=float)
-    full = model(params)
-    tau1, tau2 = max(full[0], full[1]), min(full[0], full[1])
-    nrmse = axis_nrmse(data, full)
+    def time_to_63(p):
+        return step_time(*p) if model is None else model.step_time(p)
+    if model is None:
+        tau1, tau2, delay = max(params[0], params[1]), min(params[0], params[1]), params[2]
+    else:
+        (tau1, tau2), delay = model.lags(params), params[model.NAMES.index('delay_s')]
+    nrmse = axis_nrmse(data, params, model)
     dof = max(len(data[0]) - len(params), 1)
     sigma2 = 2.0 * cost / dof
-    t63 = fitted_step_time(full)
+    t63 = time_to_63(params)
     try:
         covariance = np.linalg.pinv(jacobian.T @ jacobian) * sigma2
         std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
         # the 63 % time's std by the delta method: its gradient in the parameters
-        gradient = np.array([(fitted_step_time(model(params + step)) - t63) / 1e-5
+        gradient = np.array([(time_to_63(params + step) - t63) / 1e-5
                              for step in 1e-5 * np.eye(len(params))])
         t63_std = float(np.sqrt(max(gradient @ covariance @ gradient, 0.0)))
     except (np.linalg.LinAlgError, ValueError):
         std, t63_std = np.full(len(params), np.inf), math.inf
-    zero = float(full[3]) if len(full) > 3 else 0.0
-    return AxisFit(float(tau1), float(tau2), float(full[2]), t63,
-                   tuple(float(v) for v in std), t63_std, nrmse, int(len(data[0])), zero)
+    online = () if model is None else tuple(float(v) for v in params)
+    return AxisFit(float(tau1), float(tau2), float(delay), t63,
+                   tuple(float(v) for v in std), t63_std, nrmse, int(len(data[0])), online)
+
+
+class OnlineModel:
+    """
+    The online identification's model of one axis's rate loop, and what it takes.
+
+        G(s) = (1 + p (1 + k) s) e^(-d s) / ((T^2 s^2 + 2 zeta T s + 1)(1 + p s))
+
+    fitted as (T, zeta, d, k, p) (``NAMES``). A rate PID as PX4's closes a fast, damped pair
+    (its P and D on the filtered gyro, the motor lag) and, through the integrator, a slow
+    dipole: the rate runs past its setpoint by about k and comes back with p. Against the
+    px4_like loops' open-loop steps it reproduces each 63 % time to 0.5 %, where two lags
+    with a zero came 2-8 % off and fitted in closed loop up to 19 % (docs/history.md). As
+    state space (the dipole first, then the pair): z' = (u - z) / p, w = (1 + k) u - k z,
+    x1' = x2, x2' = (w - x1 - 2 zeta T x2) / T^2, the rate x1.
+    """
+
+    NAMES = ('pair_s', 'damping', 'delay_s', 'dipole_gain', 'dipole_s')
+    LOWER = np.array([0.001, 0.1, DELAY_BOUNDS_S[0], 0.0, 0.01])
+    UPPER = np.array([0.5, 3.0, DELAY_BOUNDS_S[1], 1.0, 5.0])
+    # starts of a fit: a fast, a middle and a slow loop, each with a small dipole
+    GUESSES = ((0.025, 0.7, 0.01, 0.1, 0.5), (0.05, 0.6, 0.02, 0.1, 1.0),
+               (0.12, 0.9, 0.05, 0.1, 0.3))
+    STEP_POINTS = 4000              # the step response's grid, over the pair's settling
+
+    @staticmethod
+    def transfer(params, dt):
+        """Return (b, a) of the model over dt, the dead time apart (exact zero-order hold)."""
+        from flmpc_ros.core.prediction import zoh
+        pair, damping, _, gain, dipole = params
+        a = np.array([[-1.0 / dipole, 0.0, 0.0], [0.0, 0.0, 1.0],
+                      [-gain / pair ** 2, -1.0 / pair ** 2, -2.0 * damping / pair]])
+        b = np.array([[1.0 / dipole], [0.0], [(1.0 + gain) / pair ** 2]])
+        ad, bd = zoh(a, b, dt)
+        # the discrete poles are the continuous ones mapped, e^(lambda dt); with
+        # den = z^3 + a1 z^2 + a2 z + a3, C adj(zI - Ad) Bd has the coefficients
+        # C Bd, C (Ad + a1) Bd and C (Ad^2 + a1 Ad + a2) Bd (Faddeev-LeVerrier)
+        roots = (-damping + np.sqrt(complex(damping ** 2 - 1.0)) * np.array([1.0, -1.0])) / pair
+        den = np.real(np.poly(np.exp(np.append(roots, -1.0 / dipole) * dt)))
+        first = bd[:, 0]
+        second = ad @ first + den[1] * first
+        third = ad @ second + den[2] * first
+        return np.array([0.0, first[1], second[1], third[1]]), den
+
+    @staticmethod
+    def simulate(t, setpoint, params, delayed=True, transfer=None):
+        """
+        Return the model's rate at t (uniform grid) from rest, the setpoint held.
+
+        ``transfer``: the model's (b, a) over the grid's step, if already at hand.
+        """
+        from scipy.signal import lfilter
+        delay = params[2]
+        if delayed and delay > 0.0:
+            setpoint = np.interp(t - delay, t, setpoint, left=setpoint[0])
+        b, a = transfer or OnlineModel.transfer(params, t[1] - t[0])
+        return lfilter(b, a, setpoint)
+
+    @staticmethod
+    def response(data, params):
+        """Return the model's rate on the data's grid (``from_measured_start``)."""
+        grid = data[0]
+        transfer = OnlineModel.transfer(params, grid[1] - grid[0])
+        return from_measured_start(data, lambda grid, signal, delayed: OnlineModel.simulate(
+            grid, signal, params, delayed, transfer))
+
+    @staticmethod
+    def _step(params):
+        """Return (t, unit step response) without the dead time, over the pair's settling."""
+        pair, damping, _, _, dipole = params
+        span = 10.0 * pair * (1.0 + 2.0 * damping)
+        if dipole < 5.0 * pair * (1.0 + 2.0 * damping):
+            span += 10.0 * dipole      # a dipole as fast as the pair: its tail on the grid
+        t = np.linspace(0.0, span, OnlineModel.STEP_POINTS + 1)
+        return t, OnlineModel.simulate(t, np.ones_like(t), params, delayed=False)
+
+    @staticmethod
+    def step_time(params, level=STEP_LEVEL) -> float:
+        """Return the time the step response first reaches ``level`` (dead time included)."""
+        t, response = OnlineModel._step(params)
+        reached = np.flatnonzero(response >= level)
+        if reached.size == 0:
+            return math.inf
+        i = max(int(reached[0]), 1)
+        fraction = (level - response[i - 1]) / max(response[i] - response[i - 1], 1e-300)
+        return float(params[2] + t[i - 1] + fraction * (t[i] - t[i - 1]))
+
+    @staticmethod
+    def peak_gain(params) -> float:
+        """
+        Return the step response's total variation (the impulse response's L1 norm).
+
+        Past the grid the pair has settled and the rate follows the dipole's decay to the
+        setpoint, monotone: what is left of the variation is the distance to 1.
+        """
+        _, response = OnlineModel._step(params)
+        travelled = np.sum(np.abs(np.diff(np.concatenate(([0.0], response)))))
+        return float(travelled + abs(response[-1] - 1.0))
+
+    @staticmethod
+    def lags(params) -> tuple:
+        """Return the pair as two lags, tau1 >= tau2: real roots, or T twice if underdamped."""
+        pair, damping = params[0], params[1]
+        if damping <= 1.0:
+            return float(pair), float(pair)
+        spread = math.sqrt(damping ** 2 - 1.0)
+        return float(pair * (damping + spread)), float(pair * (damping - spread))
+
+    @staticmethod
+    def from_prior(prior: RateLoopModel, axis: int) -> tuple:
+        """
+        Return the prior's axis as a start of the fit.
+
+        Two lags: the pair with the same roots; one lag tau: a critically damped pair of
+        tau / 2 (its 63 % time 1.07 tau); a small dipole either way.
+        """
+        tau1, tau2, delay = prior.tau1_s[axis], prior.tau2_s[axis], prior.delay_s[axis]
+        if min(tau1, tau2) > 0.0:
+            pair = math.sqrt(tau1 * tau2)
+            damping = (tau1 + tau2) / (2.0 * pair)
+        else:
+            pair, damping = max(tau1, tau2, 2.0 * OnlineModel.LOWER[0]) / 2.0, 1.0
+        guess = (pair, damping, delay, 0.1, 0.5)
+        guess = np.clip(guess, OnlineModel.LOWER, OnlineModel.UPPER - 1e-9)
+        return tuple(float(v) for v in guess)
+
+
+def without_coupling(data, t_rate, rates, inertia, axis):
+    """
+    Return one axis's data with the rigid body's gyroscopic coupling taken out.
+
+    The loop rejects the coupling's angular acceleration sigma (flmpc_ros.core.model, from
+    the measured rates of all three axes and the inertia) as any disturbance of the rate:
+    for a loop T(s) whose controller acts on the rate error, omega = T u + (1 - T) x with
+    x the integral of sigma, so omega - x = T (u - x), and the fit of (u - x, omega - x)
+    is T's alone. PX4's D term acts on the measured rate only, which makes this an
+    approximation; behind the px4_like loops it takes the fast yaw's coupling out of the
+    roll and pitch fits (docs/history.md).
+    """
+    from flmpc_ros.core.model import gyroscopic_coupling
+    grid, u, y, weights = data
+    rates_on_grid = np.column_stack([np.interp(grid, t_rate, rates[:, i]) for i in range(3)])
+    sigma = gyroscopic_coupling(rates_on_grid, np.asarray(inertia, dtype=float))[:, axis]
+    x = np.concatenate(([0.0], np.cumsum(0.5 * (sigma[1:] + sigma[:-1]) * np.diff(grid))))
+    return grid, u - x, y - x, weights
 
 
 TRIALS_PER_STEP = 2                # StepwiseFit: trial moves per step at most
-ONLINE_LOWER = np.array([TAU_BOUNDS_S[0], DELAY_BOUNDS_S[0], ZERO_BOUNDS_S[0]])
-ONLINE_UPPER = np.array([TAU_BOUNDS_S[1], DELAY_BOUNDS_S[1], ZERO_BOUNDS_S[1]])
 
 
 class StepwiseFit:
@@ -593,20 +710,6 @@ def margin_for_peak_gain(gain, rate_min, rate_max) -> np.ndarray:
     return room * (1.0 - 1.0 / np.maximum(np.asarray(gain, dtype=float), 1.0))
 
 
-def prior_guess(prior: RateLoopModel, axis: int) -> tuple:
-    """
-    Return the prior's axis as a start of the online model (tau, delay, zero).
-
-    One lag tau is the online model with zero = tau, exactly; two are started from equal
-    lags of their mean.
-    """
-    tau1, tau2, delay = prior.tau1_s[axis], prior.tau2_s[axis], prior.delay_s[axis]
-    tau = max(tau1, tau2, TAU_BOUNDS_S[0])
-    if min(tau1, tau2) == 0.0:
-        return tau, delay, min(tau, ZERO_BOUNDS_S[1])
-    return max(0.5 * (tau1 + tau2), TAU_BOUNDS_S[0]), delay, 0.0
-
-
 @dataclass
 class _FitJob:
     """A fit of one axis under way: its data, the starts left, the best solution so far."""
@@ -631,7 +734,9 @@ class RateLoopIdentifier:
     that axis, and runs the fit under way one iteration further on every other call; an
     axis is confident once its fit's normalized error is below ``max_nrmse`` and its 63 %
     time's relative std below ``max_uncertainty``; ``model`` then carries it (its
-    ``planned`` lags) and ``peak_gains`` its overshoot.
+    ``planned`` lags) and ``peak_gains`` its overshoot. ``inertia`` (kg m^2, the diagonal):
+    the gyroscopic coupling is taken out of each axis's pairs (``without_coupling``);
+    None fits them as they are.
 
     A confident axis keeps the most informative fit: a refit replaces it when its 63 %
     time's relative std is no larger, or whatever it is when the fit in use no longer
@@ -641,8 +746,10 @@ class RateLoopIdentifier:
     """
 
     def __init__(self, prior: RateLoopModel, window_s=8.0, period_s=0.2, forgetting_s=8.0,
-                 excitation=0.2, max_nrmse=0.25, max_uncertainty=0.15, min_span_s=2.0):
+                 excitation=0.2, max_nrmse=0.25, max_uncertainty=0.15, min_span_s=2.0,
+                 inertia=None):
         self.prior = prior
+        self.inertia = None if inertia is None else np.asarray(inertia, dtype=float)
         self.min_span_s = min_span_s
         self.window_s, self.period_s, self.forgetting_s = window_s, period_s, forgetting_s
         self.excitation, self.max_nrmse, self.max_uncertainty = \
@@ -708,35 +815,49 @@ class RateLoopIdentifier:
                          self.forgetting_s, ONLINE_FIT_DT_S)
         if data is None:
             return False
+        if self.inertia is not None:
+            data = without_coupling(data, t_r[keep_r], r[keep_r], self.inertia, axis)
         current = self.fits[axis] if self.confident[axis] else None
         if current is not None:
-            guesses = [(current.tau1_s, current.delay_s, current.zero_s)]
-            explained = axis_nrmse(data, current.params) <= self.max_nrmse
+            guesses = [current.params]
+            explained = axis_nrmse(data, current.params, OnlineModel) <= self.max_nrmse
         else:
-            guesses = list(ONLINE_GUESSES) + [prior_guess(self.prior, axis)]
+            guesses = list(OnlineModel.GUESSES) + [OnlineModel.from_prior(self.prior, axis)]
             explained = False
         self._job = _FitJob(axis, data, guesses, explained, current)
-        return self._advance()
+        return False
 
     def _advance(self) -> bool:
-        """Run one step of the fit under way (one start after another); apply it at the end."""
+        """
+        Run one piece of the fit under way; apply it at the end, say if the model changed.
+
+        One piece per control step, each of bounded cost: a start's first residual, one
+        of its iterations, or the best solution's evaluation and use once every start ran
+        (the data set up, in ``update``, is a piece too).
+        """
         job = self._job
+        if job.solver is None and not job.guesses:
+            return self._apply(job)
         if job.solver is None:
-            job.solver = StepwiseFit(axis_residual(job.data, equal_lags), job.guesses.pop(0),
-                                     ONLINE_LOWER, ONLINE_UPPER, ONLINE_MAX_ITERATIONS)
-        if not job.solver.step():
+            job.solver = StepwiseFit(axis_residual(job.data, OnlineModel), job.guesses.pop(0),
+                                     OnlineModel.LOWER, OnlineModel.UPPER,
+                                     ONLINE_MAX_ITERATIONS, ftol=ONLINE_FTOL)
             return False
-        solver, job.solver = job.solver, None
-        if np.all(np.isfinite(solver.params)) and math.isfinite(solver.cost) and \
-                (job.best is None or solver.cost < job.best.cost):
-            job.best = solver
-        if job.guesses:
-            return False
+        if job.solver.step():
+            solver, job.solver = job.solver, None
+            if np.all(np.isfinite(solver.params)) and math.isfinite(solver.cost) and \
+                    (job.best is None or solver.cost < job.best.cost):
+                job.best = solver
+        return False
+
+    def _apply(self, job: _FitJob) -> bool:
+        """Use a finished fit's best solution if it is confident (and better than the last)."""
         self._job = None
         self.fits_run += 1
         if job.best is None:
             return False
-        fit = axis_fit(job.data, job.best.params, job.best.cost, job.best.jacobian, equal_lags)
+        fit = axis_fit(job.data, job.best.params, job.best.cost, job.best.jacobian,
+                       OnlineModel)
         good = fit.nrmse <= self.max_nrmse and \
             fit.relative_uncertainty() <= self.max_uncertainty
         if not good or (job.explained and

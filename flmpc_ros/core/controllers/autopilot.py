@@ -208,7 +208,7 @@ class RateFLMPC(IncrementalMPC):
         self.default_link_delay = settings['link_delay_s']
         self.lookahead = settings['target_lookahead_s']
         self.theta_guard = math.radians(settings['theta_guard_deg'])
-        self.identifier = RateLoopIdentifier(self.prior_model) \
+        self.identifier = RateLoopIdentifier(self.prior_model, inertia=quad.inertia) \
             if settings['rate_loop_identify'] else None
         self.model = None
         self.tau = np.array(self.prior_model.tau1_s)

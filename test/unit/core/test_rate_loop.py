@@ -2,7 +2,7 @@
 The per-axis rate-loop model and its identification (flmpc_ros.core.rate_loop).
 
 References: scipy.signal.lsim of e^(-d s) / ((tau1 s + 1)(tau2 s + 1)) with the angle as
-its integral (with the online model's numerator 1 + zero s too), scipy's least_squares for
+its integral (the online model's G(s) too), scipy's least_squares for
 the step-by-step fit, the closed-form step response by brentq, and logs made here with known truth.
 The peak gain against the L1 norm of a second-order loop's impulse response in closed form:
 its step response overshoots by M = exp(-pi zeta / sqrt(1 - zeta^2)), then by M^2 below,
@@ -11,10 +11,11 @@ M^3 above, and so on, so it travels 1 + 2 M + 2 M^2 + ... = (1 + M) / (1 - M).
 
 import math
 
+from flmpc_ros.core.model import gyroscopic_coupling
 from flmpc_ros.core.rate_loop import (
-    axis_data, axis_fit, axis_peak_gain, axis_residual, equal_lags, extended_model, lag_input,
-    margin_for_peak_gain, prior_guess, RateLoopIdentifier, RateLoopModel, simulate_axis,
-    step_response, step_time, StepwiseFit)
+    axis_data, axis_fit, axis_peak_gain, axis_residual, extended_model, lag_input,
+    margin_for_peak_gain, OnlineModel, RateLoopIdentifier, RateLoopModel, step_response,
+    step_time, StepwiseFit)
 import numpy as np
 import pytest
 from scipy import signal
@@ -176,125 +177,181 @@ def test_a_log_too_short_or_still_has_no_peak_gain():
     assert axis_peak_gain(t, np.zeros_like(t), t, np.zeros_like(t)) is None
 
 
-ZERO_CASES = [(0.03, 0.0, 0.0, 0.01), (0.15, 0.15, 0.005, 0.3), (0.1, 0.1, 0.03, 0.0),
-              (0.08, 0.02, 0.01, 0.05)]
+ONLINE_CASES = [(0.02, 1.0, 0.0, 0.0, 0.3), (0.059, 0.71, 0.009, 0.18, 0.56),
+                (0.03, 2.5, 0.01, 0.5, 0.05), (0.1, 0.3, 0.02, 0.9, 2.0)]
 
 
-def _lti(tau1, tau2, zero):
-    return signal.lti([zero, 1.0] if zero else [1.0], np.polymul([tau1, 1.0], [tau2, 1.0]))
+def _online_lti(pair, damping, gain, dipole):
+    """Return the online model's G(s) without its dead time as a scipy system."""
+    return signal.lti([dipole * (1.0 + gain), 1.0],
+                      np.polymul([pair ** 2, 2.0 * damping * pair, 1.0], [dipole, 1.0]))
 
 
-@pytest.mark.parametrize('tau1, tau2, delay, zero', ZERO_CASES)
-def test_step_response_and_time_with_a_zero_against_scipy(tau1, tau2, delay, zero):
-    """(1 + zero s) e^(-d s) / lags: the closed form against scipy's step; t63 on it."""
-    t = np.linspace(0.0, 1.5, 3001)
-    _, exact = signal.step(_lti(tau1, tau2, zero), T=t)
-    shifted = np.interp(t - delay, t, exact, left=0.0)
-    np.testing.assert_allclose(step_response(t, tau1, tau2, delay, zero)[t > delay + 1e-3],
-                               shifted[t > delay + 1e-3], atol=2e-3)
-    t63 = step_time(tau1, tau2, delay, zero=zero)
-    assert float(step_response(t63, tau1, tau2, delay, zero)) == pytest.approx(1 - np.exp(-1))
-
-
-@pytest.mark.parametrize('tau1, tau2, delay, zero', ZERO_CASES)
-def test_simulate_axis_with_a_zero_is_lsim_of_the_held_setpoint(tau1, tau2, delay, zero):
-    """The fit's model on a held random setpoint against lsim (zero-order hold)."""
+@pytest.mark.parametrize('params', ONLINE_CASES)
+def test_online_model_is_lsim_of_its_transfer_function_held(params):
+    """Its response to a held random setpoint against lsim (zero-order hold), dead time on."""
+    pair, damping, delay, gain, dipole = params
     rng = np.random.default_rng(4)
     t = np.arange(0.0, 3.0, 1e-3)
     setpoint = np.repeat(rng.uniform(-1.0, 1.0, 30), 100)
-    setpoint[:100] = 0.0
-    delayed = np.interp(t - delay, t, setpoint, left=0.0)
-    exact = signal.lsim(_lti(tau1, tau2, zero), delayed, t, interp=False)[1]
-    np.testing.assert_allclose(simulate_axis(t, setpoint, tau1, tau2, delay, zero), exact,
-                               atol=0.02)
+    delayed = np.interp(t - delay, t, setpoint, left=setpoint[0])
+    exact = signal.lsim(_online_lti(pair, damping, gain, dipole), delayed, t, interp=False)[1]
+    np.testing.assert_allclose(OnlineModel.simulate(t, setpoint, params), exact, atol=1e-8)
 
 
-def _overshooting_log(truth, seconds=8.0, rate_hz=50.0, noise=0.005, seed=3):
-    """(t, setpoint, rate) of (1 + zero s) e^(-d s) / (1 + tau s)^2 flown through steps."""
+@pytest.mark.parametrize('params', ONLINE_CASES)
+def test_online_model_step_time_peak_gain_and_lags_against_scipy(params):
+    """The 63 % time and the step's total variation on scipy's step; the pair's own lags."""
+    pair, damping, delay, gain, dipole = params
+    system = _online_lti(pair, damping, gain, dipole)
+    t = np.linspace(0.0, 1.0, 100001)          # the rise, on a 10 us grid
+    _, step = signal.step(system, T=t)
+    first = np.flatnonzero(step >= 1.0 - np.exp(-1.0))[0]
+    assert OnlineModel.step_time(params) == pytest.approx(delay + t[first], abs=2e-4)
+    t = np.linspace(0.0, 40.0, 200001)         # the whole response, the dipole's tail too
+    _, step = signal.step(system, T=t)
+    variation = float(np.sum(np.abs(np.diff(np.concatenate(([0.0], step))))))
+    assert OnlineModel.peak_gain(params) == pytest.approx(variation, rel=1e-3)
+    tau1, tau2 = OnlineModel.lags(params)
+    pair_alone = signal.lti([1.0], [pair ** 2, 2.0 * damping * pair, 1.0])
+    if damping >= 1.0:   # two real lags with the pair's roots
+        np.testing.assert_allclose(sorted(-1.0 / np.real(pair_alone.poles)), [tau2, tau1])
+    else:
+        assert tau1 == tau2 == pair
+
+
+def _online_log(params, seconds=8.0, rate_hz=50.0, noise=0.005, seed=3):
+    """(t, setpoint, t_rate, rate) of the online model flown through held steps."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, seconds, 1e-3)
     setpoint = np.repeat(rng.uniform(-0.8, 0.8, int(seconds / 0.4) + 1), 400)[:len(t)]
-    tau, delay, zero = truth
-    delayed = np.interp(t - delay, t, setpoint, left=setpoint[0])
-    rate = signal.lsim(_lti(tau, tau, zero), delayed, t, interp=False)[1]
-    rate += rng.normal(0.0, noise, rate.shape)
+    rate = OnlineModel.simulate(t, setpoint, params) + rng.normal(0.0, noise, len(t))
     every = int(round(1.0 / (rate_hz * 1e-3)))
     return t[::10], setpoint[::10], t[::every], rate[::every]
 
 
+ONLINE_TRUTH = (0.04, 0.5, 0.01, 0.2, 0.4)   # 18 % overshoot and a dipole's tail
+
+
 def test_stepwise_fit_reaches_least_squares_one_bounded_step_at_a_time():
-    """The step-by-step fit ends where least_squares does; a step costs 5 residuals at most."""
-    t_sp, setpoint, t_rate, rate = _overshooting_log((0.12, 0.01, 0.2))
+    """The step-by-step fit ends where least_squares does; a step costs 12 residuals at most."""
+    t_sp, setpoint, t_rate, rate = _online_log(ONLINE_TRUTH)
     data = axis_data(t_sp, setpoint, t_rate, rate)
-    residual = axis_residual(data, equal_lags)
+    residual = axis_residual(data, OnlineModel)
     calls = []
 
     def counted(params):
         calls.append(1)
         return residual(params)
-    lower, upper = np.array([0.002, 0.0, 0.0]), np.array([2.0, 0.2, 0.5])
-    guess = (0.05, 0.01, 0.03)
-    fit = StepwiseFit(counted, guess, lower, upper, max_iterations=200)
+    guess = OnlineModel.GUESSES[0]
+    fit = StepwiseFit(counted, guess, OnlineModel.LOWER, OnlineModel.UPPER, max_iterations=200)
     steps = 0
     while True:
         before = len(calls)
         done = fit.step()
         steps += 1
-        # a Jacobian (3), two trials, and the Jacobian at the solution on the last step
-        assert len(calls) - before <= 3 + 2 + (3 if done else 0)
+        # a Jacobian (5), two trials, and the Jacobian at the solution on the last step
+        assert len(calls) - before <= 5 + 2 + (5 if done else 0)
         if done:
             break
-    reference = least_squares(residual, guess, bounds=(lower, upper), x_scale=0.05)
-    assert fit.cost == pytest.approx(reference.cost, rel=1e-6)
+    reference = least_squares(residual, guess, bounds=(OnlineModel.LOWER, OnlineModel.UPPER),
+                              x_scale=0.05)
+    assert fit.cost == pytest.approx(reference.cost, rel=1e-4)
     np.testing.assert_allclose(fit.params, reference.x, rtol=0.02, atol=1e-3)
     assert steps < 200
 
 
-def test_online_identifier_times_an_overshooting_loop_and_its_peak_gain():
-    """A loop with 28 % overshoot at 50 Hz: its time, its peak gain, the plan's lags on it."""
-    truth = (0.1, 0.01, 0.25)
-    t_sp, setpoint, t_rate, rate = _overshooting_log(truth)
-    identifier = RateLoopIdentifier(RateLoopModel((0.025,) * 3))
+def _identify(identifier, t_sp, setpoint, t_rate, rate):
+    """Feed a log to the identifier as a controller would, one update per rate sample."""
     index = 0
     for time, value in zip(t_rate, rate):
         while index < len(t_sp) and t_sp[index] <= time:
-            identifier.add_setpoint(t_sp[index], [setpoint[index]] * 3)
+            identifier.add_setpoint(t_sp[index], np.broadcast_to(setpoint[index], (3,)))
             index += 1
-        identifier.add_rate(time, [value] * 3)
+        identifier.add_rate(time, np.broadcast_to(value, (3,)))
         identifier.update(time)
+
+
+def test_online_identifier_times_an_overshooting_loop_and_its_peak_gain():
+    """A loop with 18 % overshoot at 50 Hz: its time, its peak gain, the plan's lags on it."""
+    t_sp, setpoint, t_rate, rate = _online_log(ONLINE_TRUTH)
+    identifier = RateLoopIdentifier(RateLoopModel((0.025,) * 3))
+    _identify(identifier, t_sp, setpoint, t_rate, rate)
     assert all(identifier.confident)
-    true_t63 = step_time(truth[0], truth[0], truth[1], zero=truth[2])
-    np.testing.assert_allclose(identifier.model.time_to_63(), true_t63, rtol=0.05)
-    times = np.linspace(0.0, 3.0, 30001)
-    _, response = signal.step(_lti(truth[0], truth[0], truth[2]), T=times)
-    overshoot = response.max() - 1.0
-    assert overshoot > 0.25
-    variation = float(np.sum(np.abs(np.diff(response))))
+    np.testing.assert_allclose(identifier.model.time_to_63(),
+                               OnlineModel.step_time(ONLINE_TRUTH), rtol=0.05)
+    t = np.linspace(0.0, 40.0, 200001)
+    pair, damping, _, gain, dipole = ONLINE_TRUTH
+    _, step = signal.step(_online_lti(pair, damping, gain, dipole), T=t)
+    assert step.max() > 1.15
+    variation = float(np.sum(np.abs(np.diff(np.concatenate(([0.0], step))))))
     np.testing.assert_allclose(identifier.peak_gains(), variation, rtol=0.05)
     for fit in identifier.fits:
-        assert fit.zero_s > fit.tau1_s          # an overshoot: the zero past the lags
+        assert len(fit.online) == 5
         assert step_time(*fit.planned()) == pytest.approx(fit.time_to_63_s, rel=1e-6)
 
 
-def test_prior_guess_of_one_lag_is_that_lag_exactly():
-    """One lag tau as (tau, d, zero = tau): the same step response; two as their mean."""
-    prior = RateLoopModel((0.03, 0.05, 0.02), (0.0, 0.0, 0.02), (0.0, 0.01, 0.0))
-    t = np.linspace(0.0, 0.5, 501)
-    for axis in (0, 1):
-        tau1, tau2, delay, zero = equal_lags(prior_guess(prior, axis))
-        np.testing.assert_allclose(step_response(t, tau1, tau2, delay, zero),
-                                   step_response(t, prior.tau1_s[axis], 0.0,
-                                                 prior.delay_s[axis]), atol=1e-12)
-    assert prior_guess(prior, 2) == (0.02, 0.0, 0.0)
+def test_the_prior_starts_the_fit_from_its_own_lags():
+    """Two lags: the pair with their roots and the delay; one lag tau: a damped pair of tau / 2."""
+    prior = RateLoopModel((0.05, 0.03, 0.02), (0.02, 0.0, 0.0), (0.01, 0.0, 0.005))
+    guess = OnlineModel.from_prior(prior, 0)
+    np.testing.assert_allclose(OnlineModel.lags(guess), (0.05, 0.02))
+    assert guess[2] == 0.01
+    assert OnlineModel.from_prior(prior, 1)[:3] == pytest.approx((0.015, 1.0, 0.0))
+    without_dipole = (*OnlineModel.from_prior(prior, 1)[:3], 0.0, 0.5)
+    assert OnlineModel.step_time(without_dipole) == pytest.approx(1.07 * 0.03, rel=0.01)
+    for axis in range(3):
+        guess = np.array(OnlineModel.from_prior(prior, axis))
+        assert np.all(guess >= OnlineModel.LOWER) and np.all(guess < OnlineModel.UPPER)
 
 
 def test_axis_fit_of_the_online_model_reports_its_parameters_and_time():
-    """axis_fit with equal_lags: tau1 = tau2, the zero kept, t63 of the whole model."""
-    t_sp, setpoint, t_rate, rate = _overshooting_log((0.12, 0.01, 0.2), noise=0.0)
+    """axis_fit with OnlineModel: the truth's parameters, its pair's lags, the whole 63 % time."""
+    t_sp, setpoint, t_rate, rate = _online_log(ONLINE_TRUTH, noise=0.0)
     data = axis_data(t_sp, setpoint, t_rate, rate)
-    residual = axis_residual(data, equal_lags)
-    solution = least_squares(residual, (0.1, 0.01, 0.1), bounds=([0.002, 0, 0], [2, 0.2, 0.5]))
-    fit = axis_fit(data, solution.x, solution.cost, solution.jac, equal_lags)
-    assert fit.tau1_s == fit.tau2_s and fit.zero_s == pytest.approx(0.2, rel=0.02)
-    assert fit.time_to_63_s == pytest.approx(step_time(0.12, 0.12, 0.01, zero=0.2), rel=0.01)
-    assert len(fit.std) == 3 and fit.relative_uncertainty() < 0.01
+    residual = axis_residual(data, OnlineModel)
+    solution = least_squares(residual, OnlineModel.GUESSES[1],
+                             bounds=(OnlineModel.LOWER, OnlineModel.UPPER))
+    fit = axis_fit(data, solution.x, solution.cost, solution.jac, OnlineModel)
+    np.testing.assert_allclose(fit.online, ONLINE_TRUTH, rtol=0.02, atol=1e-3)
+    assert (fit.tau1_s, fit.tau2_s) == pytest.approx(OnlineModel.lags(ONLINE_TRUTH), rel=0.02)
+    assert fit.time_to_63_s == pytest.approx(OnlineModel.step_time(ONLINE_TRUTH), rel=0.01)
+    assert len(fit.std) == 5 and fit.relative_uncertainty() < 0.01
+    assert fit.as_dict()['dipole_gain'] == pytest.approx(0.2, rel=0.02)
+
+
+def _coupled_log(taus, inertia, seconds=8.0, seed=5):
+    """
+    (t, setpoints, rates) of three P rate loops on a rigid body: w' = (u - w) / tau + sigma.
+
+    Each loop's controller acts on its rate error: its setpoint response is 1 / (1 + tau s)
+    and it rejects the gyroscopic acceleration sigma(w) as (1 - T) / s, without_coupling's
+    premise, exactly.
+    """
+    rng = np.random.default_rng(seed)
+    dt = 1e-3
+    t = np.arange(0.0, seconds, dt)
+    setpoint = np.repeat(rng.uniform(-2.0, 2.0, (int(seconds / 0.5) + 1, 3)), 500, axis=0)
+    rates = np.zeros((len(t), 3))
+    for k in range(1, len(t)):
+        w = rates[k - 1]
+        sigma = gyroscopic_coupling(w, inertia)
+        rates[k] = w + dt * ((setpoint[k - 1] - w) / taus + sigma)
+    return t, setpoint[:len(t)], rates
+
+
+def test_the_coupling_taken_out_recovers_each_loop_and_left_in_biases_it():
+    """Fast rates on an unequal body: each 63 % time within 5 % only with the coupling out."""
+    taus, inertia = np.array([0.06, 0.06, 0.12]), np.array([0.01, 0.01, 0.025])
+    t, setpoint, rates = _coupled_log(taus, inertia)
+    errors = {}
+    for label, known in (('out', inertia), ('in', None)):
+        identifier = RateLoopIdentifier(RateLoopModel((0.025,) * 3), inertia=known)
+        for k in range(0, len(t), 10):
+            identifier.add_setpoint(t[k], setpoint[k])
+            identifier.add_rate(t[k], rates[k])
+            identifier.update(t[k])
+        assert all(identifier.confident), label
+        errors[label] = np.abs(identifier.model.time_to_63() / taus - 1.0)
+    assert np.all(errors['out'] < 0.05), errors
+    assert np.max(errors['in']) > 2.0 * np.max(errors['out']), errors
