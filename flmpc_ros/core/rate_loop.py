@@ -101,6 +101,18 @@ def step_time(tau1, tau2, delay, level=STEP_LEVEL) -> float:
     return float(delay + brentq(short, 0.0, span, xtol=1e-9))
 
 
+def time_to_level(t, response, level=STEP_LEVEL):
+    """Return the first time a normalized response reaches ``level`` (interpolated; inf: never)."""
+    reached = np.flatnonzero(response >= level)
+    if reached.size == 0:
+        return math.inf
+    i = reached[0]
+    if i == 0:
+        return float(t[0])
+    return float(t[i - 1] + (t[i] - t[i - 1]) * (level - response[i - 1])
+                 / (response[i] - response[i - 1]))
+
+
 def axis_blocks(tau1, tau2, ts):
     """
     Return (a, b) of one axis over Ts with the lag input held: state (angle, rate, x).
@@ -477,13 +489,7 @@ class OnlineModel:
     @staticmethod
     def step_time(params, level=STEP_LEVEL) -> float:
         """Return the time the step response first reaches ``level`` (dead time included)."""
-        t, response = OnlineModel._step(params)
-        reached = np.flatnonzero(response >= level)
-        if reached.size == 0:
-            return math.inf
-        i = max(int(reached[0]), 1)
-        fraction = (level - response[i - 1]) / max(response[i] - response[i - 1], 1e-300)
-        return float(params[2] + t[i - 1] + fraction * (t[i] - t[i - 1]))
+        return float(params[2] + time_to_level(*OnlineModel._step(params), level))
 
     @staticmethod
     def peak_gain(params) -> float:

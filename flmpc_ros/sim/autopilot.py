@@ -39,6 +39,7 @@ from flmpc_ros.core.controllers.autopilot import lag_kinematics_step
 from flmpc_ros.core.controllers.cascaded import attitude_rate_setpoint, RatePID
 from flmpc_ros.core.model import (
     euler_to_rotation, gyroscopic_coupling, QuadrotorParams, QuadrotorPlant)
+from flmpc_ros.core.rate_loop import STEP_LEVEL, time_to_level
 import numpy as np
 from scipy.linalg import expm
 
@@ -66,7 +67,7 @@ PX4_DGYRO_CUTOFF_HZ = 20.0            # IMU_DGYRO_CUTOFF
 PX4_YAW_TORQUE_CUTOFF_HZ = 2.0        # MC_YAW_TQ_CUTOFF
 MOTOR_TAU_S = 0.03                    # motors and ESCs, a first-order lag
 YAW_AUTHORITY = 0.3                   # yaw torque (rotor drag) per unit of roll/pitch torque
-STEP_RESPONSE_LEVEL = 1.0 - math.exp(-1.0)   # the 63 % of a step that names a loop's time
+STEP_RESPONSE_LEVEL = STEP_LEVEL   # the 63 % of a step that names a loop's time
 
 
 def second_order_lowpass(cutoff_hz: float, h: float):
@@ -172,18 +173,6 @@ def rate_step_response(loop: PX4RateLoop, inertia, axis: int, duration_s: float,
         if out[-1] >= stop_at:
             break
     return np.arange(len(out)) * loop.h, np.array(out)
-
-
-def time_to_level(t, response, level=STEP_RESPONSE_LEVEL):
-    """Return the first time a normalized response reaches ``level`` (interpolated; inf: never)."""
-    reached = np.flatnonzero(response >= level)
-    if reached.size == 0:
-        return math.inf
-    i = reached[0]
-    if i == 0:
-        return float(t[0])
-    return float(t[i - 1] + (t[i] - t[i - 1]) * (level - response[i - 1])
-                 / (response[i] - response[i - 1]))
 
 
 def px4_like_time_to_63(quad, settings, motor_tau_s=MOTOR_TAU_S, yaw_time_s=None,
