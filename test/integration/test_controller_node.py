@@ -448,6 +448,10 @@ def test_runtime_changes_rebuild_controller_and_timer(ros_processes, ros_client_
         (s.log(), [torque_of(c) for c in s.commands[-5:]], latest_status(s.reports))
 
 
+# serial: it waits for an OK report from a controller fed at 100 Hz in real time; beside the
+# other worker the states came up to 0.1 s old at its steps and the solver fell back in
+# 70 of 387 steps, so no report was OK within 5 s (docs/testing.md)
+@pytest.mark.serial
 @pytest.mark.parametrize('loop_mode, domain_id', [('timer', 124), ('per_state', 204)])
 def test_watchdog_zero_torque_error_and_recovery(ros_processes, ros_client_factory, loop_mode,
                                                  domain_id):
